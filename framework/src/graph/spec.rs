@@ -1,0 +1,476 @@
+//! Stage 1: graph text (plus `--set` overrides) to a [`GraphSpec`], keeping the span of every
+//! key and value so later stages can point at mistakes.
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+use toml::de::{DeTable, DeValue};
+
+use crate::diagnostic::{Diagnostic, LoadError, Sources, Span};
+use crate::suggest::closest;
+
+/// How an input queue behaves when it is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum QueuePolicy {
+    /// The producer waits: nothing is lost (recorders, offline runs).
+    #[default]
+    Block,
+    /// The oldest queued message is dropped and counted (live sensor streams).
+    DropOldest,
+}
+
+impl QueuePolicy {
+    /// The name used in graph files.
+    pub fn name(self) -> &'static str {
+        match self {
+            QueuePolicy::Block => "block",
+            QueuePolicy::DropOldest => "drop_oldest",
+        }
+    }
+}
+
+/// The `[graph]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GraphSettings {
+    /// Graph name, one Zenoh key chunk (`[a-z0-9_-]`); defaults to the file name.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Free text.
+    #[serde(default)]
+    pub description: String,
+    /// Default capacity of every input queue, in messages.
+    #[serde(default = "default_queue_size")]
+    #[schemars(range(min = 1, max = 1048576))]
+    pub queue_size: usize,
+    /// Default policy of every input queue.
+    #[serde(default)]
+    pub queue_policy: QueuePolicy,
+}
+
+fn default_queue_size() -> usize {
+    64
+}
+
+/// A parsed graph: names, kinds and the raw fields of each node. Parameters and wirings are
+/// told apart by the checker, which knows each kind's ports.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GraphSpec {
+    /// Graph name (a Zenoh key chunk).
+    pub name: String,
+    /// Free text.
+    pub description: String,
+    /// Default input queue capacity.
+    pub queue_size: usize,
+    /// Default input queue policy.
+    pub queue_policy: QueuePolicy,
+    /// Zenoh settings per machine (`[zenoh.<machine>]`), passed through to Zenoh.
+    pub zenoh: toml::Table,
+    /// Nodes in file order.
+    pub nodes: Vec<NodeSpec>,
+}
+
+/// One `[nodes.<id>]` table.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NodeSpec {
+    /// Node id (a Zenoh key chunk).
+    pub id: String,
+    /// Node kind, e.g. `signal.lowpass`.
+    pub kind: String,
+    /// The machine it runs on, if named.
+    pub machine: Option<String>,
+    /// Every other key: parameters and input wirings.
+    pub fields: toml::Table,
+}
+
+/// Spans of keys and values by dotted path (`nodes.lpf.cutoff_hz`, `nodes.sink.inputs[1]`).
+#[derive(Debug, Clone, Default)]
+pub struct SpanMap {
+    values: HashMap<String, Span>,
+    keys: HashMap<String, Span>,
+}
+
+impl SpanMap {
+    /// The span of the value at `path`.
+    pub fn value(&self, path: &str) -> Option<Span> {
+        self.values.get(path).cloned()
+    }
+
+    /// The span of the key at `path`, falling back to its value.
+    pub fn key(&self, path: &str) -> Option<Span> {
+        self.keys.get(path).cloned().or_else(|| self.value(path))
+    }
+
+    /// The span of the `[nodes.<id>]` header (its key).
+    pub fn node(&self, id: &str) -> Option<Span> {
+        self.key(&format!("nodes.{id}"))
+    }
+
+    fn record_table(&mut self, source: usize, prefix: &str, table: &DeTable<'_>) {
+        for (k, v) in table {
+            let path = join(prefix, k.get_ref());
+            self.keys.insert(
+                path.clone(),
+                Span {
+                    source,
+                    range: k.span(),
+                },
+            );
+            self.record_value(source, &path, v);
+        }
+    }
+
+    fn record_value(&mut self, source: usize, path: &str, v: &toml::Spanned<DeValue<'_>>) {
+        self.values.insert(
+            path.to_owned(),
+            Span {
+                source,
+                range: v.span(),
+            },
+        );
+        match v.get_ref() {
+            DeValue::Table(t) => self.record_table(source, path, t),
+            DeValue::Array(a) => {
+                for (i, item) in a.iter().enumerate() {
+                    self.record_value(source, &format!("{path}[{i}]"), item);
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+fn join(prefix: &str, key: &str) -> String {
+    if prefix.is_empty() {
+        key.to_owned()
+    } else {
+        format!("{prefix}.{key}")
+    }
+}
+
+/// A `--set NODE.PARAM=VALUE` argument.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Override {
+    /// Node id.
+    pub node: String,
+    /// Field name.
+    pub field: String,
+    /// The value: TOML syntax, or a bare word taken as a string.
+    pub value: toml::Value,
+    /// The argument as given.
+    pub text: String,
+}
+
+impl Override {
+    /// Parses `NODE.PARAM=VALUE`.
+    pub fn parse(arg: &str) -> Result<Self, String> {
+        let (target, value) = arg
+            .split_once('=')
+            .ok_or_else(|| format!("--set expects NODE.PARAM=VALUE, found `{arg}` (no `=`)"))?;
+        let (node, field) = target.trim().split_once('.').ok_or_else(|| {
+            format!("--set expects NODE.PARAM=VALUE, found `{arg}` (no `.` between node and parameter)")
+        })?;
+        if node.is_empty() || field.is_empty() {
+            return Err(format!(
+                "--set expects NODE.PARAM=VALUE, found `{arg}` (empty node or parameter name)"
+            ));
+        }
+        Ok(Override {
+            node: node.to_owned(),
+            field: field.to_owned(),
+            value: parse_value(value),
+            text: arg.to_owned(),
+        })
+    }
+
+    fn value_offset(&self) -> usize {
+        self.text.find('=').map(|i| i + 1).unwrap_or(0)
+    }
+}
+
+/// A value in TOML syntax; anything that is not valid TOML is taken as a string.
+pub fn parse_value(text: &str) -> toml::Value {
+    let doc = format!("v = {text}");
+    toml::from_str::<toml::Table>(&doc)
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(text.to_owned()))
+}
+
+/// The result of stage 1.
+#[derive(Debug, Clone)]
+pub struct ParsedGraph {
+    /// The spec.
+    pub spec: GraphSpec,
+    /// The texts spans point into.
+    pub sources: Sources,
+    /// Spans of every key and value.
+    pub spans: SpanMap,
+}
+
+/// Whether `id` is usable as one Zenoh key chunk: `[a-z0-9_-]+`.
+pub fn is_key_chunk(id: &str) -> bool {
+    !id.is_empty()
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
+}
+
+/// Parses graph text. `file_name` is used in messages and as the default graph name.
+pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<ParsedGraph, LoadError> {
+    let mut sources = Sources::default();
+    let file = sources.add(file_name, text);
+    let fail = |sources: Sources, diagnostics| LoadError {
+        sources,
+        diagnostics,
+    };
+    let mut diags = Vec::new();
+
+    let doc = match DeTable::parse(text) {
+        Ok(d) => d,
+        Err(e) => {
+            let span = e.span().map(|range| Span { source: file, range });
+            let message = e.message().trim().to_owned();
+            let diag = if message.contains("duplicate key") {
+                let key = e.span().and_then(|r| text.get(r)).unwrap_or("").trim_matches(['[', ']', ' ', '"']);
+                Diagnostic::new(format!("duplicate id or key `{key}`: {message}"), span)
+                    .expected("each node id and each key once")
+                    .help("rename one of the two, or merge them")
+            } else {
+                Diagnostic::new(format!("TOML syntax error: {message}"), span)
+                    .expected("valid TOML")
+            };
+            return Err(fail(sources, vec![diag]));
+        }
+    };
+    let mut spans = SpanMap::default();
+    spans.record_table(file, "", doc.get_ref());
+    let mut root: toml::Table = match toml::from_str(text) {
+        Ok(t) => t,
+        Err(e) => {
+            let span = e.span().map(|range| Span { source: file, range });
+            return Err(fail(
+                sources,
+                vec![Diagnostic::new(format!("TOML error: {}", e.message().trim()), span)],
+            ));
+        }
+    };
+
+    for key in root.keys() {
+        if !["graph", "nodes", "zenoh"].contains(&key.as_str()) {
+            diags.push(
+                Diagnostic::new(format!("unknown top-level table `{key}`"), spans.key(key))
+                    .expected("`graph`, `nodes` or `zenoh`")
+                    .did_you_mean(closest(key, ["graph", "nodes", "zenoh"])),
+            );
+        }
+    }
+
+    let settings_table = match root.remove("graph") {
+        None => toml::Table::new(),
+        Some(toml::Value::Table(t)) => t,
+        Some(other) => {
+            diags.push(
+                Diagnostic::new(
+                    format!("`graph` must be a table, found a {}", other.type_str()),
+                    spans.value("graph"),
+                )
+                .expected("a `[graph]` table"),
+            );
+            toml::Table::new()
+        }
+    };
+    let settings = match crate::params::deserialize::<GraphSettings>(settings_table) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            let path = e.field.as_ref().map(|f| format!("graph.{f}"));
+            let span = path.as_ref().and_then(|p| spans.key(p)).or(spans.key("graph"));
+            diags.push(Diagnostic::new(format!("in [graph]: {}", e.message), span));
+            None
+        }
+    };
+    let default_name = std::path::Path::new(file_name)
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_lowercase().replace([' ', '.'], "-"))
+        .unwrap_or_else(|| "graph".into());
+    let name = settings
+        .as_ref()
+        .and_then(|s| s.name.clone())
+        .unwrap_or(default_name);
+    if !is_key_chunk(&name) {
+        diags.push(
+            Diagnostic::new(format!("graph name `{name}` cannot be used in Zenoh keys"), spans.value("graph.name"))
+                .expected("lower-case letters, digits, `_` and `-` only")
+                .help("set `name` in [graph] to e.g. `peg-in-hole`"),
+        );
+    }
+    if let Some(s) = &settings
+        && let Some(doc) = crate::params::ParamSchema::of::<GraphSettings>().get("queue_size")
+        && let Err(expected) = doc.check_range(s.queue_size as f64)
+    {
+        diags.push(
+            Diagnostic::new(format!("queue_size {} is out of range", s.queue_size), spans.value("graph.queue_size"))
+                .expected(expected),
+        );
+    }
+
+    let zenoh = match root.remove("zenoh") {
+        None => toml::Table::new(),
+        Some(toml::Value::Table(t)) => t,
+        Some(other) => {
+            diags.push(
+                Diagnostic::new(format!("`zenoh` must be a table, found a {}", other.type_str()), spans.value("zenoh"))
+                    .expected("a `[zenoh.<machine>]` table"),
+            );
+            toml::Table::new()
+        }
+    };
+
+    let mut nodes = Vec::new();
+    match root.remove("nodes") {
+        Some(toml::Value::Table(table)) => {
+            for (id, value) in table {
+                let path = format!("nodes.{id}");
+                let toml::Value::Table(mut fields) = value else {
+                    diags.push(
+                        Diagnostic::new(format!("node `{id}` must be a table"), spans.value(&path))
+                            .expected(format!("a `[nodes.{id}]` table with a `kind`")),
+                    );
+                    continue;
+                };
+                if !is_key_chunk(&id) {
+                    diags.push(
+                        Diagnostic::new(format!("node id `{id}` cannot be used in Zenoh keys"), spans.key(&path))
+                            .expected("lower-case letters, digits, `_` and `-` only"),
+                    );
+                }
+                let kind = match fields.remove("kind") {
+                    Some(toml::Value::String(k)) => k,
+                    Some(other) => {
+                        diags.push(
+                            Diagnostic::new(
+                                format!("`kind` of node `{id}` must be a string, found a {}", other.type_str()),
+                                spans.value(&format!("{path}.kind")),
+                            )
+                            .expected("a kind name such as \"replay.csv\" (see `segflow nodes`)"),
+                        );
+                        continue;
+                    }
+                    None => {
+                        diags.push(
+                            Diagnostic::new(format!("node `{id}` has no `kind`"), spans.key(&path))
+                                .expected("a `kind = \"...\"` line (see `segflow nodes` for the kinds)"),
+                        );
+                        continue;
+                    }
+                };
+                let machine = match fields.remove("machine") {
+                    None => None,
+                    Some(toml::Value::String(m)) if is_key_chunk(&m) => Some(m),
+                    Some(other) => {
+                        diags.push(
+                            Diagnostic::new(format!("`machine` of node `{id}` must be a machine name"), spans.value(&format!("{path}.machine")))
+                                .expected(format!("a string of lower-case letters, digits, `_` and `-`, found {other}")),
+                        );
+                        None
+                    }
+                };
+                nodes.push(NodeSpec {
+                    id,
+                    kind,
+                    machine,
+                    fields,
+                });
+            }
+        }
+        Some(other) => diags.push(
+            Diagnostic::new(format!("`nodes` must be a table, found a {}", other.type_str()), spans.value("nodes"))
+                .expected("`[nodes.<id>]` tables"),
+        ),
+        None => {}
+    }
+    if nodes.is_empty() && diags.is_empty() {
+        diags.push(
+            Diagnostic::new("the graph has no nodes", None)
+                .expected("at least one `[nodes.<id>]` table with a `kind`"),
+        );
+    }
+    // toml keeps tables sorted by key; keep the file order instead, so plans read like the file.
+    nodes.sort_by_key(|n| spans.node(&n.id).map(|s| s.range.start).unwrap_or(usize::MAX));
+
+    for o in overrides {
+        let source = sources.add(format!("--set {}", o.text), o.text.clone());
+        let span = Span {
+            source,
+            range: o.value_offset()..o.text.len(),
+        };
+        let Some(node) = nodes.iter_mut().find(|n| n.id == o.node) else {
+            diags.push(
+                Diagnostic::new(format!("--set names node `{}`, which the graph does not have", o.node), Some(Span { source, range: 0..o.node.len() }))
+                    .expected(format!("one of: {}", nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")))
+                    .did_you_mean(closest(&o.node, nodes.iter().map(|n| n.id.as_str()))),
+            );
+            continue;
+        };
+        match (o.field.as_str(), &o.value) {
+            ("kind", toml::Value::String(k)) => node.kind = k.clone(),
+            ("machine", toml::Value::String(m)) => node.machine = Some(m.clone()),
+            _ => {
+                node.fields.insert(o.field.clone(), o.value.clone());
+            }
+        }
+        let path = format!("nodes.{}.{}", o.node, o.field);
+        spans.values.insert(path.clone(), span.clone());
+        spans.keys.insert(path, span);
+    }
+
+    if !diags.is_empty() {
+        return Err(fail(sources, diags));
+    }
+    let settings = settings.expect("no diagnostics means the settings parsed");
+    Ok(ParsedGraph {
+        spec: GraphSpec {
+            name,
+            description: settings.description,
+            queue_size: settings.queue_size,
+            queue_policy: settings.queue_policy,
+            zenoh,
+            nodes,
+        },
+        sources,
+        spans,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrides_take_toml_or_bare_words() {
+        let o = Override::parse("lpf.cutoff_hz=8.5").unwrap();
+        assert_eq!((o.node.as_str(), o.field.as_str()), ("lpf", "cutoff_hz"));
+        assert_eq!(o.value, toml::Value::Float(8.5));
+        assert_eq!(
+            Override::parse("ft.path=data/x.csv").unwrap().value,
+            toml::Value::String("data/x.csv".into())
+        );
+        assert_eq!(
+            Override::parse("d.model=[\"ar1\", \"ar2\"]").unwrap().value,
+            toml::Value::Array(vec!["ar1".into(), "ar2".into()])
+        );
+        assert!(Override::parse("nodot=1").is_err());
+        assert!(Override::parse("a.b").is_err());
+    }
+
+    #[test]
+    fn spec_keeps_file_order_and_spans() {
+        let text = "[graph]\nname = \"g\"\n[nodes.zz]\nkind = \"a\"\nx = 1\n[nodes.aa]\nkind = \"b\"\n";
+        let p = parse("g.toml", text, &[]).unwrap();
+        let ids: Vec<_> = p.spec.nodes.iter().map(|n| n.id.as_str()).collect();
+        assert_eq!(ids, ["zz", "aa"]);
+        let loc = p.sources.location(&p.spans.value("nodes.zz.x").unwrap()).unwrap();
+        assert_eq!((loc.line, loc.column), (5, 5));
+    }
+}

@@ -1,0 +1,4 @@
+//! The maths behind the nodes, free of any runtime type so tests and benchmarks call it
+//! directly.
+
+pub mod lowpass;

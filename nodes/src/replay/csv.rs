@@ -1,0 +1,193 @@
+//! `replay.csv`: plays a CSV recording (`t` in seconds, then channels named `name[unit]`).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use segflow::message::{now_ns, seconds_to_ns};
+use segflow::{BuildContext, Channel, Flow, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError, Samples};
+
+/// How fast to play.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Pace {
+    /// As fast as the graph consumes (offline processing).
+    #[default]
+    Fast,
+    /// At the speed the file was recorded, following its `t` column (demos, live-like tests).
+    Recorded,
+}
+
+/// Parameters of `replay.csv`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    /// The CSV file: first column `t` (seconds), then one column per channel named like `fx[N]`.
+    /// Relative paths are relative to the working directory.
+    pub path: PathBuf,
+    /// Stream name carried by every message; default: the file name without extension.
+    #[serde(default)]
+    pub stream: Option<String>,
+    /// `fast` or `recorded`; default `fast`.
+    #[serde(default)]
+    pub pace: Pace,
+    /// Samples per message, 1 to 1000000; default 64.
+    #[serde(default = "default_batch")]
+    #[schemars(range(min = 1, max = 1000000))]
+    pub batch: usize,
+}
+
+fn default_batch() -> usize {
+    64
+}
+
+/// The `replay.csv` node.
+pub struct ReplayCsv {
+    params: Params,
+    stream: String,
+    reader: Option<csv::Reader<std::fs::File>>,
+    channels: std::sync::Arc<[Channel]>,
+    record: csv::StringRecord,
+    /// Wall-clock instant of the first sample, for `recorded` pace.
+    clock: Option<(Instant, i64)>,
+    pending: Option<Samples>,
+    rows: u64,
+}
+
+const OUT: usize = 0;
+
+impl NodeKind for ReplayCsv {
+    type Params = Params;
+    const KIND: &'static str = "replay.csv";
+    const SUMMARY: &'static str = "Plays a CSV recording (t in seconds, channels named like fx[N]) fast or at recorded speed.";
+    const INPUTS: &'static [segflow::InputPort] = &[];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+        name: "out",
+        kind: MessageKind::Samples,
+        doc: "the recorded samples",
+    }];
+
+    fn build(params: Params, _ctx: &BuildContext) -> Result<Self, ParamError> {
+        if params.path.as_os_str().is_empty() {
+            return Err(ParamError::field("path", "must name a CSV file"));
+        }
+        let stream = params.stream.clone().unwrap_or_else(|| {
+            params
+                .path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "csv".into())
+        });
+        Ok(ReplayCsv {
+            params,
+            stream,
+            reader: None,
+            channels: Vec::new().into(),
+            record: csv::StringRecord::new(),
+            clock: None,
+            pending: None,
+            rows: 0,
+        })
+    }
+}
+
+impl ReplayCsv {
+
+    /// Reads up to `batch` rows; `None` at the end of the file.
+    fn read_batch(&mut self) -> Result<Option<Samples>, NodeError> {
+        let width = self.channels.len();
+        let mut timestamps_ns = Vec::with_capacity(self.params.batch);
+        let mut values = Vec::with_capacity(self.params.batch * width);
+        let reader = self.reader.as_mut().expect("started");
+        let path = &self.params.path;
+        let location = |record: &csv::StringRecord| {
+            let line = record.position().map(|p| p.line()).unwrap_or(0);
+            format!("{} line {line}", path.display())
+        };
+        while timestamps_ns.len() < self.params.batch {
+            let more = reader
+                .read_record(&mut self.record)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            if !more {
+                break;
+            }
+            if self.record.len() != width + 1 {
+                anyhow::bail!("{}: expected {} fields (t and {width} channels), found {}", location(&self.record), width + 1, self.record.len());
+            }
+            let t: f64 = self.record[0].trim().parse().ok().filter(|t: &f64| t.is_finite()).ok_or_else(|| {
+                anyhow::anyhow!("{}: column `t`: expected a time in seconds, found `{}`", location(&self.record), &self.record[0])
+            })?;
+            timestamps_ns.push(seconds_to_ns(t));
+            for (j, field) in self.record.iter().skip(1).enumerate() {
+                let field = field.trim();
+                // An empty cell is a missing value.
+                let v = if field.is_empty() {
+                    f64::NAN
+                } else {
+                    field.parse().map_err(|_| {
+                        anyhow::anyhow!("{}: column `{}`: expected a number, found `{field}`", location(&self.record), self.channels[j])
+                    })?
+                };
+                values.push(v);
+            }
+        }
+        self.rows += timestamps_ns.len() as u64;
+        if timestamps_ns.is_empty() {
+            return Ok(None);
+        }
+        Ok(Some(Samples {
+            recv_time_ns: now_ns(),
+            channels: self.channels.clone(),
+            timestamps_ns,
+            values,
+        }))
+    }
+}
+
+impl Node for ReplayCsv {
+    fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        let path = &self.params.path;
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .flexible(true)
+            .from_path(path)
+            .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", path.display()))?;
+        let headers = reader.headers().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let first = headers.get(0).map(str::trim).unwrap_or("");
+        if first != "t" && first != "t[s]" {
+            anyhow::bail!("{} line 1: the first column must be `t` (time in seconds), found `{first}`", path.display());
+        }
+        self.channels = headers.iter().skip(1).map(Channel::from_column_header).collect::<Vec<_>>().into();
+        self.reader = Some(reader);
+        Ok(())
+    }
+
+    fn produce(&mut self, out: &mut Outputs) -> Result<Flow, NodeError> {
+        let batch = match self.pending.take() {
+            Some(b) => b,
+            None => match self.read_batch()? {
+                Some(b) => b,
+                None => return Ok(Flow::Finished),
+            },
+        };
+        if self.params.pace == Pace::Recorded {
+            let last = *batch.timestamps_ns.last().expect("batches are not empty");
+            let (t0_wall, t0) = *self.clock.get_or_insert((Instant::now(), batch.timestamps_ns[0]));
+            let due = t0_wall + Duration::from_nanos((last - t0).max(0) as u64);
+            let now = Instant::now();
+            if due > now {
+                // Wait in short steps so that a stop request is seen promptly.
+                std::thread::sleep((due - now).min(Duration::from_millis(50)));
+                if Instant::now() < due {
+                    self.pending = Some(batch);
+                    return Ok(Flow::Continue);
+                }
+            }
+        }
+        out.send_samples(OUT, &self.stream, batch);
+        Ok(Flow::Continue)
+    }
+
+    fn summary(&self) -> Option<String> {
+        Some(format!("read {} samples from {}", self.rows, self.params.path.display()))
+    }
+}

@@ -1,0 +1,3 @@
+//! Sources that play recordings.
+
+pub mod csv;

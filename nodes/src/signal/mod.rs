@@ -1,0 +1,3 @@
+//! Signal-processing nodes.
+
+pub mod lowpass;

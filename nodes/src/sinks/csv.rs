@@ -1,0 +1,164 @@
+//! `sink.csv`: one row per sample or event.
+
+use std::path::PathBuf;
+
+use segflow::message::{Body, Channel};
+use segflow::{BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError};
+
+use super::{OutputFile, seconds};
+
+/// Parameters of `sink.csv`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    /// The CSV file to write (parent folders are created). Samples give `t` and one column per
+    /// channel; change points `t,index`; segments `start,end,start_index,end_index,label`;
+    /// cluster labels `start,end,cluster,label`. Times are in seconds.
+    pub path: PathBuf,
+}
+
+/// Which table the file holds; fixed by the first message.
+#[derive(Debug, Clone, PartialEq)]
+enum Table {
+    Samples(std::sync::Arc<[Channel]>),
+    ChangePoints,
+    Segments,
+    ClusterLabels,
+}
+
+/// The `sink.csv` node.
+pub struct SinkCsv {
+    path: PathBuf,
+    file: Option<OutputFile>,
+    table: Option<Table>,
+    rows: u64,
+    gaps: u64,
+}
+
+impl NodeKind for SinkCsv {
+    type Params = Params;
+    const KIND: &'static str = "sink.csv";
+    const SUMMARY: &'static str = "Writes what arrives to a CSV file, one row per sample or event.";
+    const INPUTS: &'static [InputPort] = &[InputPort::new("input", &[], "samples or events of one kind")];
+    const OUTPUTS: &'static [OutputPort] = &[];
+
+    fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
+        if params.path.as_os_str().is_empty() {
+            return Err(ParamError::field("path", "must name the CSV file to write"));
+        }
+        // Event tables get their header even when no event arrives; sample tables wait for
+        // the first batch to learn their channels.
+        let table = match ctx.inputs.first() {
+            Some(MessageKind::ChangePoints) => Some(Table::ChangePoints),
+            Some(MessageKind::Segments) => Some(Table::Segments),
+            Some(MessageKind::ClusterLabels) => Some(Table::ClusterLabels),
+            Some(MessageKind::Samples) | None => None,
+        };
+        Ok(SinkCsv {
+            path: params.path,
+            file: None,
+            table,
+            rows: 0,
+            gaps: 0,
+        })
+    }
+}
+
+fn header(table: &Table) -> String {
+    match table {
+        Table::Samples(channels) => std::iter::once("t".to_owned())
+            .chain(channels.iter().map(Channel::column_header))
+            .collect::<Vec<_>>()
+            .join(","),
+        Table::ChangePoints => "t,index".into(),
+        Table::Segments => "start,end,start_index,end_index,label".into(),
+        Table::ClusterLabels => "start,end,cluster,label".into(),
+    }
+}
+
+/// Quotes a text field when CSV requires it.
+fn field(text: &str) -> String {
+    if text.contains([',', '"', '\n']) {
+        format!("\"{}\"", text.replace('"', "\"\""))
+    } else {
+        text.to_owned()
+    }
+}
+
+impl Node for SinkCsv {
+    fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        let mut file = OutputFile::create(&self.path)?;
+        if let Some(table) = &self.table {
+            file.line(&header(table))?;
+        }
+        self.file = Some(file);
+        Ok(())
+    }
+
+    fn process(&mut self, _input: usize, msg: Message, _out: &mut Outputs) -> Result<(), NodeError> {
+        let table = match &msg.body {
+            Body::Samples(s) => Table::Samples(s.channels.clone()),
+            Body::ChangePoint(_) => Table::ChangePoints,
+            Body::Segment(_) => Table::Segments,
+            Body::ClusterLabel(_) => Table::ClusterLabels,
+            Body::Gap(g) => {
+                self.gaps += 1;
+                tracing::warn!("{}: gap in stream `{}` ({}); a CSV cannot mark it", self.path.display(), msg.stream, g.reason);
+                return Ok(());
+            }
+            Body::EndOfStream => return Ok(()),
+        };
+        let file = self.file.as_mut().expect("started");
+        match &self.table {
+            None => {
+                file.line(&header(&table))?;
+                self.table = Some(table);
+            }
+            Some(t) if *t == table => {}
+            Some(t) => anyhow::bail!(
+                "{}: stream `{}` sent rows with columns `{}` into a file whose columns are `{}`; use one sink per kind of stream",
+                self.path.display(),
+                msg.stream,
+                header(&table),
+                header(t)
+            ),
+        }
+        let mut line = String::new();
+        match &msg.body {
+            Body::Samples(s) => {
+                use std::fmt::Write as _;
+                for (t, row) in s.rows() {
+                    line.clear();
+                    line.push_str(&seconds(t));
+                    for v in row {
+                        let _ = write!(line, ",{v}");
+                    }
+                    file.line(&line)?;
+                    self.rows += 1;
+                }
+                return Ok(());
+            }
+            Body::ChangePoint(c) => line = format!("{},{}", seconds(c.t_ns), c.index),
+            Body::Segment(s) => {
+                line = format!("{},{},{},{},{}", seconds(s.start_ns), seconds(s.end_ns), s.start_index, s.end_index, field(&s.label))
+            }
+            Body::ClusterLabel(c) => line = format!("{},{},{},{}", seconds(c.start_ns), seconds(c.end_ns), c.cluster, field(&c.label)),
+            Body::Gap(_) | Body::EndOfStream => {}
+        }
+        file.line(&line)?;
+        self.rows += 1;
+        Ok(())
+    }
+
+    fn finish(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        match self.file.as_mut() {
+            Some(f) => f.flush(),
+            None => Ok(()),
+        }
+    }
+
+    fn summary(&self) -> Option<String> {
+        let gaps = if self.gaps > 0 { format!(" ({} gaps not representable)", self.gaps) } else { String::new() };
+        Some(format!("wrote {} rows to {}{gaps}", self.rows, self.path.display()))
+    }
+}

@@ -1,0 +1,116 @@
+//! `sink.jsonl`: one JSON object per line, per sample or event.
+
+use std::path::PathBuf;
+
+use segflow::message::{Body, ns_to_seconds};
+use segflow::{BuildContext, InputPort, Message, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError};
+use serde_json::{Map, Value, json};
+
+use super::OutputFile;
+
+/// Parameters of `sink.jsonl`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    /// The file to write (parent folders are created). Each line is an object with `type`
+    /// (`sample`, `change_point`, `segment`, `cluster_label`, `gap`), `stream`, `seq` and the
+    /// fields of the sample or event; times in seconds, missing values as `null`.
+    pub path: PathBuf,
+}
+
+/// The `sink.jsonl` node.
+pub struct SinkJsonl {
+    path: PathBuf,
+    file: Option<OutputFile>,
+    lines: u64,
+}
+
+impl NodeKind for SinkJsonl {
+    type Params = Params;
+    const KIND: &'static str = "sink.jsonl";
+    const SUMMARY: &'static str = "Writes every sample and event as one JSON object per line.";
+    const INPUTS: &'static [InputPort] = &[InputPort {
+        name: "inputs",
+        accepts: &[],
+        multiple: true,
+        required: true,
+        doc: "any streams, mixed freely",
+    }];
+    const OUTPUTS: &'static [OutputPort] = &[];
+
+    fn build(params: Params, _ctx: &BuildContext) -> Result<Self, ParamError> {
+        if params.path.as_os_str().is_empty() {
+            return Err(ParamError::field("path", "must name the file to write"));
+        }
+        Ok(SinkJsonl { path: params.path, file: None, lines: 0 })
+    }
+}
+
+/// The JSON objects for one message: one per sample, or one for an event.
+pub fn to_json(msg: &Message) -> Vec<Value> {
+    let head = |kind: &str| {
+        let mut m = Map::new();
+        m.insert("type".into(), kind.into());
+        m.insert("stream".into(), msg.stream.clone().into());
+        m.insert("seq".into(), msg.seq.into());
+        m
+    };
+    let with = |mut m: Map<String, Value>, fields: Value| {
+        if let Value::Object(f) = fields {
+            m.extend(f);
+        }
+        Value::Object(m)
+    };
+    match &msg.body {
+        Body::Samples(s) => s
+            .rows()
+            .map(|(t, row)| {
+                let values: Map<String, Value> =
+                    s.channels.iter().zip(row).map(|(c, v)| (c.column_header(), json!(v))).collect();
+                with(head("sample"), json!({ "t": ns_to_seconds(t), "values": values }))
+            })
+            .collect(),
+        Body::ChangePoint(c) => vec![with(
+            head("change_point"),
+            json!({ "t": ns_to_seconds(c.t_ns), "index": c.index, "score": c.score, "probability": c.probability }),
+        )],
+        Body::Segment(s) => vec![with(
+            head("segment"),
+            json!({ "start": ns_to_seconds(s.start_ns), "end": ns_to_seconds(s.end_ns),
+                    "start_index": s.start_index, "end_index": s.end_index, "label": s.label }),
+        )],
+        Body::ClusterLabel(c) => vec![with(
+            head("cluster_label"),
+            json!({ "start": ns_to_seconds(c.start_ns), "end": ns_to_seconds(c.end_ns), "cluster": c.cluster, "label": c.label }),
+        )],
+        Body::Gap(g) => vec![with(
+            head("gap"),
+            json!({ "from": ns_to_seconds(g.from_ns), "to": ns_to_seconds(g.to_ns), "reason": g.reason }),
+        )],
+        Body::EndOfStream => Vec::new(),
+    }
+}
+
+impl Node for SinkJsonl {
+    fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        self.file = Some(OutputFile::create(&self.path)?);
+        Ok(())
+    }
+
+    fn process(&mut self, _input: usize, msg: Message, _out: &mut Outputs) -> Result<(), NodeError> {
+        let file = self.file.as_mut().expect("started");
+        for object in to_json(&msg) {
+            file.line(&object.to_string())?;
+            self.lines += 1;
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        self.file.as_mut().map_or(Ok(()), OutputFile::flush)
+    }
+
+    fn summary(&self) -> Option<String> {
+        Some(format!("wrote {} lines to {}", self.lines, self.path.display()))
+    }
+}
