@@ -1,0 +1,230 @@
+//! The `segflow` command as a user runs it.
+
+mod support;
+
+use std::process::Command;
+
+use support::{ChildGuard, output, text};
+
+/// A `segflow` command run in the workspace root (where the shipped graphs and data are).
+fn segflow_cmd() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
+    c.current_dir(support::workspace()).env_remove("RUST_LOG");
+    c
+}
+
+#[test]
+fn the_readme_run_command_works_and_says_where_the_output_went() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_csv = dir.path().join("demo.csv");
+    let out = output(
+        segflow_cmd()
+            .args(["run", "graphs/demo.toml", "--set"])
+            .arg(format!("sink.path={}", out_csv.display())),
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stderr.contains("graph `demo` finished in"), "{stderr}");
+    assert!(
+        stderr.contains(&format!("sink: wrote 1500 rows to {}", out_csv.display())),
+        "{stderr}"
+    );
+    let written = std::fs::read_to_string(&out_csv).unwrap();
+    assert_eq!(written.lines().count(), 1501);
+    assert!(written.starts_with("t,fx[N],fy[N],fz[N],mx[Nm],my[Nm],mz[Nm]\n"));
+}
+
+#[test]
+fn set_overrides_parameters_and_json_reports() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |cutoff: &str, name: &str| {
+        let path = dir.path().join(name);
+        let out = output(
+            segflow_cmd()
+                .args([
+                    "run",
+                    "graphs/demo.toml",
+                    "--json",
+                    "--set",
+                    &format!("lpf.cutoff_hz={cutoff}"),
+                    "--set",
+                ])
+                .arg(format!("sink.path={}", path.display())),
+        );
+        assert!(out.status.success(), "{:?}", text(&out));
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(report["edges"][0]["samples"], 1500);
+        std::fs::read_to_string(path).unwrap()
+    };
+    let slow = run("0.5", "slow.csv");
+    let fast = run("20", "fast.csv");
+    assert_ne!(slow, fast, "the cutoff override must change the output");
+}
+
+#[test]
+fn check_prints_the_plan_and_changes_nothing() {
+    let out = output(segflow_cmd().args(["check", "graphs/demo.toml"]));
+    let (stdout, _) = text(&out);
+    assert!(out.status.success());
+    assert!(
+        stdout.contains("graph `demo`: 3 nodes, 2 edges, 1 machine: OK"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("segflow/demo/ft/out  ft.out -> lpf.input"),
+        "{stdout}"
+    );
+    let out = output(segflow_cmd().args(["check", "graphs/demo.toml", "--json"]));
+    let plan: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(plan["machines"][0]["name"], "default");
+    assert_eq!(
+        plan["machines"][0]["nodes"][1]["inputs"][0]["key"],
+        "segflow/demo/ft/out"
+    );
+}
+
+#[test]
+fn a_bad_graph_is_refused_with_its_location_and_exit_code_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    let text_in = std::fs::read_to_string(support::workspace().join("graphs/demo.toml"))
+        .unwrap()
+        .replace("cutoff_hz", "cutof_hz");
+    std::fs::write(&bad, text_in).unwrap();
+    for cmd in ["run", "check", "graph"] {
+        let out = output(segflow_cmd().arg(cmd).arg(&bad));
+        let (_, stderr) = text(&out);
+        assert_eq!(out.status.code(), Some(2), "{cmd}: {stderr}");
+        assert!(
+            stderr.contains(&format!("{}:13:1", bad.display())),
+            "{cmd}: {stderr}"
+        );
+        assert!(stderr.contains("did you mean `cutoff_hz`?"), "{stderr}");
+    }
+    let out = output(segflow_cmd().args(["run", "graphs/demo.toml", "--set", "nodot=1"]));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out).1.contains("--set expects NODE.PARAM=VALUE"));
+    let out = output(segflow_cmd().args(["run", "no/such/graph.toml"]));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out)
+            .1
+            .contains("cannot read graph file no/such/graph.toml")
+    );
+}
+
+#[test]
+fn a_failing_run_exits_1_naming_the_node() {
+    let out = output(segflow_cmd().args([
+        "run",
+        "graphs/demo.toml",
+        "--set",
+        "ft.path=/nonexistent.csv",
+    ]));
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("error: node `ft` (replay.csv) failed: cannot open /nonexistent.csv"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn nodes_lists_and_describes_kinds() {
+    let out = output(segflow_cmd().arg("nodes"));
+    let (stdout, _) = text(&out);
+    for kind in [
+        "replay.csv",
+        "signal.lowpass",
+        "sink.csv",
+        "sink.jsonl",
+        "sink.console",
+    ] {
+        assert!(stdout.contains(kind), "{kind} missing from {stdout}");
+    }
+    let out = output(segflow_cmd().args(["nodes", "signal.lowpass"]));
+    let (stdout, _) = text(&out);
+    assert!(
+        stdout.contains("input      samples          required"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("cutoff_hz (number; required, > 0)"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("initial (\"first_sample\" | \"zero\"; default \"first_sample\")"),
+        "{stdout}"
+    );
+    let out = output(segflow_cmd().args(["nodes", "signal.lowpas"]));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out).1.contains("did you mean `signal.lowpass`?"));
+}
+
+#[test]
+fn graph_draws_dot_and_mermaid() {
+    let out = output(segflow_cmd().args(["graph", "graphs/demo.toml"]));
+    let (dot, _) = text(&out);
+    assert!(dot.starts_with("digraph \"demo\" {"), "{dot}");
+    assert!(
+        dot.contains("\"ft\" -> \"lpf\" [label=\"out → input (samples)\"];"),
+        "{dot}"
+    );
+    let out = output(segflow_cmd().args(["graph", "graphs/demo.toml", "--format", "mermaid"]));
+    let (mermaid, _) = text(&out);
+    assert!(mermaid.starts_with("flowchart LR\n"), "{mermaid}");
+    assert!(
+        mermaid.contains("  lpf -->|out → input| sink\n"),
+        "{mermaid}"
+    );
+}
+
+#[test]
+fn every_command_has_help() {
+    for cmd in [
+        vec!["--help"],
+        vec!["run", "--help"],
+        vec!["check", "--help"],
+        vec!["nodes", "--help"],
+        vec!["graph", "--help"],
+    ] {
+        let out = output(segflow_cmd().args(&cmd));
+        assert!(out.status.success(), "{cmd:?}");
+        assert!(text(&out).0.contains("Usage: segflow"), "{cmd:?}");
+    }
+    let out = output(segflow_cmd().args(["run", "--help"]));
+    assert!(text(&out).0.contains("--set <NODE.PARAM=VALUE>"));
+}
+
+#[test]
+fn ctrl_c_stops_the_sources_flushes_the_sinks_and_exits_0() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_csv = dir.path().join("partial.csv");
+    let mut cmd = segflow_cmd();
+    cmd.args([
+        "run",
+        "graphs/demo.toml",
+        "--set",
+        "ft.pace=recorded",
+        "--set",
+        "ft.batch=8",
+        "--set",
+    ])
+    .arg(format!("sink.path={}", out_csv.display()));
+    let child = ChildGuard::spawn(&mut cmd);
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let out = child.wait();
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    assert!(stderr.contains("stopping: sources stopped"), "{stderr}");
+    assert!(stderr.contains("graph `demo` stopped in"), "{stderr}");
+    let rows = std::fs::read_to_string(&out_csv).unwrap().lines().count() - 1;
+    // About 1.5 s of a 12 s recording at 125 Hz, all of it flushed.
+    assert!((50..1000).contains(&rows), "{rows} rows");
+    assert!(
+        stderr.contains(&format!("wrote {rows} rows to")),
+        "{stderr}"
+    );
+}

@@ -2,7 +2,9 @@
 //! file, line and column, what was found and what was expected.
 
 use segflow::graph::{Override, load_str};
-use segflow::{BuildContext, InputPort, MessageKind, Node, NodeKind, OutputPort, ParamError, Registry};
+use segflow::{
+    BuildContext, InputPort, MessageKind, Node, NodeKind, OutputPort, ParamError, Registry,
+};
 
 /// A stand-in detector so that a graph can wire change points into a samples input.
 struct Detector;
@@ -18,7 +20,11 @@ impl NodeKind for Detector {
     const KIND: &'static str = "test.detector";
     const SUMMARY: &'static str = "emits change points";
     const INPUTS: &'static [InputPort] = &[InputPort::new("input", &[MessageKind::Samples], "")];
-    const OUTPUTS: &'static [OutputPort] = &[OutputPort { name: "out", kind: MessageKind::ChangePoints, doc: "" }];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+        name: "out",
+        kind: MessageKind::ChangePoints,
+        doc: "",
+    }];
     fn build(_: NoParams, _: &BuildContext) -> Result<Self, ParamError> {
         Ok(Detector)
     }
@@ -50,7 +56,10 @@ input = "lpf.out"
 
 /// The problems found, one line each: `file:line:col: message (expected …); help`.
 fn problems_with(text: &str, overrides: &[&str]) -> Vec<String> {
-    let overrides: Vec<Override> = overrides.iter().map(|o| Override::parse(o).expect("well-formed --set")).collect();
+    let overrides: Vec<Override> = overrides
+        .iter()
+        .map(|o| Override::parse(o).expect("well-formed --set"))
+        .collect();
     match load_str("g.toml", text, &overrides, &registry()) {
         Ok(_) => Vec::new(),
         Err(e) => e.messages(),
@@ -78,13 +87,22 @@ fn the_good_graph_loads() {
 #[test]
 fn toml_syntax() {
     let text = GOOD.replace("cutoff_hz = 8.0", "cutoff_hz = = 8.0");
-    assert_one(&text, &["g.toml:10:13: TOML syntax error", "expected valid TOML"]);
+    assert_one(
+        &text,
+        &["g.toml:10:13: TOML syntax error", "expected valid TOML"],
+    );
 }
 
 #[test]
 fn unknown_kind_suggests_the_closest() {
     let text = GOOD.replace("\"signal.lowpass\"", "\"signal.lowpas\"");
-    assert_one(&text, &["g.toml:9:8: node `lpf`: unknown node kind `signal.lowpas`", "did you mean `signal.lowpass`?"]);
+    assert_one(
+        &text,
+        &[
+            "g.toml:9:8: node `lpf`: unknown node kind `signal.lowpas`",
+            "did you mean `signal.lowpass`?",
+        ],
+    );
 }
 
 #[test]
@@ -92,52 +110,106 @@ fn unknown_parameter_suggests_the_closest() {
     let text = GOOD.replace("cutoff_hz", "cutof_hz");
     assert_one(
         &text,
-        &["g.toml:10:1: node `lpf` (signal.lowpass): unknown parameter `cutof_hz`", "did you mean `cutoff_hz`?"],
+        &[
+            "g.toml:10:1: node `lpf` (signal.lowpass): unknown parameter `cutof_hz`",
+            "did you mean `cutoff_hz`?",
+        ],
     );
 }
 
 #[test]
 fn missing_parameter_names_it() {
     let text = GOOD.replace("cutoff_hz = 8.0\n", "");
-    assert_one(&text, &["g.toml:8:8: node `lpf` (signal.lowpass): missing parameter `cutoff_hz`", "Cutoff frequency in Hz"]);
+    assert_one(
+        &text,
+        &[
+            "g.toml:8:8: node `lpf` (signal.lowpass): missing parameter `cutoff_hz`",
+            "Cutoff frequency in Hz",
+        ],
+    );
 }
 
 #[test]
 fn wrong_value_type() {
     let text = GOOD.replace("cutoff_hz = 8.0", "cutoff_hz = \"fast\"");
-    assert_one(&text, &["g.toml:10:13: node `lpf` (signal.lowpass): parameter `cutoff_hz`", "expected f64"]);
+    assert_one(
+        &text,
+        &[
+            "g.toml:10:13: node `lpf` (signal.lowpass): parameter `cutoff_hz`",
+            "expected f64",
+        ],
+    );
 }
 
 #[test]
 fn wrong_enum_value_lists_the_choices() {
     let text = GOOD.replace("path = \"ft.csv\"", "path = \"ft.csv\"\npace = \"slow\"");
-    assert_one(&text, &["g.toml:7:8: node `ft` (replay.csv): parameter `pace`", "unknown variant `slow`", "`fast`", "`recorded`"]);
+    assert_one(
+        &text,
+        &[
+            "g.toml:7:8: node `ft` (replay.csv): parameter `pace`",
+            "unknown variant `slow`",
+            "`fast`",
+            "`recorded`",
+        ],
+    );
 }
 
 #[test]
 fn out_of_range_value() {
     let text = GOOD.replace("cutoff_hz = 8.0", "cutoff_hz = -1.0");
-    assert_one(&text, &["g.toml:10:13: node `lpf`: parameter `cutoff_hz` = -1.0 is out of range", "expected a value > 0"]);
+    assert_one(
+        &text,
+        &[
+            "g.toml:10:13: node `lpf`: parameter `cutoff_hz` = -1.0 is out of range",
+            "expected a value > 0",
+        ],
+    );
     let text = GOOD.replace("path = \"ft.csv\"", "path = \"ft.csv\"\nbatch = 0");
-    assert_one(&text, &["g.toml:7:9: node `ft`: parameter `batch` = 0 is out of range", ">= 1 and <= 1000000"]);
+    assert_one(
+        &text,
+        &[
+            "g.toml:7:9: node `ft`: parameter `batch` = 0 is out of range",
+            ">= 1 and <= 1000000",
+        ],
+    );
 }
 
 #[test]
 fn unknown_node_in_a_wiring() {
     let text = GOOD.replace("input = \"ft.out\"", "input = \"fft.out\"");
-    assert_one(&text, &["g.toml:11:9: node `lpf`: input `input` names node `fft`, which the graph does not have", "did you mean `ft`?"]);
+    assert_one(
+        &text,
+        &[
+            "g.toml:11:9: node `lpf`: input `input` names node `fft`, which the graph does not have",
+            "did you mean `ft`?",
+        ],
+    );
 }
 
 #[test]
 fn unknown_port_in_a_wiring() {
     let text = GOOD.replace("input = \"ft.out\"", "input = \"ft.output\"");
-    assert_one(&text, &["g.toml:11:9: node `lpf`: input `input` names port `output` of `ft` (replay.csv)", "expected one of: ft.out", "did you mean `ft.out`?"]);
+    assert_one(
+        &text,
+        &[
+            "g.toml:11:9: node `lpf`: input `input` names port `output` of `ft` (replay.csv)",
+            "expected one of: ft.out",
+            "did you mean `ft.out`?",
+        ],
+    );
 }
 
 #[test]
 fn wiring_without_a_port() {
     let text = GOOD.replace("input = \"ft.out\"", "input = \"ft\"");
-    assert_one(&text, &["g.toml:11:9: node `lpf`: input `input` = \"ft\" is not a wiring", "\"<node>.<port>\""]);
+    assert_one(
+        &text,
+        &[
+            "g.toml:11:9: node `lpf`: input `input` = \"ft\" is not a wiring",
+            "\"<node>.<port>\"",
+        ],
+    );
 }
 
 #[test]
@@ -146,7 +218,9 @@ fn port_of_the_wrong_message_kind() {
         + "\n[nodes.det]\nkind = \"test.detector\"\ninput = \"lpf.out\"\n\n[nodes.bad]\nkind = \"signal.lowpass\"\ncutoff_hz = 1.0\ninput = \"det.out\"\n\n[nodes.sink2]\nkind = \"sink.csv\"\npath = \"b.csv\"\ninput = \"bad.out\"\n";
     assert_one(
         &text,
-        &["g.toml:25:9: node `bad`: input `input` accepts samples, but `det.out` (test.detector) carries change_points"],
+        &[
+            "g.toml:25:9: node `bad`: input `input` accepts samples, but `det.out` (test.detector) carries change_points",
+        ],
     );
 }
 
@@ -171,16 +245,28 @@ input = "b.out"
     let found = problems(text);
     assert_eq!(found.len(), 1, "{found:#?}");
     assert!(found[0].contains("the graph has a cycle: "), "{}", found[0]);
-    assert!(found[0].contains("a -> b -> a") || found[0].contains("b -> a -> b"), "{}", found[0]);
-    assert!(found[0].starts_with("g.toml:2:") || found[0].starts_with("g.toml:7:"), "{}", found[0]);
+    assert!(
+        found[0].contains("a -> b -> a") || found[0].contains("b -> a -> b"),
+        "{}",
+        found[0]
+    );
+    assert!(
+        found[0].starts_with("g.toml:2:") || found[0].starts_with("g.toml:7:"),
+        "{}",
+        found[0]
+    );
 }
 
 #[test]
 fn a_node_with_no_path_to_a_sink() {
-    let text = GOOD.to_owned() + "\n[nodes.orphan]\nkind = \"signal.lowpass\"\ncutoff_hz = 2.0\ninput = \"ft.out\"\n";
+    let text = GOOD.to_owned()
+        + "\n[nodes.orphan]\nkind = \"signal.lowpass\"\ncutoff_hz = 2.0\ninput = \"ft.out\"\n";
     assert_one(
         &text,
-        &["g.toml:18:8: node `orphan` (signal.lowpass) has no path to a sink", "wire `orphan.out` into a sink"],
+        &[
+            "g.toml:18:8: node `orphan` (signal.lowpass) has no path to a sink",
+            "wire `orphan.out` into a sink",
+        ],
     );
 }
 
@@ -192,14 +278,23 @@ fn a_graph_without_a_sink() {
 
 #[test]
 fn duplicate_ids() {
-    let text = GOOD.to_owned() + "\n[nodes.lpf]\nkind = \"signal.lowpass\"\ncutoff_hz = 2.0\ninput = \"ft.out\"\n";
+    let text = GOOD.to_owned()
+        + "\n[nodes.lpf]\nkind = \"signal.lowpass\"\ncutoff_hz = 2.0\ninput = \"ft.out\"\n";
     assert_one(&text, &["g.toml:18:8: duplicate id or key `lpf`"]);
 }
 
 #[test]
 fn ids_must_be_key_chunks_and_nodes_need_a_kind() {
-    let text = GOOD.replace("[nodes.lpf]", "[nodes.LowPass]").replace("\"lpf.out\"", "\"LowPass.out\"");
-    assert_one(&text, &["g.toml:8:8: node id `LowPass` cannot be used in Zenoh keys", "lower-case letters"]);
+    let text = GOOD
+        .replace("[nodes.lpf]", "[nodes.LowPass]")
+        .replace("\"lpf.out\"", "\"LowPass.out\"");
+    assert_one(
+        &text,
+        &[
+            "g.toml:8:8: node id `LowPass` cannot be used in Zenoh keys",
+            "lower-case letters",
+        ],
+    );
     let text = GOOD.replace("kind = \"signal.lowpass\"\n", "");
     assert_one(&text, &["g.toml:8:8: node `lpf` has no `kind`"]);
 }
@@ -208,56 +303,127 @@ fn ids_must_be_key_chunks_and_nodes_need_a_kind() {
 fn unwired_inputs_and_lists_on_single_ports() {
     let text = GOOD.replace("input = \"ft.out\"\n", "");
     let found = problems(&text);
-    assert!(found.iter().any(|p| p.contains("g.toml:8:8: node `lpf` (signal.lowpass): input `input` is not wired")), "{found:#?}");
+    assert!(
+        found
+            .iter()
+            .any(|p| p
+                .contains("g.toml:8:8: node `lpf` (signal.lowpass): input `input` is not wired")),
+        "{found:#?}"
+    );
     let text = GOOD.replace("input = \"ft.out\"", "input = [\"ft.out\", \"ft.out\"]");
-    assert_one(&text, &["g.toml:11:9: input `input` takes one wiring, found a list"]);
+    assert_one(
+        &text,
+        &["g.toml:11:9: input `input` takes one wiring, found a list"],
+    );
 }
 
 #[test]
 fn queue_options_are_checked() {
-    let text = GOOD.replace("input = \"ft.out\"", "input = { from = \"ft.out\", queue_policy = \"drop_newest\" }");
-    assert_one(&text, &["g.toml:11:43: wiring `queue_policy` = \"drop_newest\" is not valid", "\"block\" or \"drop_oldest\""]);
-    let text = GOOD.replace("input = \"ft.out\"", "input = { from = \"ft.out\", queue = 3 }");
-    assert_one(&text, &["g.toml:11:28: unknown wiring option `queue`", "did you mean `queue_size`?"]);
+    let text = GOOD.replace(
+        "input = \"ft.out\"",
+        "input = { from = \"ft.out\", queue_policy = \"drop_newest\" }",
+    );
+    assert_one(
+        &text,
+        &[
+            "g.toml:11:43: wiring `queue_policy` = \"drop_newest\" is not valid",
+            "\"block\" or \"drop_oldest\"",
+        ],
+    );
+    let text = GOOD.replace(
+        "input = \"ft.out\"",
+        "input = { from = \"ft.out\", queue = 3 }",
+    );
+    assert_one(
+        &text,
+        &[
+            "g.toml:11:28: unknown wiring option `queue`",
+            "did you mean `queue_size`?",
+        ],
+    );
 }
 
 #[test]
 fn graph_table_is_checked() {
     let text = GOOD.replace("name = \"g\"", "name = \"g\"\nqueue_sise = 3");
-    assert_one(&text, &["g.toml:3:1: in [graph]: unknown field `queue_sise`"]);
+    assert_one(
+        &text,
+        &["g.toml:3:1: in [graph]: unknown field `queue_sise`"],
+    );
     let text = GOOD.replace("name = \"g\"", "name = \"Peg In Hole\"");
-    assert_one(&text, &["g.toml:2:8: graph name `Peg In Hole` cannot be used in Zenoh keys"]);
+    assert_one(
+        &text,
+        &["g.toml:2:8: graph name `Peg In Hole` cannot be used in Zenoh keys"],
+    );
     let text = GOOD.replace("[graph]", "[grahp]");
     let found = problems(&text);
-    assert!(found.iter().any(|p| p.contains("g.toml:1:2: unknown top-level table `grahp`") && p.contains("did you mean `graph`?")), "{found:#?}");
+    assert!(
+        found.iter().any(
+            |p| p.contains("g.toml:1:2: unknown top-level table `grahp`")
+                && p.contains("did you mean `graph`?")
+        ),
+        "{found:#?}"
+    );
 }
 
 #[test]
 fn overrides_are_checked_and_located() {
     let found = problems_with(GOOD, &["lpf.cutoff_hz=fast"]);
     assert_eq!(found.len(), 1, "{found:#?}");
-    assert!(found[0].starts_with("--set lpf.cutoff_hz=fast:1:15: node `lpf` (signal.lowpass): parameter `cutoff_hz`"), "{}", found[0]);
+    assert!(
+        found[0].starts_with(
+            "--set lpf.cutoff_hz=fast:1:15: node `lpf` (signal.lowpass): parameter `cutoff_hz`"
+        ),
+        "{}",
+        found[0]
+    );
     let found = problems_with(GOOD, &["lfp.cutoff_hz=2.0"]);
-    assert!(found[0].contains("--set names node `lfp`, which the graph does not have") && found[0].contains("did you mean `lpf`?"), "{found:#?}");
+    assert!(
+        found[0].contains("--set names node `lfp`, which the graph does not have")
+            && found[0].contains("did you mean `lpf`?"),
+        "{found:#?}"
+    );
     let found = problems_with(GOOD, &["lpf.cutoff=2.0"]);
-    assert!(found[0].contains("unknown parameter `cutoff`") && found[0].contains("did you mean `cutoff_hz`?"), "{found:#?}");
-    assert!(Override::parse("lpf-cutoff=2").unwrap_err().contains("NODE.PARAM=VALUE"));
+    assert!(
+        found[0].contains("unknown parameter `cutoff`")
+            && found[0].contains("did you mean `cutoff_hz`?"),
+        "{found:#?}"
+    );
+    assert!(
+        Override::parse("lpf-cutoff=2")
+            .unwrap_err()
+            .contains("NODE.PARAM=VALUE")
+    );
 }
 
 #[test]
 fn overrides_change_the_checked_graph() {
-    let o = [Override::parse("lpf.cutoff_hz=2.5").unwrap(), Override::parse("ft.path=other.csv").unwrap()];
+    let o = [
+        Override::parse("lpf.cutoff_hz=2.5").unwrap(),
+        Override::parse("ft.path=other.csv").unwrap(),
+    ];
     let g = load_str("g.toml", GOOD, &o, &registry()).expect("valid");
-    assert_eq!(g.node("lpf").unwrap().params["cutoff_hz"], toml::Value::Float(2.5));
-    assert_eq!(g.node("ft").unwrap().params["path"], toml::Value::String("other.csv".into()));
+    assert_eq!(
+        g.node("lpf").unwrap().params["cutoff_hz"],
+        toml::Value::Float(2.5)
+    );
+    assert_eq!(
+        g.node("ft").unwrap().params["path"],
+        toml::Value::String("other.csv".into())
+    );
 }
 
 #[test]
 fn several_problems_are_reported_together() {
-    let text = GOOD.replace("cutoff_hz", "cutof_hz").replace("\"sink.csv\"", "\"sink.cvs\"");
+    let text = GOOD
+        .replace("cutoff_hz", "cutof_hz")
+        .replace("\"sink.csv\"", "\"sink.cvs\"");
     let found = problems(&text);
     assert_eq!(found.len(), 2, "{found:#?}");
-    assert!(found[0].contains("cutof_hz") && found[1].contains("sink.cvs"), "{found:#?}");
+    assert!(
+        found[0].contains("cutof_hz") && found[1].contains("sink.cvs"),
+        "{found:#?}"
+    );
 }
 
 #[test]
@@ -267,6 +433,12 @@ fn rendered_errors_show_the_line() {
     let shown = err.to_string();
     assert!(shown.contains("┌─ g.toml:9:8"), "{shown}");
     assert!(shown.contains("kind = \"signal.lowpas\""), "{shown}");
-    assert!(shown.contains("help: did you mean `signal.lowpass`?"), "{shown}");
-    assert!(shown.ends_with("1 problem found; nothing was run"), "{shown}");
+    assert!(
+        shown.contains("help: did you mean `signal.lowpass`?"),
+        "{shown}"
+    );
+    assert!(
+        shown.ends_with("1 problem found; nothing was run"),
+        "{shown}"
+    );
 }

@@ -1,0 +1,427 @@
+//! Graphs run in-process over Zenoh: data arrives whole, end-of-stream ends the run, queues
+//! keep their policy, failures name the node, and a stop request drains and flushes.
+
+use std::path::Path;
+use std::time::Duration;
+
+use segflow::graph::{Override, load_str, plan::plan};
+use segflow::message::{Body, Channel, now_ns};
+use segflow::runtime::{RunError, RunOptions, RunReport, StopSignal, run};
+use segflow::{
+    BuildContext, Flow, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
+    Outputs, ParamError, Registry, Samples,
+};
+
+/// Emits `count` batches of one sample (`count = 0`: forever), each value its index.
+struct Counter {
+    count: u64,
+    sent: u64,
+}
+
+#[derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+struct CounterParams {
+    /// Batches to send; 0 sends until stopped.
+    count: u64,
+}
+
+impl NodeKind for Counter {
+    type Params = CounterParams;
+    const KIND: &'static str = "test.counter";
+    const SUMMARY: &'static str = "counts";
+    const INPUTS: &'static [InputPort] = &[];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+        name: "out",
+        kind: MessageKind::Samples,
+        doc: "",
+    }];
+    fn build(p: CounterParams, _: &BuildContext) -> Result<Self, ParamError> {
+        Ok(Counter {
+            count: p.count,
+            sent: 0,
+        })
+    }
+}
+
+impl Node for Counter {
+    fn produce(&mut self, out: &mut Outputs) -> Result<Flow, NodeError> {
+        if self.count > 0 && self.sent == self.count {
+            return Ok(Flow::Finished);
+        }
+        let channels: std::sync::Arc<[Channel]> = vec![Channel::new("n", "")].into();
+        out.send_samples(
+            0,
+            "count",
+            Samples {
+                recv_time_ns: now_ns(),
+                channels,
+                timestamps_ns: vec![self.sent as i64 * 1000],
+                values: vec![self.sent as f64],
+            },
+        );
+        self.sent += 1;
+        if self.count == 0 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(Flow::Continue)
+    }
+}
+
+/// Passes messages on; fails at message `fail_at` (by error or by panic), sleeps `delay_ms`
+/// per message.
+struct Faulty {
+    fail_at: u64,
+    panic: bool,
+    delay_ms: u64,
+    seen: u64,
+}
+
+#[derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+struct FaultyParams {
+    /// Message number that fails; 0 never fails.
+    #[serde(default)]
+    fail_at: u64,
+    /// Panic instead of returning an error.
+    #[serde(default)]
+    panic: bool,
+    /// Delay per message in ms.
+    #[serde(default)]
+    delay_ms: u64,
+}
+
+impl NodeKind for Faulty {
+    type Params = FaultyParams;
+    const KIND: &'static str = "test.faulty";
+    const SUMMARY: &'static str = "fails on purpose";
+    const INPUTS: &'static [InputPort] = &[InputPort::new("input", &[MessageKind::Samples], "")];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+        name: "out",
+        kind: MessageKind::Samples,
+        doc: "",
+    }];
+    fn build(p: FaultyParams, _: &BuildContext) -> Result<Self, ParamError> {
+        Ok(Faulty {
+            fail_at: p.fail_at,
+            panic: p.panic,
+            delay_ms: p.delay_ms,
+            seen: 0,
+        })
+    }
+}
+
+impl Node for Faulty {
+    fn process(&mut self, _: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+        self.seen += 1;
+        if self.seen == self.fail_at {
+            if self.panic {
+                panic!("exploded at message {}", self.seen);
+            }
+            anyhow::bail!("refused message {}", self.seen);
+        }
+        std::thread::sleep(Duration::from_millis(self.delay_ms));
+        out.send(0, msg);
+        Ok(())
+    }
+}
+
+fn registry() -> Registry {
+    let mut r = segflow_nodes::registry();
+    r.register::<Counter>().register::<Faulty>();
+    r
+}
+
+async fn run_text(text: &str, overrides: &[&str], stop: StopSignal) -> Result<RunReport, RunError> {
+    let registry = registry();
+    let overrides: Vec<Override> = overrides
+        .iter()
+        .map(|o| Override::parse(o).unwrap())
+        .collect();
+    let graph =
+        load_str("test.toml", text, &overrides, &registry).unwrap_or_else(|e| panic!("{e}"));
+    let deployment = plan(&graph, &registry);
+    run(
+        &deployment,
+        &registry,
+        RunOptions {
+            stop,
+            ..RunOptions::default()
+        },
+    )
+    .await
+}
+
+fn write_csv(path: &Path, rows: usize) {
+    let mut s = String::from("t,fx[N],fy[N]\n");
+    for i in 0..rows {
+        s.push_str(&format!(
+            "{},{},{}\n",
+            i as f64 * 0.008,
+            (i as f64).sin(),
+            -(i as f64) * 0.5
+        ));
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+fn lines(path: &Path) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(str::to_owned)
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replay_to_sinks_carries_every_sample_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("ft.csv");
+    write_csv(&input, 1000);
+    let graph = format!(
+        r#"
+[nodes.ft]
+kind = "replay.csv"
+path = "{}"
+batch = 7
+[nodes.csv]
+kind = "sink.csv"
+path = "{}"
+input = "ft.out"
+[nodes.json]
+kind = "sink.jsonl"
+path = "{}"
+inputs = ["ft.out"]
+"#,
+        input.display(),
+        dir.path().join("out.csv").display(),
+        dir.path().join("out.jsonl").display()
+    );
+    let report = run_text(&graph, &[], StopSignal::new()).await.unwrap();
+    // CSV out equals CSV in, value for value.
+    let parse = |p: &Path| -> Vec<Vec<f64>> {
+        lines(p)
+            .iter()
+            .skip(1)
+            .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+            .collect()
+    };
+    let (written, read) = (parse(&dir.path().join("out.csv")), parse(&input));
+    assert_eq!(written.len(), read.len());
+    for (w, r) in written.iter().zip(&read) {
+        // Times travel as whole nanoseconds; values bit for bit.
+        assert!((w[0] - r[0]).abs() < 1e-9, "{w:?} {r:?}");
+        assert_eq!(w[1..], r[1..]);
+    }
+    assert_eq!(lines(&dir.path().join("out.csv"))[0], "t,fx[N],fy[N]");
+    let json = lines(&dir.path().join("out.jsonl"));
+    assert_eq!(json.len(), 1000);
+    let last: serde_json::Value = serde_json::from_str(&json[999]).unwrap();
+    assert_eq!(last["values"]["fy[N]"], serde_json::json!(-499.5));
+    assert_eq!(last["type"], "sample");
+    // 1000 samples in batches of 7: 143 data messages plus end-of-stream.
+    for e in &report.edges {
+        assert_eq!((e.samples, e.messages, e.dropped), (1000, 144, 0), "{e:?}");
+    }
+    assert!(!report.stopped);
+    let summary = report.to_string();
+    assert!(summary.contains("wrote 1000 rows to"), "{summary}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn same_input_same_output_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("ft.csv");
+    write_csv(&input, 500);
+    let graph = format!(
+        "[nodes.ft]\nkind = \"replay.csv\"\npath = \"{}\"\n[nodes.lpf]\nkind = \"signal.lowpass\"\ncutoff_hz = 3.0\ninput = \"ft.out\"\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}/a.csv\"\ninput = \"lpf.out\"\n",
+        input.display(),
+        dir.path().display()
+    );
+    run_text(&graph, &[], StopSignal::new()).await.unwrap();
+    let b = format!("sink.path={}/b.csv", dir.path().display());
+    run_text(&graph, &[&b, "ft.batch=1"], StopSignal::new())
+        .await
+        .unwrap();
+    let a = std::fs::read(dir.path().join("a.csv")).unwrap();
+    assert_eq!(a, std::fs::read(dir.path().join("b.csv")).unwrap());
+    assert_eq!(lines(&dir.path().join("a.csv")).len(), 501);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_failing_node_is_named_and_downstream_still_flushes() {
+    for panic in [false, true] {
+        let dir = tempfile::tempdir().unwrap();
+        let graph = format!(
+            "[nodes.src]\nkind = \"test.counter\"\ncount = 100\n[nodes.bad]\nkind = \"test.faulty\"\nfail_at = 10\npanic = {panic}\ninput = \"src.out\"\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}/out.csv\"\ninput = \"bad.out\"\n",
+            dir.path().display()
+        );
+        let err = run_text(&graph, &[], StopSignal::new()).await.unwrap_err();
+        let text = err.to_string();
+        let cause = if panic {
+            "panicked: exploded at message 10"
+        } else {
+            "refused message 10"
+        };
+        assert_eq!(text, format!("node `bad` (test.faulty) failed: {cause}"));
+        // The nine messages before the failure reached the file.
+        assert_eq!(lines(&dir.path().join("out.csv")).len(), 1 + 9);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn drop_oldest_queues_drop_and_count_block_queues_lose_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let graph = format!(
+        r#"
+[nodes.src]
+kind = "test.counter"
+count = 300
+[nodes.slow]
+kind = "test.faulty"
+delay_ms = 2
+input = {{ from = "src.out", queue_size = 2, queue_policy = "drop_oldest" }}
+[nodes.sink]
+kind = "sink.csv"
+path = "{0}/dropped.csv"
+input = "slow.out"
+[nodes.slow2]
+kind = "test.faulty"
+delay_ms = 1
+input = {{ from = "src.out", queue_size = 2 }}
+[nodes.sink2]
+kind = "sink.csv"
+path = "{0}/kept.csv"
+input = "slow2.out"
+"#,
+        dir.path().display()
+    );
+    let report = run_text(&graph, &[], StopSignal::new()).await.unwrap();
+    let edge = |to: &str| report.edges.iter().find(|e| e.to == to).unwrap().clone();
+    let lossy = edge("slow.input");
+    assert!(lossy.dropped > 0, "{lossy:?}");
+    // Every message was either delivered or counted as dropped; end-of-stream is never dropped.
+    assert_eq!(lossy.messages + lossy.dropped, 301, "{lossy:?}");
+    assert_eq!(
+        lines(&dir.path().join("dropped.csv")).len() as u64,
+        1 + lossy.messages - 1
+    );
+    let kept = edge("slow2.input");
+    assert_eq!((kept.messages, kept.dropped), (301, 0));
+    assert_eq!(lines(&dir.path().join("kept.csv")).len(), 301);
+    assert!(
+        report
+            .to_string()
+            .contains("messages were dropped by drop_oldest queues")
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stop_request_drains_and_flushes() {
+    let dir = tempfile::tempdir().unwrap();
+    let graph = format!(
+        "[nodes.src]\nkind = \"test.counter\"\ncount = 0\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}/out.csv\"\ninput = \"src.out\"\n",
+        dir.path().display()
+    );
+    let stop = StopSignal::new();
+    let stopper = stop.clone();
+    tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        stopper.request();
+    });
+    let report = tokio::time::timeout(Duration::from_secs(10), run_text(&graph, &[], stop))
+        .await
+        .expect("the run stops")
+        .unwrap();
+    assert!(report.stopped);
+    let rows = lines(&dir.path().join("out.csv"));
+    let delivered = report.edges[0].samples as usize;
+    assert!(delivered > 10, "{delivered}");
+    assert_eq!(
+        rows.len(),
+        delivered + 1,
+        "every delivered sample is in the file"
+    );
+    // Rows are the counter's values in order, none missing.
+    for (i, row) in rows.iter().skip(1).enumerate() {
+        assert_eq!(row.split(',').nth(1).unwrap(), i.to_string());
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_multi_input_sink_waits_for_every_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    let graph = format!(
+        "[nodes.a]\nkind = \"test.counter\"\ncount = 50\n[nodes.b]\nkind = \"test.counter\"\ncount = 70\n[nodes.sink]\nkind = \"sink.jsonl\"\npath = \"{}/out.jsonl\"\ninputs = [\"a.out\", \"b.out\"]\n",
+        dir.path().display()
+    );
+    run_text(&graph, &[], StopSignal::new()).await.unwrap();
+    assert_eq!(lines(&dir.path().join("out.jsonl")).len(), 120);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bad_csv_names_file_line_and_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("ft.csv");
+    std::fs::write(&input, "t,fx[N]\n0,1\n0.008,abc\n").unwrap();
+    let graph = format!(
+        "[nodes.ft]\nkind = \"replay.csv\"\npath = \"{}\"\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}/o.csv\"\ninput = \"ft.out\"\n",
+        input.display(),
+        dir.path().display()
+    );
+    let err = run_text(&graph, &[], StopSignal::new())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(err.starts_with("node `ft` (replay.csv) failed: "), "{err}");
+    assert!(
+        err.contains("ft.csv line 3: column `fx[N]`: expected a number, found `abc`"),
+        "{err}"
+    );
+
+    std::fs::write(&input, "time,fx[N]\n0,1\n").unwrap();
+    let err = run_text(&graph, &[], StopSignal::new())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("line 1: the first column must be `t`"),
+        "{err}"
+    );
+
+    let missing = graph.replace(&input.display().to_string(), "/nonexistent/x.csv");
+    let err = run_text(&missing, &[], StopSignal::new())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("cannot open /nonexistent/x.csv"), "{err}");
+}
+
+#[test]
+fn nodes_can_be_driven_without_a_runtime() {
+    // The node contract is usable directly: what a golden-file test or a benchmark does.
+    let registry = registry();
+    let info = registry.get("signal.lowpass").unwrap();
+    let table: toml::Table = toml::from_str("cutoff_hz = 1.0\ninitial = \"zero\"").unwrap();
+    let ctx = BuildContext {
+        node_id: "lpf".into(),
+        graph: "g".into(),
+        inputs: vec![MessageKind::Samples],
+    };
+    let mut node = info.build(table, &ctx).unwrap();
+    let mut out = Outputs::collecting(info.outputs);
+    let batch = Samples {
+        recv_time_ns: 0,
+        channels: vec![Channel::new("x", "")].into(),
+        timestamps_ns: vec![0, 1_000_000_000],
+        values: vec![1.0, 1.0],
+    };
+    node.process(0, Message::new("s", Body::Samples(batch)), &mut out)
+        .unwrap();
+    let sent = out.take(0);
+    let Body::Samples(s) = &sent[0].body else {
+        panic!("samples expected")
+    };
+    let expected = 1.0 - (-2.0 * std::f64::consts::PI).exp();
+    assert_eq!(s.values[0], 0.0);
+    assert!((s.values[1] - expected).abs() < 1e-12);
+}

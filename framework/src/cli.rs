@@ -244,7 +244,10 @@ pub fn report_error(e: &CliError) -> ExitCode {
 
 /// The whole CLI for a program that only adds node kinds.
 #[derive(Debug, Parser)]
-#[command(version, about = "segflow: dataflow graphs of sensor-processing nodes over Zenoh")]
+#[command(
+    version,
+    about = "segflow: dataflow graphs of sensor-processing nodes over Zenoh"
+)]
 pub struct Cli {
     #[command(flatten)]
     global: GlobalArgs,
@@ -286,7 +289,14 @@ pub fn describe_kind(info: &KindInfo) -> String {
             (false, true) => "required",
             (false, false) => "optional",
         };
-        let _ = writeln!(out, "  {:<10} {:<16} {:<9} {}", p.name, p.accepts_text(), how, p.doc);
+        let _ = writeln!(
+            out,
+            "  {:<10} {:<16} {:<9} {}",
+            p.name,
+            p.accepts_text(),
+            how,
+            p.doc
+        );
     }
     out.push_str("\noutputs:\n");
     if info.outputs.is_empty() {
@@ -327,7 +337,11 @@ pub fn describe_plan(graph: &Graph, deployment: &Deployment) -> String {
         graph.name,
         graph.nodes.len(),
         deployment.machines.len(),
-        if deployment.machines.len() == 1 { "" } else { "s" }
+        if deployment.machines.len() == 1 {
+            ""
+        } else {
+            "s"
+        }
     );
     if !graph.description.is_empty() {
         let _ = writeln!(out, "  {}", graph.description);

@@ -119,8 +119,9 @@ impl Diagnostic {
             } else {
                 format!("expected {}", self.expected)
             };
-            report = report
-                .with_labels(vec![Label::primary(span.source, span.range.clone()).with_message(label)]);
+            report = report.with_labels(vec![
+                Label::primary(span.source, span.range.clone()).with_message(label),
+            ]);
         } else if !self.expected.is_empty() {
             notes.push(format!("expected {}", self.expected));
         }
@@ -164,7 +165,10 @@ pub struct LoadError {
 impl LoadError {
     /// The messages alone, for tests and logs.
     pub fn messages(&self) -> Vec<String> {
-        self.diagnostics.iter().map(|d| d.plain(&self.sources)).collect()
+        self.diagnostics
+            .iter()
+            .map(|d| d.plain(&self.sources))
+            .collect()
     }
 }
 

@@ -17,6 +17,6 @@ pub use message::{Body, Channel, Message, MessageKind, Samples};
 pub use node::{Flow, Node, NodeError, Outputs};
 pub use params::{ParamError, ParamSchema};
 pub use registry::{BuildContext, InputPort, NodeKind, OutputPort, Registry};
+pub mod cli;
 pub mod runtime;
 pub mod transport;
-pub mod cli;

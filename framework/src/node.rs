@@ -191,7 +191,10 @@ impl Outputs {
 
     /// Samples sent per port so far, in port order.
     pub fn samples_sent(&self) -> Vec<(&'static str, u64)> {
-        self.ports.iter().map(|p| (p.name, p.samples_sent)).collect()
+        self.ports
+            .iter()
+            .map(|p| (p.name, p.samples_sent))
+            .collect()
     }
 }
 

@@ -111,7 +111,11 @@ fn param_doc(name: &str, p: &Json, required: bool) -> ParamDoc {
     let default = if required {
         None
     } else {
-        Some(p.get("default").map(json_to_toml_text).unwrap_or_else(|| "none".into()))
+        Some(
+            p.get("default")
+                .map(json_to_toml_text)
+                .unwrap_or_else(|| "none".into()),
+        )
     };
     ParamDoc {
         name: name.to_owned(),
@@ -142,7 +146,12 @@ fn choices_of(p: &Json) -> Vec<String> {
     let from_enum = |v: &Json| -> Vec<String> {
         v.get("enum")
             .and_then(Json::as_array)
-            .map(|a| a.iter().filter_map(Json::as_str).map(str::to_owned).collect())
+            .map(|a| {
+                a.iter()
+                    .filter_map(Json::as_str)
+                    .map(str::to_owned)
+                    .collect()
+            })
             .unwrap_or_default()
     };
     let direct = from_enum(p);
@@ -196,7 +205,10 @@ fn json_to_toml_text(v: &Json) -> String {
         Json::String(s) => format!("\"{s}\""),
         Json::Array(a) => format!(
             "[{}]",
-            a.iter().map(json_to_toml_text).collect::<Vec<_>>().join(", ")
+            a.iter()
+                .map(json_to_toml_text)
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
         Json::Object(o) => format!(
             "{{ {} }}",
@@ -258,7 +270,7 @@ mod tests {
     use super::*;
 
     /// Test parameters.
-    #[derive(serde::Deserialize, serde::Serialize, schemars::JsonSchema)]
+    #[derive(Debug, serde::Deserialize, serde::Serialize, schemars::JsonSchema)]
     #[serde(deny_unknown_fields)]
     struct Example {
         /// Cutoff in Hz.
@@ -272,7 +284,7 @@ mod tests {
         names: Vec<String>,
     }
 
-    #[derive(Default, serde::Deserialize, serde::Serialize, schemars::JsonSchema)]
+    #[derive(Debug, Default, serde::Deserialize, serde::Serialize, schemars::JsonSchema)]
     #[serde(rename_all = "snake_case")]
     enum Pace {
         #[default]
@@ -283,7 +295,10 @@ mod tests {
     #[test]
     fn docs_come_from_the_struct() {
         let s = ParamSchema::of::<Example>();
-        assert_eq!(s.names().collect::<Vec<_>>(), ["cutoff_hz", "pace", "names"]);
+        assert_eq!(
+            s.names().collect::<Vec<_>>(),
+            ["cutoff_hz", "pace", "names"]
+        );
         let cutoff = s.get("cutoff_hz").unwrap();
         assert_eq!(cutoff.description, "Cutoff in Hz.");
         assert_eq!(cutoff.default, None);

@@ -29,7 +29,11 @@ pub struct InputPort {
 
 impl InputPort {
     /// A required single input accepting `accepts`.
-    pub const fn new(name: &'static str, accepts: &'static [MessageKind], doc: &'static str) -> Self {
+    pub const fn new(
+        name: &'static str,
+        accepts: &'static [MessageKind],
+        doc: &'static str,
+    ) -> Self {
         InputPort {
             name,
             accepts,
@@ -118,7 +122,11 @@ pub struct KindInfo {
 
 impl KindInfo {
     /// Builds a node of this kind from its parameter table.
-    pub fn build(&self, params: toml::Table, ctx: &BuildContext) -> Result<Box<dyn Node>, ParamError> {
+    pub fn build(
+        &self,
+        params: toml::Table,
+        ctx: &BuildContext,
+    ) -> Result<Box<dyn Node>, ParamError> {
         (self.build)(params, ctx)
     }
 
@@ -139,17 +147,25 @@ impl KindInfo {
 
     /// The output port named `name`, with its number.
     pub fn output(&self, name: &str) -> Option<(usize, &OutputPort)> {
-        self.outputs.iter().enumerate().find(|(_, p)| p.name == name)
+        self.outputs
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.name == name)
     }
 }
 
 impl std::fmt::Debug for KindInfo {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("KindInfo").field("kind", &self.kind).finish()
+        f.debug_struct("KindInfo")
+            .field("kind", &self.kind)
+            .finish()
     }
 }
 
-fn build_boxed<K: NodeKind>(table: toml::Table, ctx: &BuildContext) -> Result<Box<dyn Node>, ParamError> {
+fn build_boxed<K: NodeKind>(
+    table: toml::Table,
+    ctx: &BuildContext,
+) -> Result<Box<dyn Node>, ParamError> {
     let params = crate::params::deserialize::<K::Params>(table)?;
     Ok(Box::new(K::build(params, ctx)?))
 }

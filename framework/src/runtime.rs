@@ -18,7 +18,7 @@ use crate::graph::spec::QueuePolicy;
 use crate::message::Body;
 use crate::node::{Flow, Node, NodeError, Outputs, Publish};
 use crate::registry::{BuildContext, Registry};
-use crate::wire::{self, Decoder};
+use crate::wire::Decoder;
 
 /// Asks the sources to stop; the rest of the graph then drains and flushes.
 #[derive(Debug, Clone, Default)]
@@ -207,28 +207,27 @@ async fn declare_input(
     let (tx, rx) = flume::bounded::<Sample>(input.queue_size);
     let stats = Arc::new(EdgeStats::default());
     let callback_stats = stats.clone();
-    let oldest = rx.clone();
-    let policy = input.queue_policy;
+    // Only a drop_oldest queue keeps a receiver in the callback (to drop from); a block queue
+    // must not, so that a consumer that has gone away unblocks its producer.
+    let oldest = (input.queue_policy == QueuePolicy::DropOldest).then(|| rx.clone());
     let subscriber = session
         .declare_subscriber(input.key.clone())
-        .callback(move |sample: Sample| {
-            let end = wire::is_end_of_stream(&sample.payload().to_bytes());
-            match (policy, end) {
-                // Blocking here backpressures the producer (local) or the link (remote).
-                (QueuePolicy::Block, _) | (QueuePolicy::DropOldest, true) => {
-                    let _ = tx.send(sample);
-                }
-                (QueuePolicy::DropOldest, false) => {
-                    let mut sample = sample;
-                    loop {
-                        match tx.try_send(sample) {
-                            Ok(()) | Err(flume::TrySendError::Disconnected(_)) => break,
-                            Err(flume::TrySendError::Full(s)) => {
-                                if oldest.try_recv().is_ok() {
-                                    callback_stats.dropped.fetch_add(1, Ordering::Relaxed);
-                                }
-                                sample = s;
+        .callback(move |sample: Sample| match &oldest {
+            // Blocking here backpressures the producer (local) or the link (remote).
+            None => {
+                let _ = tx.send(sample);
+            }
+            Some(oldest) => {
+                let mut sample = sample;
+                loop {
+                    match tx.try_send(sample) {
+                        Ok(()) | Err(flume::TrySendError::Disconnected(_)) => break,
+                        Err(flume::TrySendError::Full(s)) => {
+                            // End-of-stream is last on its edge, so what is dropped is data.
+                            if oldest.try_recv().is_ok() {
+                                callback_stats.dropped.fetch_add(1, Ordering::Relaxed);
                             }
+                            sample = s;
                         }
                     }
                 }
@@ -401,7 +400,14 @@ pub async fn run(
             inputs.push(queue);
         }
         let out = Outputs::publishing(info.outputs, publishers);
-        prepared.push((planned.id.clone(), info.kind, info.is_source(), node, out, inputs));
+        prepared.push((
+            planned.id.clone(),
+            info.kind,
+            info.is_source(),
+            node,
+            out,
+            inputs,
+        ));
     }
 
     // Every subscriber exists before any node starts, so nothing sent is missed. A failing

@@ -12,8 +12,9 @@ use std::path::Path;
 /// table is applied on top of it.
 pub fn session_config(table: &toml::Table, file: Option<&Path>) -> anyhow::Result<zenoh::Config> {
     let mut config = match file {
-        Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| anyhow::anyhow!("cannot load Zenoh configuration {}: {e}", path.display()))?,
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| {
+            anyhow::anyhow!("cannot load Zenoh configuration {}: {e}", path.display())
+        })?,
         None => {
             let mut c = zenoh::Config::default();
             insert(&mut c, "mode", "\"peer\"")?;

@@ -25,7 +25,7 @@
 
 use std::sync::Arc;
 
-use crate::message::{Body, Channel, ChangePoint, ClusterLabel, Gap, Message, Samples, Segment};
+use crate::message::{Body, ChangePoint, Channel, ClusterLabel, Gap, Message, Samples, Segment};
 
 /// The version this build writes and reads.
 pub const WIRE_VERSION: u8 = 1;
@@ -102,12 +102,6 @@ pub enum WireError {
         /// The limit.
         max: usize,
     },
-}
-
-/// The kind byte of an encoded message without decoding it, so a queue can tell data from
-/// end-of-stream cheaply.
-pub fn is_end_of_stream(payload: &[u8]) -> bool {
-    payload.len() >= HEADER_LEN && payload[3] == KIND_END_OF_STREAM
 }
 
 /// Encodes a message. Fails only for strings over 65535 bytes or more than 65535 channels.
@@ -190,7 +184,11 @@ fn kind_byte(body: &Body) -> u8 {
 fn encoded_len_hint(msg: &Message) -> usize {
     let body = match &msg.body {
         Body::Samples(s) => {
-            18 + s.channels.iter().map(|c| 4 + c.name.len() + c.unit.len()).sum::<usize>()
+            18 + s
+                .channels
+                .iter()
+                .map(|c| 4 + c.name.len() + c.unit.len())
+                .sum::<usize>()
                 + 8 * (s.timestamps_ns.len() + s.values.len())
         }
         _ => 64,
@@ -503,8 +501,10 @@ mod tests {
         assert_eq!(&bytes[8..16], &7u64.to_le_bytes());
         // header 16 + recv 8 + n_channels 2 + (2+2+2+1)+(2+2+2+2) + n_samples 4 + 2*8 + 4*8
         assert_eq!(bytes.len(), 16 + 8 + 2 + 7 + 8 + 4 + 16 + 32);
-        assert!(!is_end_of_stream(&bytes));
-        assert!(is_end_of_stream(&encode(all_kinds().last().unwrap()).unwrap()));
+        assert_eq!(
+            encode(all_kinds().last().unwrap()).unwrap()[3],
+            KIND_END_OF_STREAM
+        );
     }
 
     #[test]
@@ -514,7 +514,10 @@ mod tests {
             for cut in 0..bytes.len() {
                 let err = decode(&bytes[..cut]).unwrap_err();
                 assert!(
-                    matches!(err, WireError::Truncated { .. } | WireError::BadMagic { .. }),
+                    matches!(
+                        err,
+                        WireError::Truncated { .. } | WireError::BadMagic { .. }
+                    ),
                     "cut at {cut}: {err}"
                 );
             }

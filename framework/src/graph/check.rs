@@ -126,14 +126,26 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
         for (key, value) in &node.fields {
             let path = format!("{base}.{key}");
             if let Some(port) = info.input(key) {
-                parse_wiring(&spec, &spans, &path, port.name, port.multiple, value, &mut wires, &mut diags);
+                parse_wiring(
+                    &spec,
+                    &spans,
+                    &path,
+                    port.name,
+                    port.multiple,
+                    value,
+                    &mut wires,
+                    &mut diags,
+                );
             } else if let Some(doc) = info.params.get(key) {
                 if let Some(v) = value.as_float().or(value.as_integer().map(|i| i as f64))
                     && let Err(expected) = doc.check_range(v)
                 {
                     diags.push(
                         Diagnostic::new(
-                            format!("node `{}`: parameter `{key}` = {value} is out of range", node.id),
+                            format!(
+                                "node `{}`: parameter `{key}` = {value} is out of range",
+                                node.id
+                            ),
                             spans.value(&path),
                         )
                         .expected(expected),
@@ -150,7 +162,10 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
                 suggested.extend(suggestion);
                 diags.push(
                     Diagnostic::new(
-                        format!("node `{}` ({}): unknown parameter `{key}`", node.id, info.kind),
+                        format!(
+                            "node `{}` ({}): unknown parameter `{key}`",
+                            node.id, info.kind
+                        ),
                         spans.key(&path),
                     )
                     .expected(if candidates.is_empty() {
@@ -166,11 +181,17 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
             if !node.fields.contains_key(&doc.name) && !suggested.contains(&doc.name.as_str()) {
                 diags.push(
                     Diagnostic::new(
-                        format!("node `{}` ({}): missing parameter `{}`", node.id, info.kind, doc.name),
+                        format!(
+                            "node `{}` ({}): missing parameter `{}`",
+                            node.id, info.kind, doc.name
+                        ),
                         spans.node(&node.id),
                     )
                     .expected(format!("`{} = ...`: {}", doc.name, doc.description))
-                    .help(format!("add `{} = <{}>` to [nodes.{}]", doc.name, doc.type_name, node.id)),
+                    .help(format!(
+                        "add `{} = <{}>` to [nodes.{}]",
+                        doc.name, doc.type_name, node.id
+                    )),
                 );
             }
         }
@@ -178,10 +199,17 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
             if !node.fields.contains_key(port.name) && !suggested.contains(&port.name) {
                 diags.push(
                     Diagnostic::new(
-                        format!("node `{}` ({}): input `{}` is not wired", node.id, info.kind, port.name),
+                        format!(
+                            "node `{}` ({}): input `{}` is not wired",
+                            node.id, info.kind, port.name
+                        ),
                         spans.node(&node.id),
                     )
-                    .expected(format!("`{} = \"<node>.<port>\"` carrying {}", port.name, port.accepts_text())),
+                    .expected(format!(
+                        "`{} = \"<node>.<port>\"` carrying {}",
+                        port.name,
+                        port.accepts_text()
+                    )),
                 );
             }
         }
@@ -202,7 +230,8 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
     }
 
     // Resolve wirings now that every node's kind is known.
-    let kinds: HashMap<&str, &KindInfo> = nodes.iter().map(|(n, k, _)| (n.id.as_str(), *k)).collect();
+    let kinds: HashMap<&str, &KindInfo> =
+        nodes.iter().map(|(n, k, _)| (n.id.as_str(), *k)).collect();
     let ids: Vec<&str> = spec.nodes.iter().map(|n| n.id.as_str()).collect();
     let mut resolved: Vec<Vec<Wire>> = Vec::new();
     for (node, info, pending) in &nodes {
@@ -211,8 +240,14 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
         for w in pending {
             let Some((from_node, from_port)) = w.target.split_once('.') else {
                 diags.push(
-                    Diagnostic::new(format!("node `{}`: input `{}` = \"{}\" is not a wiring", node.id, w.port, w.target), w.span.clone())
-                        .expected("\"<node>.<port>\", e.g. \"ft.out\""),
+                    Diagnostic::new(
+                        format!(
+                            "node `{}`: input `{}` = \"{}\" is not a wiring",
+                            node.id, w.port, w.target
+                        ),
+                        w.span.clone(),
+                    )
+                    .expected("\"<node>.<port>\", e.g. \"ft.out\""),
                 );
                 continue;
             };
@@ -242,7 +277,9 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
                 );
                 continue;
             };
-            let port = info.input(&w.port).expect("pending wires name declared ports");
+            let port = info
+                .input(&w.port)
+                .expect("pending wires name declared ports");
             if !port.accepts(out.kind) {
                 diags.push(
                     Diagnostic::new(
@@ -311,7 +348,10 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
         });
     }
     let order = topological(&nodes);
-    let mut by_id: BTreeMap<String, CheckedNode> = nodes.into_iter().map(|(n, _, _)| (n.id.clone(), n)).collect();
+    let mut by_id: BTreeMap<String, CheckedNode> = nodes
+        .into_iter()
+        .map(|(n, _, _)| (n.id.clone(), n))
+        .collect();
     Ok(Graph {
         name: spec.name,
         description: spec.description,
@@ -331,7 +371,10 @@ fn parse_wiring(
     out: &mut Vec<PendingWire>,
     diags: &mut Vec<Diagnostic>,
 ) {
-    let one = |v: &toml::Value, path: &str, out: &mut Vec<PendingWire>, diags: &mut Vec<Diagnostic>| {
+    let one = |v: &toml::Value,
+               path: &str,
+               out: &mut Vec<PendingWire>,
+               diags: &mut Vec<Diagnostic>| {
         let mut wire = PendingWire {
             port: port.to_owned(),
             target: String::new(),
@@ -349,26 +392,47 @@ fn parse_wiring(
                             wire.target = s.clone();
                             wire.span = spans.value(&kpath);
                         }
-                        ("queue_size", toml::Value::Integer(n)) if (1..=1_048_576).contains(n) => wire.queue_size = *n as usize,
-                        ("queue_policy", toml::Value::String(p)) if p == "block" => wire.queue_policy = QueuePolicy::Block,
-                        ("queue_policy", toml::Value::String(p)) if p == "drop_oldest" => wire.queue_policy = QueuePolicy::DropOldest,
+                        ("queue_size", toml::Value::Integer(n)) if (1..=1_048_576).contains(n) => {
+                            wire.queue_size = *n as usize
+                        }
+                        ("queue_policy", toml::Value::String(p)) if p == "block" => {
+                            wire.queue_policy = QueuePolicy::Block
+                        }
+                        ("queue_policy", toml::Value::String(p)) if p == "drop_oldest" => {
+                            wire.queue_policy = QueuePolicy::DropOldest
+                        }
                         ("from" | "queue_size" | "queue_policy", other) => {
                             let expected = match k.as_str() {
                                 "from" => "a string \"<node>.<port>\"",
                                 "queue_size" => "an integer from 1 to 1048576",
                                 _ => "\"block\" or \"drop_oldest\"",
                             };
-                            diags.push(Diagnostic::new(format!("wiring `{k}` = {other} is not valid"), spans.value(&kpath)).expected(expected));
+                            diags.push(
+                                Diagnostic::new(
+                                    format!("wiring `{k}` = {other} is not valid"),
+                                    spans.value(&kpath),
+                                )
+                                .expected(expected),
+                            );
                         }
                         _ => diags.push(
-                            Diagnostic::new(format!("unknown wiring option `{k}`"), spans.key(&kpath))
-                                .expected("`from`, `queue_size` or `queue_policy`")
-                                .did_you_mean(closest(k, ["from", "queue_size", "queue_policy"])),
+                            Diagnostic::new(
+                                format!("unknown wiring option `{k}`"),
+                                spans.key(&kpath),
+                            )
+                            .expected("`from`, `queue_size` or `queue_policy`")
+                            .did_you_mean(closest(k, ["from", "queue_size", "queue_policy"])),
                         ),
                     }
                 }
                 if wire.target.is_empty() {
-                    diags.push(Diagnostic::new(format!("wiring of `{port}` has no `from`"), spans.value(path)).expected("`from = \"<node>.<port>\"`"));
+                    diags.push(
+                        Diagnostic::new(
+                            format!("wiring of `{port}` has no `from`"),
+                            spans.value(path),
+                        )
+                        .expected("`from = \"<node>.<port>\"`"),
+                    );
                     return;
                 }
             }
@@ -389,17 +453,28 @@ fn parse_wiring(
             }
         }
         toml::Value::Array(_) => diags.push(
-            Diagnostic::new(format!("input `{port}` takes one wiring, found a list"), spans.value(path))
-                .expected("a single \"<node>.<port>\""),
+            Diagnostic::new(
+                format!("input `{port}` takes one wiring, found a list"),
+                spans.value(path),
+            )
+            .expected("a single \"<node>.<port>\""),
         ),
         v => one(v, path, out, diags),
     }
 }
 
 /// Cycles and nodes whose output reaches no sink.
-fn structure(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)], spans: &SpanMap, diags: &mut Vec<Diagnostic>) {
+fn structure(
+    nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)],
+    spans: &SpanMap,
+    diags: &mut Vec<Diagnostic>,
+) {
     let mut g: DiGraph<usize, ()> = DiGraph::new();
-    let index: HashMap<&str, NodeIndex> = nodes.iter().enumerate().map(|(i, (n, _, _))| (n.id.as_str(), g.add_node(i))).collect();
+    let index: HashMap<&str, NodeIndex> = nodes
+        .iter()
+        .enumerate()
+        .map(|(i, (n, _, _))| (n.id.as_str(), g.add_node(i)))
+        .collect();
     for (n, _, _) in nodes {
         for w in &n.inputs {
             g.add_edge(index[w.from_node.as_str()], index[n.id.as_str()], ());
@@ -422,11 +497,19 @@ fn structure(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)], spans: &SpanM
     if !diags.is_empty() {
         return;
     }
-    let sinks: Vec<NodeIndex> = nodes.iter().enumerate().filter(|(_, (_, k, _))| k.is_sink()).map(|(i, _)| NodeIndex::new(i)).collect();
+    let sinks: Vec<NodeIndex> = nodes
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, k, _))| k.is_sink())
+        .map(|(i, _)| NodeIndex::new(i))
+        .collect();
     if sinks.is_empty() {
         diags.push(
-            Diagnostic::new("the graph has no sink, so nothing it computes would be kept", None)
-                .expected("at least one sink node, e.g. kind = \"sink.csv\""),
+            Diagnostic::new(
+                "the graph has no sink, so nothing it computes would be kept",
+                None,
+            )
+            .expected("at least one sink node, e.g. kind = \"sink.csv\""),
         );
         return;
     }
@@ -442,9 +525,18 @@ fn structure(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)], spans: &SpanM
         if !ok {
             let port = k.outputs.first().map(|o| o.name).unwrap_or("out");
             diags.push(
-                Diagnostic::new(format!("node `{}` ({}) has no path to a sink: its output would be lost", n.id, k.kind), spans.node(&n.id))
-                    .expected("every node to feed a sink, directly or through other nodes")
-                    .help(format!("wire `{}.{port}` into a sink such as sink.csv, or remove the node", n.id)),
+                Diagnostic::new(
+                    format!(
+                        "node `{}` ({}) has no path to a sink: its output would be lost",
+                        n.id, k.kind
+                    ),
+                    spans.node(&n.id),
+                )
+                .expected("every node to feed a sink, directly or through other nodes")
+                .help(format!(
+                    "wire `{}.{port}` into a sink such as sink.csv, or remove the node",
+                    n.id
+                )),
             );
         }
     }
@@ -452,7 +544,10 @@ fn structure(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)], spans: &SpanM
 
 fn topological(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)]) -> Vec<String> {
     let mut g: DiGraph<&str, ()> = DiGraph::new();
-    let index: HashMap<&str, NodeIndex> = nodes.iter().map(|(n, _, _)| (n.id.as_str(), g.add_node(n.id.as_str()))).collect();
+    let index: HashMap<&str, NodeIndex> = nodes
+        .iter()
+        .map(|(n, _, _)| (n.id.as_str(), g.add_node(n.id.as_str())))
+        .collect();
     for (n, _, _) in nodes {
         for w in &n.inputs {
             g.add_edge(index[w.from_node.as_str()], index[n.id.as_str()], ());

@@ -5,17 +5,29 @@ use super::plan::DEFAULT_MACHINE;
 
 /// Graphviz dot; nodes are grouped by machine when the graph names machines.
 pub fn dot(graph: &Graph) -> String {
-    let mut out = format!("digraph \"{}\" {{\n  rankdir=LR;\n  node [shape=box, style=rounded];\n", graph.name);
+    let mut out = format!(
+        "digraph \"{}\" {{\n  rankdir=LR;\n  node [shape=box, style=rounded];\n",
+        graph.name
+    );
     let machines = machines(graph);
     for (i, machine) in machines.iter().enumerate() {
         let indent = if machines.len() > 1 {
-            out.push_str(&format!("  subgraph cluster_{i} {{\n    label=\"{machine}\";\n"));
+            out.push_str(&format!(
+                "  subgraph cluster_{i} {{\n    label=\"{machine}\";\n"
+            ));
             "    "
         } else {
             "  "
         };
-        for n in graph.nodes.iter().filter(|n| machine_of(n) == machine.as_str()) {
-            out.push_str(&format!("{indent}\"{}\" [label=\"{}\\n{}\"];\n", n.id, n.id, n.kind));
+        for n in graph
+            .nodes
+            .iter()
+            .filter(|n| machine_of(n) == machine.as_str())
+        {
+            out.push_str(&format!(
+                "{indent}\"{}\" [label=\"{}\\n{}\"];\n",
+                n.id, n.id, n.kind
+            ));
         }
         if machines.len() > 1 {
             out.push_str("  }\n");
@@ -41,7 +53,11 @@ pub fn mermaid(graph: &Graph) -> String {
         if machines.len() > 1 {
             out.push_str(&format!("  subgraph {machine}\n"));
         }
-        for n in graph.nodes.iter().filter(|n| machine_of(n) == machine.as_str()) {
+        for n in graph
+            .nodes
+            .iter()
+            .filter(|n| machine_of(n) == machine.as_str())
+        {
             out.push_str(&format!("  {}[\"{}<br/>{}\"]\n", n.id, n.id, n.kind));
         }
         if machines.len() > 1 {
@@ -50,7 +66,10 @@ pub fn mermaid(graph: &Graph) -> String {
     }
     for n in &graph.nodes {
         for w in &n.inputs {
-            out.push_str(&format!("  {} -->|{} → {}| {}\n", w.from_node, w.from_port, w.port, n.id));
+            out.push_str(&format!(
+                "  {} -->|{} → {}| {}\n",
+                w.from_node, w.from_port, w.port, n.id
+            ));
         }
     }
     out

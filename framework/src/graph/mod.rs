@@ -12,22 +12,33 @@ use crate::diagnostic::{Diagnostic, LoadError, Sources};
 use crate::registry::Registry;
 
 pub use check::{CheckedNode, Graph, Wire};
-pub use plan::{Deployment, PlannedNode, DEFAULT_MACHINE};
+pub use plan::{DEFAULT_MACHINE, Deployment, PlannedNode};
 pub use spec::{GraphSpec, NodeSpec, Override, QueuePolicy};
 
 /// Parses and checks graph text (`name` is used in messages).
-pub fn load_str(name: &str, text: &str, overrides: &[Override], registry: &Registry) -> Result<Graph, LoadError> {
+pub fn load_str(
+    name: &str,
+    text: &str,
+    overrides: &[Override],
+    registry: &Registry,
+) -> Result<Graph, LoadError> {
     let parsed = spec::parse(name, text, overrides)?;
     check::check(parsed, registry)
 }
 
 /// Reads, parses and checks a graph file.
-pub fn load_file(path: &Path, overrides: &[Override], registry: &Registry) -> Result<Graph, LoadError> {
+pub fn load_file(
+    path: &Path,
+    overrides: &[Override],
+    registry: &Registry,
+) -> Result<Graph, LoadError> {
     let name = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|e| LoadError {
         sources: Sources::default(),
-        diagnostics: vec![Diagnostic::new(format!("cannot read graph file {name}: {e}"), None)
-            .expected("a readable TOML file")],
+        diagnostics: vec![
+            Diagnostic::new(format!("cannot read graph file {name}: {e}"), None)
+                .expected("a readable TOML file"),
+        ],
     })?;
     load_str(&name, &text, overrides, registry)
 }

@@ -148,11 +148,12 @@ pub fn plan(graph: &Graph, registry: &Registry) -> Deployment {
             .flat_map(|n| n.inputs.iter().filter(|w| w.from_node == node.id))
             .map(|w| w.queue_policy)
             .collect();
-        let congestion = if consumers.iter().all(|p| *p == QueuePolicy::DropOldest) && !consumers.is_empty() {
-            Congestion::Drop
-        } else {
-            Congestion::Block
-        };
+        let congestion =
+            if consumers.iter().all(|p| *p == QueuePolicy::DropOldest) && !consumers.is_empty() {
+                Congestion::Drop
+            } else {
+                Congestion::Block
+            };
         let outputs = info
             .outputs
             .iter()

@@ -10,7 +10,9 @@ use crate::diagnostic::{Diagnostic, LoadError, Sources, Span};
 use crate::suggest::closest;
 
 /// How an input queue behaves when it is full.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum QueuePolicy {
     /// The producer waits: nothing is lost (recorders, offline runs).
@@ -169,7 +171,9 @@ impl Override {
             .split_once('=')
             .ok_or_else(|| format!("--set expects NODE.PARAM=VALUE, found `{arg}` (no `=`)"))?;
         let (node, field) = target.trim().split_once('.').ok_or_else(|| {
-            format!("--set expects NODE.PARAM=VALUE, found `{arg}` (no `.` between node and parameter)")
+            format!(
+                "--set expects NODE.PARAM=VALUE, found `{arg}` (no `.` between node and parameter)"
+            )
         })?;
         if node.is_empty() || field.is_empty() {
             return Err(format!(
@@ -218,7 +222,11 @@ pub fn is_key_chunk(id: &str) -> bool {
 }
 
 /// Parses graph text. `file_name` is used in messages and as the default graph name.
-pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<ParsedGraph, LoadError> {
+pub fn parse(
+    file_name: &str,
+    text: &str,
+    overrides: &[Override],
+) -> Result<ParsedGraph, LoadError> {
     let mut sources = Sources::default();
     let file = sources.add(file_name, text);
     let fail = |sources: Sources, diagnostics| LoadError {
@@ -230,10 +238,17 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
     let doc = match DeTable::parse(text) {
         Ok(d) => d,
         Err(e) => {
-            let span = e.span().map(|range| Span { source: file, range });
+            let span = e.span().map(|range| Span {
+                source: file,
+                range,
+            });
             let message = e.message().trim().to_owned();
             let diag = if message.contains("duplicate key") {
-                let key = e.span().and_then(|r| text.get(r)).unwrap_or("").trim_matches(['[', ']', ' ', '"']);
+                let key = e
+                    .span()
+                    .and_then(|r| text.get(r))
+                    .unwrap_or("")
+                    .trim_matches(['[', ']', ' ', '"']);
                 Diagnostic::new(format!("duplicate id or key `{key}`: {message}"), span)
                     .expected("each node id and each key once")
                     .help("rename one of the two, or merge them")
@@ -249,10 +264,16 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
     let mut root: toml::Table = match toml::from_str(text) {
         Ok(t) => t,
         Err(e) => {
-            let span = e.span().map(|range| Span { source: file, range });
+            let span = e.span().map(|range| Span {
+                source: file,
+                range,
+            });
             return Err(fail(
                 sources,
-                vec![Diagnostic::new(format!("TOML error: {}", e.message().trim()), span)],
+                vec![Diagnostic::new(
+                    format!("TOML error: {}", e.message().trim()),
+                    span,
+                )],
             ));
         }
     };
@@ -285,7 +306,10 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
         Ok(s) => Some(s),
         Err(e) => {
             let path = e.field.as_ref().map(|f| format!("graph.{f}"));
-            let span = path.as_ref().and_then(|p| spans.key(p)).or(spans.key("graph"));
+            let span = path
+                .as_ref()
+                .and_then(|p| spans.key(p))
+                .or(spans.key("graph"));
             diags.push(Diagnostic::new(format!("in [graph]: {}", e.message), span));
             None
         }
@@ -300,9 +324,12 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
         .unwrap_or(default_name);
     if !is_key_chunk(&name) {
         diags.push(
-            Diagnostic::new(format!("graph name `{name}` cannot be used in Zenoh keys"), spans.value("graph.name"))
-                .expected("lower-case letters, digits, `_` and `-` only")
-                .help("set `name` in [graph] to e.g. `peg-in-hole`"),
+            Diagnostic::new(
+                format!("graph name `{name}` cannot be used in Zenoh keys"),
+                spans.value("graph.name"),
+            )
+            .expected("lower-case letters, digits, `_` and `-` only")
+            .help("set `name` in [graph] to e.g. `peg-in-hole`"),
         );
     }
     if let Some(s) = &settings
@@ -310,8 +337,11 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
         && let Err(expected) = doc.check_range(s.queue_size as f64)
     {
         diags.push(
-            Diagnostic::new(format!("queue_size {} is out of range", s.queue_size), spans.value("graph.queue_size"))
-                .expected(expected),
+            Diagnostic::new(
+                format!("queue_size {} is out of range", s.queue_size),
+                spans.value("graph.queue_size"),
+            )
+            .expected(expected),
         );
     }
 
@@ -320,8 +350,11 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
         Some(toml::Value::Table(t)) => t,
         Some(other) => {
             diags.push(
-                Diagnostic::new(format!("`zenoh` must be a table, found a {}", other.type_str()), spans.value("zenoh"))
-                    .expected("a `[zenoh.<machine>]` table"),
+                Diagnostic::new(
+                    format!("`zenoh` must be a table, found a {}", other.type_str()),
+                    spans.value("zenoh"),
+                )
+                .expected("a `[zenoh.<machine>]` table"),
             );
             toml::Table::new()
         }
@@ -341,8 +374,11 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
                 };
                 if !is_key_chunk(&id) {
                     diags.push(
-                        Diagnostic::new(format!("node id `{id}` cannot be used in Zenoh keys"), spans.key(&path))
-                            .expected("lower-case letters, digits, `_` and `-` only"),
+                        Diagnostic::new(
+                            format!("node id `{id}` cannot be used in Zenoh keys"),
+                            spans.key(&path),
+                        )
+                        .expected("lower-case letters, digits, `_` and `-` only"),
                     );
                 }
                 let kind = match fields.remove("kind") {
@@ -350,7 +386,10 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
                     Some(other) => {
                         diags.push(
                             Diagnostic::new(
-                                format!("`kind` of node `{id}` must be a string, found a {}", other.type_str()),
+                                format!(
+                                    "`kind` of node `{id}` must be a string, found a {}",
+                                    other.type_str()
+                                ),
                                 spans.value(&format!("{path}.kind")),
                             )
                             .expected("a kind name such as \"replay.csv\" (see `segflow nodes`)"),
@@ -360,7 +399,9 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
                     None => {
                         diags.push(
                             Diagnostic::new(format!("node `{id}` has no `kind`"), spans.key(&path))
-                                .expected("a `kind = \"...\"` line (see `segflow nodes` for the kinds)"),
+                                .expected(
+                                    "a `kind = \"...\"` line (see `segflow nodes` for the kinds)",
+                                ),
                         );
                         continue;
                     }
@@ -370,8 +411,13 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
                     Some(toml::Value::String(m)) if is_key_chunk(&m) => Some(m),
                     Some(other) => {
                         diags.push(
-                            Diagnostic::new(format!("`machine` of node `{id}` must be a machine name"), spans.value(&format!("{path}.machine")))
-                                .expected(format!("a string of lower-case letters, digits, `_` and `-`, found {other}")),
+                            Diagnostic::new(
+                                format!("`machine` of node `{id}` must be a machine name"),
+                                spans.value(&format!("{path}.machine")),
+                            )
+                            .expected(format!(
+                                "a string of lower-case letters, digits, `_` and `-`, found {other}"
+                            )),
                         );
                         None
                     }
@@ -385,8 +431,11 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
             }
         }
         Some(other) => diags.push(
-            Diagnostic::new(format!("`nodes` must be a table, found a {}", other.type_str()), spans.value("nodes"))
-                .expected("`[nodes.<id>]` tables"),
+            Diagnostic::new(
+                format!("`nodes` must be a table, found a {}", other.type_str()),
+                spans.value("nodes"),
+            )
+            .expected("`[nodes.<id>]` tables"),
         ),
         None => {}
     }
@@ -397,7 +446,12 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
         );
     }
     // toml keeps tables sorted by key; keep the file order instead, so plans read like the file.
-    nodes.sort_by_key(|n| spans.node(&n.id).map(|s| s.range.start).unwrap_or(usize::MAX));
+    nodes.sort_by_key(|n| {
+        spans
+            .node(&n.id)
+            .map(|s| s.range.start)
+            .unwrap_or(usize::MAX)
+    });
 
     for o in overrides {
         let source = sources.add(format!("--set {}", o.text), o.text.clone());
@@ -407,9 +461,25 @@ pub fn parse(file_name: &str, text: &str, overrides: &[Override]) -> Result<Pars
         };
         let Some(node) = nodes.iter_mut().find(|n| n.id == o.node) else {
             diags.push(
-                Diagnostic::new(format!("--set names node `{}`, which the graph does not have", o.node), Some(Span { source, range: 0..o.node.len() }))
-                    .expected(format!("one of: {}", nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")))
-                    .did_you_mean(closest(&o.node, nodes.iter().map(|n| n.id.as_str()))),
+                Diagnostic::new(
+                    format!(
+                        "--set names node `{}`, which the graph does not have",
+                        o.node
+                    ),
+                    Some(Span {
+                        source,
+                        range: 0..o.node.len(),
+                    }),
+                )
+                .expected(format!(
+                    "one of: {}",
+                    nodes
+                        .iter()
+                        .map(|n| n.id.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ))
+                .did_you_mean(closest(&o.node, nodes.iter().map(|n| n.id.as_str()))),
             );
             continue;
         };
@@ -466,11 +536,15 @@ mod tests {
 
     #[test]
     fn spec_keeps_file_order_and_spans() {
-        let text = "[graph]\nname = \"g\"\n[nodes.zz]\nkind = \"a\"\nx = 1\n[nodes.aa]\nkind = \"b\"\n";
+        let text =
+            "[graph]\nname = \"g\"\n[nodes.zz]\nkind = \"a\"\nx = 1\n[nodes.aa]\nkind = \"b\"\n";
         let p = parse("g.toml", text, &[]).unwrap();
         let ids: Vec<_> = p.spec.nodes.iter().map(|n| n.id.as_str()).collect();
         assert_eq!(ids, ["zz", "aa"]);
-        let loc = p.sources.location(&p.spans.value("nodes.zz.x").unwrap()).unwrap();
+        let loc = p
+            .sources
+            .location(&p.spans.value("nodes.zz.x").unwrap())
+            .unwrap();
         assert_eq!((loc.line, loc.column), (5, 5));
     }
 }

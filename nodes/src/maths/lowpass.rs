@@ -3,7 +3,17 @@
 use std::f64::consts::PI;
 
 /// How the filter state starts.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Initial {
     /// At the first sample, so a recording that starts under load shows no artificial rise.
@@ -60,7 +70,11 @@ impl LowPass {
             return;
         };
         let dt = (t_ns - last) as f64 * 1e-9;
-        let alpha = if dt > 0.0 { -(-dt / self.tau_s).exp_m1() } else { 0.0 };
+        let alpha = if dt > 0.0 {
+            -(-dt / self.tau_s).exp_m1()
+        } else {
+            0.0
+        };
         if dt > 0.0 {
             self.last_t_ns = Some(t_ns);
         }
@@ -82,7 +96,10 @@ impl LowPass {
 
     /// Filters a sample-major block of `width` channels in place.
     pub fn run(&mut self, timestamps_ns: &[i64], values: &mut [f64], width: usize) {
-        for (t, row) in timestamps_ns.iter().zip(values.chunks_exact_mut(width.max(1))) {
+        for (t, row) in timestamps_ns
+            .iter()
+            .zip(values.chunks_exact_mut(width.max(1)))
+        {
             self.step(*t, row);
         }
     }
@@ -102,7 +119,11 @@ mod tests {
             let mut v = [1.0];
             f.step(t, &mut v);
             let expected = 1.0 - (-(t as f64 * 1e-9) / tau).exp();
-            assert!((v[0] - expected).abs() < 1e-12, "k={k} t={t}: {} vs {expected}", v[0]);
+            assert!(
+                (v[0] - expected).abs() < 1e-12,
+                "k={k} t={t}: {} vs {expected}",
+                v[0]
+            );
             t += if k % 3 == 0 { 8_000_000 } else { 3_000_000 };
         }
     }

@@ -4,10 +4,23 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use segflow::message::{now_ns, seconds_to_ns};
-use segflow::{BuildContext, Channel, Flow, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError, Samples};
+use segflow::{
+    BuildContext, Channel, Flow, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
+    ParamError, Samples,
+};
 
 /// How fast to play.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Pace {
     /// As fast as the graph consumes (offline processing).
@@ -91,7 +104,6 @@ impl NodeKind for ReplayCsv {
 }
 
 impl ReplayCsv {
-
     /// Reads up to `batch` rows; `None` at the end of the file.
     fn read_batch(&mut self) -> Result<Option<Samples>, NodeError> {
         let width = self.channels.len();
@@ -111,11 +123,25 @@ impl ReplayCsv {
                 break;
             }
             if self.record.len() != width + 1 {
-                anyhow::bail!("{}: expected {} fields (t and {width} channels), found {}", location(&self.record), width + 1, self.record.len());
+                anyhow::bail!(
+                    "{}: expected {} fields (t and {width} channels), found {}",
+                    location(&self.record),
+                    width + 1,
+                    self.record.len()
+                );
             }
-            let t: f64 = self.record[0].trim().parse().ok().filter(|t: &f64| t.is_finite()).ok_or_else(|| {
-                anyhow::anyhow!("{}: column `t`: expected a time in seconds, found `{}`", location(&self.record), &self.record[0])
-            })?;
+            let t: f64 = self.record[0]
+                .trim()
+                .parse()
+                .ok()
+                .filter(|t: &f64| t.is_finite())
+                .ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{}: column `t`: expected a time in seconds, found `{}`",
+                        location(&self.record),
+                        &self.record[0]
+                    )
+                })?;
             timestamps_ns.push(seconds_to_ns(t));
             for (j, field) in self.record.iter().skip(1).enumerate() {
                 let field = field.trim();
@@ -124,7 +150,11 @@ impl ReplayCsv {
                     f64::NAN
                 } else {
                     field.parse().map_err(|_| {
-                        anyhow::anyhow!("{}: column `{}`: expected a number, found `{field}`", location(&self.record), self.channels[j])
+                        anyhow::anyhow!(
+                            "{}: column `{}`: expected a number, found `{field}`",
+                            location(&self.record),
+                            self.channels[j]
+                        )
                     })?
                 };
                 values.push(v);
@@ -151,12 +181,22 @@ impl Node for ReplayCsv {
             .flexible(true)
             .from_path(path)
             .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", path.display()))?;
-        let headers = reader.headers().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let headers = reader
+            .headers()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         let first = headers.get(0).map(str::trim).unwrap_or("");
         if first != "t" && first != "t[s]" {
-            anyhow::bail!("{} line 1: the first column must be `t` (time in seconds), found `{first}`", path.display());
+            anyhow::bail!(
+                "{} line 1: the first column must be `t` (time in seconds), found `{first}`",
+                path.display()
+            );
         }
-        self.channels = headers.iter().skip(1).map(Channel::from_column_header).collect::<Vec<_>>().into();
+        self.channels = headers
+            .iter()
+            .skip(1)
+            .map(Channel::from_column_header)
+            .collect::<Vec<_>>()
+            .into();
         self.reader = Some(reader);
         Ok(())
     }
@@ -171,7 +211,9 @@ impl Node for ReplayCsv {
         };
         if self.params.pace == Pace::Recorded {
             let last = *batch.timestamps_ns.last().expect("batches are not empty");
-            let (t0_wall, t0) = *self.clock.get_or_insert((Instant::now(), batch.timestamps_ns[0]));
+            let (t0_wall, t0) = *self
+                .clock
+                .get_or_insert((Instant::now(), batch.timestamps_ns[0]));
             let due = t0_wall + Duration::from_nanos((last - t0).max(0) as u64);
             let now = Instant::now();
             if due > now {
@@ -188,6 +230,10 @@ impl Node for ReplayCsv {
     }
 
     fn summary(&self) -> Option<String> {
-        Some(format!("read {} samples from {}", self.rows, self.params.path.display()))
+        Some(format!(
+            "read {} samples from {}",
+            self.rows,
+            self.params.path.display()
+        ))
     }
 }

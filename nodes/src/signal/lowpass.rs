@@ -1,7 +1,10 @@
 //! `signal.lowpass`: first-order low-pass per channel, the period taken from the timestamps.
 
 use segflow::message::Body;
-use segflow::{BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError};
+use segflow::{
+    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
+    ParamError,
+};
 
 use crate::maths::lowpass::{Initial, LowPass};
 
@@ -27,20 +30,39 @@ const OUT: usize = 0;
 impl NodeKind for LowPassNode {
     type Params = Params;
     const KIND: &'static str = "signal.lowpass";
-    const SUMMARY: &'static str = "First-order low-pass filter per channel; the sampling period comes from the timestamps.";
-    const INPUTS: &'static [InputPort] = &[InputPort::new("input", &[MessageKind::Samples], "the stream to filter")];
-    const OUTPUTS: &'static [OutputPort] = &[OutputPort { name: "out", kind: MessageKind::Samples, doc: "the filtered stream, same channels" }];
+    const SUMMARY: &'static str =
+        "First-order low-pass filter per channel; the sampling period comes from the timestamps.";
+    const INPUTS: &'static [InputPort] = &[InputPort::new(
+        "input",
+        &[MessageKind::Samples],
+        "the stream to filter",
+    )];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+        name: "out",
+        kind: MessageKind::Samples,
+        doc: "the filtered stream, same channels",
+    }];
 
     fn build(params: Params, _ctx: &BuildContext) -> Result<Self, ParamError> {
         if !params.cutoff_hz.is_finite() {
-            return Err(ParamError::field("cutoff_hz", "must be a finite frequency in Hz"));
+            return Err(ParamError::field(
+                "cutoff_hz",
+                "must be a finite frequency in Hz",
+            ));
         }
-        Ok(LowPassNode { filter: LowPass::new(params.cutoff_hz, params.initial) })
+        Ok(LowPassNode {
+            filter: LowPass::new(params.cutoff_hz, params.initial),
+        })
     }
 }
 
 impl Node for LowPassNode {
-    fn process(&mut self, _input: usize, mut msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+    fn process(
+        &mut self,
+        _input: usize,
+        mut msg: Message,
+        out: &mut Outputs,
+    ) -> Result<(), NodeError> {
         if let Body::Samples(s) = &mut msg.body {
             let width = s.channels.len();
             self.filter.run(&s.timestamps_ns, &mut s.values, width);

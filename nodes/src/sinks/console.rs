@@ -3,7 +3,9 @@
 use std::io::Write;
 
 use segflow::message::{Body, ns_to_seconds};
-use segflow::{BuildContext, InputPort, Message, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError};
+use segflow::{
+    BuildContext, InputPort, Message, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError,
+};
 
 /// Parameters of `sink.console`.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
@@ -22,7 +24,8 @@ pub struct SinkConsole {
 impl NodeKind for SinkConsole {
     type Params = Params;
     const KIND: &'static str = "sink.console";
-    const SUMMARY: &'static str = "Prints events, and one line per sample batch, on standard output.";
+    const SUMMARY: &'static str =
+        "Prints events, and one line per sample batch, on standard output.";
     const INPUTS: &'static [InputPort] = &[InputPort {
         name: "inputs",
         accepts: &[],
@@ -33,7 +36,10 @@ impl NodeKind for SinkConsole {
     const OUTPUTS: &'static [OutputPort] = &[];
 
     fn build(params: Params, _ctx: &BuildContext) -> Result<Self, ParamError> {
-        Ok(SinkConsole { every_sample: params.every_sample, lines: 0 })
+        Ok(SinkConsole {
+            every_sample: params.every_sample,
+            lines: 0,
+        })
     }
 }
 
@@ -44,12 +50,20 @@ pub fn describe(msg: &Message, every_sample: bool) -> Vec<String> {
         Body::Samples(b) if every_sample => b
             .rows()
             .map(|(t, row)| {
-                let values: Vec<String> = b.channels.iter().zip(row).map(|(c, v)| format!("{c}={v:.6}")).collect();
+                let values: Vec<String> = b
+                    .channels
+                    .iter()
+                    .zip(row)
+                    .map(|(c, v)| format!("{c}={v:.6}"))
+                    .collect();
                 format!("{s} t={:.6} {}", ns_to_seconds(t), values.join(" "))
             })
             .collect(),
         Body::Samples(b) => {
-            let (first, last) = (b.timestamps_ns.first().copied().unwrap_or(0), b.timestamps_ns.last().copied().unwrap_or(0));
+            let (first, last) = (
+                b.timestamps_ns.first().copied().unwrap_or(0),
+                b.timestamps_ns.last().copied().unwrap_or(0),
+            );
             let names: Vec<String> = b.channels.iter().map(|c| c.column_header()).collect();
             vec![format!(
                 "{s} #{}: {} samples, t={:.6}..{:.6} s, channels {}",
@@ -93,7 +107,12 @@ pub fn describe(msg: &Message, every_sample: bool) -> Vec<String> {
 }
 
 impl Node for SinkConsole {
-    fn process(&mut self, _input: usize, msg: Message, _out: &mut Outputs) -> Result<(), NodeError> {
+    fn process(
+        &mut self,
+        _input: usize,
+        msg: Message,
+        _out: &mut Outputs,
+    ) -> Result<(), NodeError> {
         let mut stdout = std::io::stdout().lock();
         for line in describe(&msg, self.every_sample) {
             // A closed pipe (`segflow run ... | head`) is not an error of the graph.

@@ -3,7 +3,10 @@
 use std::path::PathBuf;
 
 use segflow::message::{Body, Channel};
-use segflow::{BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError};
+use segflow::{
+    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
+    ParamError,
+};
 
 use super::{OutputFile, seconds};
 
@@ -39,7 +42,11 @@ impl NodeKind for SinkCsv {
     type Params = Params;
     const KIND: &'static str = "sink.csv";
     const SUMMARY: &'static str = "Writes what arrives to a CSV file, one row per sample or event.";
-    const INPUTS: &'static [InputPort] = &[InputPort::new("input", &[], "samples or events of one kind")];
+    const INPUTS: &'static [InputPort] = &[InputPort::new(
+        "input",
+        &[],
+        "samples or events of one kind",
+    )];
     const OUTPUTS: &'static [OutputPort] = &[];
 
     fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
@@ -95,7 +102,12 @@ impl Node for SinkCsv {
         Ok(())
     }
 
-    fn process(&mut self, _input: usize, msg: Message, _out: &mut Outputs) -> Result<(), NodeError> {
+    fn process(
+        &mut self,
+        _input: usize,
+        msg: Message,
+        _out: &mut Outputs,
+    ) -> Result<(), NodeError> {
         let table = match &msg.body {
             Body::Samples(s) => Table::Samples(s.channels.clone()),
             Body::ChangePoint(_) => Table::ChangePoints,
@@ -103,7 +115,12 @@ impl Node for SinkCsv {
             Body::ClusterLabel(_) => Table::ClusterLabels,
             Body::Gap(g) => {
                 self.gaps += 1;
-                tracing::warn!("{}: gap in stream `{}` ({}); a CSV cannot mark it", self.path.display(), msg.stream, g.reason);
+                tracing::warn!(
+                    "{}: gap in stream `{}` ({}); a CSV cannot mark it",
+                    self.path.display(),
+                    msg.stream,
+                    g.reason
+                );
                 return Ok(());
             }
             Body::EndOfStream => return Ok(()),
@@ -140,9 +157,24 @@ impl Node for SinkCsv {
             }
             Body::ChangePoint(c) => line = format!("{},{}", seconds(c.t_ns), c.index),
             Body::Segment(s) => {
-                line = format!("{},{},{},{},{}", seconds(s.start_ns), seconds(s.end_ns), s.start_index, s.end_index, field(&s.label))
+                line = format!(
+                    "{},{},{},{},{}",
+                    seconds(s.start_ns),
+                    seconds(s.end_ns),
+                    s.start_index,
+                    s.end_index,
+                    field(&s.label)
+                )
             }
-            Body::ClusterLabel(c) => line = format!("{},{},{},{}", seconds(c.start_ns), seconds(c.end_ns), c.cluster, field(&c.label)),
+            Body::ClusterLabel(c) => {
+                line = format!(
+                    "{},{},{},{}",
+                    seconds(c.start_ns),
+                    seconds(c.end_ns),
+                    c.cluster,
+                    field(&c.label)
+                )
+            }
             Body::Gap(_) | Body::EndOfStream => {}
         }
         file.line(&line)?;
@@ -158,7 +190,15 @@ impl Node for SinkCsv {
     }
 
     fn summary(&self) -> Option<String> {
-        let gaps = if self.gaps > 0 { format!(" ({} gaps not representable)", self.gaps) } else { String::new() };
-        Some(format!("wrote {} rows to {}{gaps}", self.rows, self.path.display()))
+        let gaps = if self.gaps > 0 {
+            format!(" ({} gaps not representable)", self.gaps)
+        } else {
+            String::new()
+        };
+        Some(format!(
+            "wrote {} rows to {}{gaps}",
+            self.rows,
+            self.path.display()
+        ))
     }
 }

@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 
 use segflow::message::{Body, ns_to_seconds};
-use segflow::{BuildContext, InputPort, Message, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError};
+use segflow::{
+    BuildContext, InputPort, Message, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError,
+};
 use serde_json::{Map, Value, json};
 
 use super::OutputFile;
@@ -42,7 +44,11 @@ impl NodeKind for SinkJsonl {
         if params.path.as_os_str().is_empty() {
             return Err(ParamError::field("path", "must name the file to write"));
         }
-        Ok(SinkJsonl { path: params.path, file: None, lines: 0 })
+        Ok(SinkJsonl {
+            path: params.path,
+            file: None,
+            lines: 0,
+        })
     }
 }
 
@@ -65,9 +71,16 @@ pub fn to_json(msg: &Message) -> Vec<Value> {
         Body::Samples(s) => s
             .rows()
             .map(|(t, row)| {
-                let values: Map<String, Value> =
-                    s.channels.iter().zip(row).map(|(c, v)| (c.column_header(), json!(v))).collect();
-                with(head("sample"), json!({ "t": ns_to_seconds(t), "values": values }))
+                let values: Map<String, Value> = s
+                    .channels
+                    .iter()
+                    .zip(row)
+                    .map(|(c, v)| (c.column_header(), json!(v)))
+                    .collect();
+                with(
+                    head("sample"),
+                    json!({ "t": ns_to_seconds(t), "values": values }),
+                )
             })
             .collect(),
         Body::ChangePoint(c) => vec![with(
@@ -97,7 +110,12 @@ impl Node for SinkJsonl {
         Ok(())
     }
 
-    fn process(&mut self, _input: usize, msg: Message, _out: &mut Outputs) -> Result<(), NodeError> {
+    fn process(
+        &mut self,
+        _input: usize,
+        msg: Message,
+        _out: &mut Outputs,
+    ) -> Result<(), NodeError> {
         let file = self.file.as_mut().expect("started");
         for object in to_json(&msg) {
             file.line(&object.to_string())?;
@@ -111,6 +129,10 @@ impl Node for SinkJsonl {
     }
 
     fn summary(&self) -> Option<String> {
-        Some(format!("wrote {} lines to {}", self.lines, self.path.display()))
+        Some(format!(
+            "wrote {} lines to {}",
+            self.lines,
+            self.path.display()
+        ))
     }
 }

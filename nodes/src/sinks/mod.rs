@@ -26,7 +26,8 @@ impl OutputFile {
             std::fs::create_dir_all(parent)
                 .map_err(|e| anyhow::anyhow!("cannot create folder {}: {e}", parent.display()))?;
         }
-        let file = File::create(path).map_err(|e| anyhow::anyhow!("cannot create {}: {e}", path.display()))?;
+        let file = File::create(path)
+            .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", path.display()))?;
         Ok(OutputFile {
             path: path.to_owned(),
             writer: BufWriter::with_capacity(1 << 16, file),

@@ -1,0 +1,68 @@
+//! Helpers for the end-to-end tests: captured output, and child processes that are always
+//! cleaned up. Each test file includes it with `mod support;`.
+#![allow(dead_code)] // each test file uses its own subset
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+
+/// The workspace root.
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the package is in the workspace")
+        .to_owned()
+}
+
+/// Runs a command to completion with captured output.
+pub fn output(cmd: &mut Command) -> Output {
+    cmd.stdin(Stdio::null())
+        .output()
+        .expect("the command starts")
+}
+
+/// A child process that is killed when dropped, so a failing test leaves nothing running.
+pub struct ChildGuard(Option<Child>);
+
+impl ChildGuard {
+    /// Spawns with piped stdout and stderr.
+    pub fn spawn(cmd: &mut Command) -> Self {
+        ChildGuard(Some(
+            cmd.stdin(Stdio::null())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("the command starts"),
+        ))
+    }
+
+    /// The process id.
+    pub fn id(&self) -> u32 {
+        self.0.as_ref().map(Child::id).unwrap_or(0)
+    }
+
+    /// Waits for it and collects its output.
+    pub fn wait(mut self) -> Output {
+        self.0
+            .take()
+            .expect("not yet waited for")
+            .wait_with_output()
+            .expect("the child can be waited for")
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(child) = self.0.as_mut() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Text of stdout and stderr.
+pub fn text(out: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
