@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use segflow::graph::{Override, load_str, plan::plan};
 use segflow::message::{Body, Channel, now_ns};
-use segflow::runtime::{RunError, RunOptions, RunReport, StopSignal, run};
+use segflow::runtime::{LocalEdges, RunError, RunOptions, RunReport, StopSignal, run};
 use segflow::{
     BuildContext, Flow, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
     Outputs, ParamError, Registry, Samples,
@@ -132,24 +132,24 @@ fn registry() -> Registry {
 }
 
 async fn run_text(text: &str, overrides: &[&str], stop: StopSignal) -> Result<RunReport, RunError> {
-    let registry = registry();
-    let overrides: Vec<Override> = overrides
-        .iter()
-        .map(|o| Override::parse(o).unwrap())
-        .collect();
-    let graph =
-        load_str("test.toml", text, &overrides, &registry).unwrap_or_else(|e| panic!("{e}"));
-    let deployment = plan(&graph, &registry);
-    run(
-        &deployment,
-        &registry,
-        RunOptions {
-            stop,
-            ..RunOptions::default()
-        },
-    )
-    .await
+    run_with(text, overrides, stop, LocalEdges::Direct).await
 }
+
+async fn run_with(
+    text: &str,
+    overrides: &[&str],
+    stop: StopSignal,
+    local_edges: LocalEdges,
+) -> Result<RunReport, RunError> {
+    let registry = registry();
+    let overrides: Vec<Override> = overrides.iter().map(|o| Override::parse(o).unwrap()).collect();
+    let graph = load_str("test.toml", text, &overrides, &registry).unwrap_or_else(|e| panic!("{e}"));
+    let deployment = plan(&graph, &registry);
+    let options = RunOptions { stop, local_edges, ..RunOptions::default() };
+    run(&deployment, &registry, options).await
+}
+
+const BOTH: [LocalEdges; 2] = [LocalEdges::Direct, LocalEdges::Zenoh];
 
 fn write_csv(path: &Path, rows: usize) {
     let mut s = String::from("t,fx[N],fy[N]\n");
@@ -249,13 +249,13 @@ async fn same_input_same_output_bit_for_bit() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_failing_node_is_named_and_downstream_still_flushes() {
-    for panic in [false, true] {
+    for (panic, edges) in [(false, LocalEdges::Direct), (true, LocalEdges::Direct), (false, LocalEdges::Zenoh), (true, LocalEdges::Zenoh)] {
         let dir = tempfile::tempdir().unwrap();
         let graph = format!(
             "[nodes.src]\nkind = \"test.counter\"\ncount = 100\n[nodes.bad]\nkind = \"test.faulty\"\nfail_at = 10\npanic = {panic}\ninput = \"src.out\"\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}/out.csv\"\ninput = \"bad.out\"\n",
             dir.path().display()
         );
-        let err = run_text(&graph, &[], StopSignal::new()).await.unwrap_err();
+        let err = run_with(&graph, &[], StopSignal::new(), edges).await.unwrap_err();
         let text = err.to_string();
         let cause = if panic {
             "panicked: exploded at message 10"
@@ -270,6 +270,12 @@ async fn a_failing_node_is_named_and_downstream_still_flushes() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn drop_oldest_queues_drop_and_count_block_queues_lose_nothing() {
+    for edges in BOTH {
+        drop_oldest_case(edges).await;
+    }
+}
+
+async fn drop_oldest_case(edges: LocalEdges) {
     let dir = tempfile::tempdir().unwrap();
     let graph = format!(
         r#"
@@ -295,7 +301,7 @@ input = "slow2.out"
 "#,
         dir.path().display()
     );
-    let report = run_text(&graph, &[], StopSignal::new()).await.unwrap();
+    let report = run_with(&graph, &[], StopSignal::new(), edges).await.unwrap();
     let edge = |to: &str| report.edges.iter().find(|e| e.to == to).unwrap().clone();
     let lossy = edge("slow.input");
     assert!(lossy.dropped > 0, "{lossy:?}");
@@ -424,4 +430,49 @@ fn nodes_can_be_driven_without_a_runtime() {
     let expected = 1.0 - (-2.0 * std::f64::consts::PI).exp();
     assert_eq!(s.values[0], 0.0);
     assert!((s.values[1] - expected).abs() < 1e-12);
+}
+
+#[test]
+fn every_stage_is_a_plain_serde_type() {
+    let registry = registry();
+    let text = "[graph]\nname = \"g\"\n[nodes.src]\nkind = \"test.counter\"\ncount = 3\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"x.csv\"\ninput = { from = \"src.out\", queue_size = 8, queue_policy = \"drop_oldest\" }\n";
+    let parsed = segflow::graph::spec::parse("g.toml", text, &[]).unwrap();
+    let spec_json = serde_json::to_string(&parsed.spec).unwrap();
+    assert_eq!(serde_json::from_str::<segflow::graph::GraphSpec>(&spec_json).unwrap(), parsed.spec);
+    let graph = segflow::graph::check::check(parsed, &registry).unwrap();
+    let back: segflow::graph::Graph = serde_json::from_str(&serde_json::to_string(&graph).unwrap()).unwrap();
+    assert_eq!(back, graph);
+    let deployment = plan(&graph, &registry);
+    let back: segflow::graph::Deployment = serde_json::from_str(&serde_json::to_string(&deployment).unwrap()).unwrap();
+    assert_eq!(back, deployment);
+    let input = &deployment.machines[0].nodes[1].inputs[0];
+    assert_eq!((input.key.as_str(), input.queue_size), ("segflow/g/src/out", 8));
+    assert_eq!(input.queue_policy, segflow::graph::QueuePolicy::DropOldest);
+    // A producer whose every consumer drops old data does not block on the network either.
+    assert_eq!(deployment.machines[0].nodes[0].outputs[0].congestion, segflow::graph::plan::Congestion::Drop);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn direct_and_zenoh_edges_give_identical_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("ft.csv");
+    write_csv(&input, 777);
+    let graph = format!(
+        "[nodes.ft]\nkind = \"replay.csv\"\npath = \"{}\"\nbatch = 10\n[nodes.lpf]\nkind = \"signal.lowpass\"\ncutoff_hz = 3.0\ninput = \"ft.out\"\n[nodes.csv]\nkind = \"sink.csv\"\npath = \"out.csv\"\ninput = \"lpf.out\"\n[nodes.json]\nkind = \"sink.jsonl\"\npath = \"out.jsonl\"\ninputs = [\"lpf.out\", \"ft.out\"]\n",
+        input.display()
+    );
+    let mut results = Vec::new();
+    for edges in BOTH {
+        let sub = dir.path().join(format!("{edges:?}"));
+        let csv = format!("csv.path={}/out.csv", sub.display());
+        let json = format!("json.path={}/out.jsonl", sub.display());
+        let report = run_with(&graph, &[&csv, &json], StopSignal::new(), edges).await.unwrap();
+        let counts: Vec<_> = report.edges.iter().map(|e| (e.from.clone(), e.to.clone(), e.messages, e.samples, e.dropped)).collect();
+        let mut json_lines = lines(&sub.join("out.jsonl"));
+        // Two inputs interleave in arrival order; compare them as sets.
+        json_lines.sort();
+        results.push((std::fs::read(sub.join("out.csv")).unwrap(), json_lines, counts));
+    }
+    assert_eq!(results[0], results[1]);
+    assert_eq!(results[0].1.len(), 2 * 777);
 }

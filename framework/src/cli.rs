@@ -10,7 +10,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use crate::diagnostic::LoadError;
 use crate::graph::{self, Deployment, Graph, Override};
 use crate::registry::{KindInfo, Registry};
-use crate::runtime::{self, RunOptions, StopSignal};
+use crate::runtime::{self, LocalEdges, RunOptions, StopSignal};
 
 /// Options shared by the commands that load a graph.
 #[derive(Debug, Clone, Args)]
@@ -58,6 +58,11 @@ pub enum Command {
         /// A Zenoh JSON5 configuration file replacing the hermetic defaults.
         #[arg(long, value_name = "FILE")]
         zenoh_config: Option<PathBuf>,
+        /// How edges between nodes of this process travel: `direct` hands messages over in
+        /// memory (still published on Zenoh when someone outside listens); `zenoh` encodes
+        /// and sends them through Zenoh.
+        #[arg(long, value_enum, default_value = "direct")]
+        local_edges: LocalEdges,
         /// Print the end-of-run summary as JSON on stdout.
         #[arg(long)]
         json: bool,
@@ -150,6 +155,7 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
             graph,
             machine,
             zenoh_config,
+            local_edges,
             json,
         } => {
             let checked = graph.load(registry)?;
@@ -164,6 +170,7 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
                         machine,
                         zenoh_config,
                         stop,
+                        local_edges,
                     },
                 )
                 .await
@@ -238,7 +245,11 @@ pub fn watch_ctrl_c(stop: StopSignal) {
 
 /// Prints an error and returns the exit code.
 pub fn report_error(e: &CliError) -> ExitCode {
-    eprintln!("error: {e}");
+    match e {
+        // Rendered diagnostics carry their own `error:` headings.
+        CliError::Graph(load) => eprintln!("{load}"),
+        other => eprintln!("error: {other}"),
+    }
     e.exit_code()
 }
 

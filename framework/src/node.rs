@@ -2,7 +2,6 @@
 //! source). Every other hook has a default.
 
 use crate::message::{Body, Message, MessageKind, Samples};
-use crate::wire;
 
 /// Errors a node returns while running; the runtime adds the node id and kind.
 pub type NodeError = anyhow::Error;
@@ -57,10 +56,10 @@ pub trait Node: Send {
     }
 }
 
-/// Where an output port's messages go.
+/// Where an output port's messages go (the runtime's edges).
 pub trait Publish: Send {
-    /// Sends one encoded message.
-    fn publish(&mut self, payload: Vec<u8>) -> Result<(), NodeError>;
+    /// Delivers one message, its sequence number stamped.
+    fn publish(&mut self, msg: Message) -> Result<(), NodeError>;
 }
 
 enum Destination {
@@ -101,7 +100,7 @@ impl Outputs {
         }
     }
 
-    /// Outputs that encode and publish every message.
+    /// Outputs that hand every message to a publisher (the runtime's edges).
     pub fn publishing(
         ports: &[crate::registry::OutputPort],
         publishers: Vec<Box<dyn Publish>>,
@@ -154,10 +153,7 @@ impl Outputs {
         match &mut out.destination {
             Destination::Collect(v) => v.push(msg),
             Destination::Publish(p) => {
-                let result = wire::encode(&msg)
-                    .map_err(NodeError::from)
-                    .and_then(|bytes| p.publish(bytes));
-                if let Err(e) = result {
+                if let Err(e) = p.publish(msg) {
                     self.error = Some(e.context(format!("sending on output `{}`", out.name)));
                 }
             }

@@ -2,6 +2,7 @@
 //! blocking tokio task (its own thread, so long computations and device reads stall nothing
 //! else), every input a bounded queue with its policy.
 
+use std::collections::HashMap;
 use std::fmt;
 use std::panic::AssertUnwindSafe;
 use std::path::PathBuf;
@@ -13,12 +14,12 @@ use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 
-use crate::graph::plan::{Congestion, Deployment, PlannedInput};
+use crate::graph::plan::{Congestion, Deployment, PlannedInput, PlannedOutput};
 use crate::graph::spec::QueuePolicy;
-use crate::message::Body;
+use crate::message::{Body, Message};
 use crate::node::{Flow, Node, NodeError, Outputs, Publish};
 use crate::registry::{BuildContext, Registry};
-use crate::wire::Decoder;
+use crate::wire::{self, Decoder};
 
 /// Asks the sources to stop; the rest of the graph then drains and flushes.
 #[derive(Debug, Clone, Default)]
@@ -39,6 +40,20 @@ impl StopSignal {
     }
 }
 
+/// How edges between two nodes of the same process travel. Both behave identically (same
+/// queues, order, end-of-stream and counters); `direct` skips encoding and copying.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LocalEdges {
+    /// Hand the message object to the consumer's queue. The output is still published on its
+    /// Zenoh key whenever a subscriber outside the process listens.
+    #[default]
+    Direct,
+    /// Encode and send through Zenoh like an edge between machines (for debugging and for
+    /// measuring the transport).
+    Zenoh,
+}
+
 /// How to run.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -48,6 +63,8 @@ pub struct RunOptions {
     pub zenoh_config: Option<PathBuf>,
     /// Raised on Ctrl-C.
     pub stop: StopSignal,
+    /// How same-process edges travel.
+    pub local_edges: LocalEdges,
 }
 
 impl Default for RunOptions {
@@ -56,6 +73,7 @@ impl Default for RunOptions {
             machine: crate::graph::DEFAULT_MACHINE.to_owned(),
             zenoh_config: None,
             stop: StopSignal::new(),
+            local_edges: LocalEdges::default(),
         }
     }
 }
@@ -180,59 +198,118 @@ impl fmt::Display for RunReport {
     }
 }
 
-struct ZenohPublisher(zenoh::pubsub::Publisher<'static>);
-
-impl Publish for ZenohPublisher {
-    fn publish(&mut self, payload: Vec<u8>) -> Result<(), NodeError> {
-        self.0
-            .put(payload)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("Zenoh put on {}: {e}", self.0.key_expr()))
-    }
+/// What an input queue holds: a message handed over in-process, or a Zenoh sample to decode.
+enum Delivery {
+    Direct(Arc<Message>),
+    Zenoh(Sample),
 }
 
-struct InputQueue {
-    rx: flume::Receiver<Sample>,
+/// The producer side of one input queue, with the queue's policy.
+#[derive(Clone)]
+struct Queue {
+    tx: flume::Sender<Delivery>,
+    /// Only a drop_oldest queue keeps a receiver here (to drop from); a block queue must not,
+    /// so that a consumer that has gone away unblocks its producer.
+    oldest: Option<flume::Receiver<Delivery>>,
     stats: Arc<EdgeStats>,
-    decoder: Decoder,
-    ended: bool,
-    from: String,
-    _subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
-async fn declare_input(
-    session: &zenoh::Session,
-    input: &PlannedInput,
-) -> anyhow::Result<InputQueue> {
-    let (tx, rx) = flume::bounded::<Sample>(input.queue_size);
-    let stats = Arc::new(EdgeStats::default());
-    let callback_stats = stats.clone();
-    // Only a drop_oldest queue keeps a receiver in the callback (to drop from); a block queue
-    // must not, so that a consumer that has gone away unblocks its producer.
-    let oldest = (input.queue_policy == QueuePolicy::DropOldest).then(|| rx.clone());
-    let subscriber = session
-        .declare_subscriber(input.key.clone())
-        .callback(move |sample: Sample| match &oldest {
-            // Blocking here backpressures the producer (local) or the link (remote).
+impl Queue {
+    fn new(input: &PlannedInput) -> (Queue, flume::Receiver<Delivery>) {
+        let (tx, rx) = flume::bounded(input.queue_size);
+        let oldest = (input.queue_policy == QueuePolicy::DropOldest).then(|| rx.clone());
+        let stats = Arc::new(EdgeStats::default());
+        (Queue { tx, oldest, stats }, rx)
+    }
+
+    fn push(&self, item: Delivery) {
+        match &self.oldest {
+            // Blocking here backpressures the producer (in-process or local Zenoh) or the
+            // link (remote).
             None => {
-                let _ = tx.send(sample);
+                let _ = self.tx.send(item);
             }
             Some(oldest) => {
-                let mut sample = sample;
+                let mut item = item;
                 loop {
-                    match tx.try_send(sample) {
+                    match self.tx.try_send(item) {
                         Ok(()) | Err(flume::TrySendError::Disconnected(_)) => break,
-                        Err(flume::TrySendError::Full(s)) => {
+                        Err(flume::TrySendError::Full(back)) => {
                             // End-of-stream is last on its edge, so what is dropped is data.
                             if oldest.try_recv().is_ok() {
-                                callback_stats.dropped.fetch_add(1, Ordering::Relaxed);
+                                self.stats.dropped.fetch_add(1, Ordering::Relaxed);
                             }
-                            sample = s;
+                            item = back;
                         }
                     }
                 }
             }
-        })
+        }
+    }
+}
+
+/// One output port: the queues of its consumers in this process, and its Zenoh key for
+/// everyone else.
+struct Edge {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    /// Whether any Zenoh subscriber (another machine, a tool, a same-process consumer in
+    /// `LocalEdges::Zenoh` mode) listens; nothing is encoded while none does.
+    listened: Arc<AtomicBool>,
+    _matching: zenoh::matching::MatchingListener<()>,
+    direct: Vec<Queue>,
+}
+
+impl Publish for Edge {
+    fn publish(&mut self, msg: Message) -> Result<(), NodeError> {
+        if self.listened.load(Ordering::Acquire) {
+            let bytes = wire::encode(&msg)?;
+            self.publisher
+                .put(bytes)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("Zenoh put on {}: {e}", self.publisher.key_expr()))?;
+        }
+        match self.direct.as_slice() {
+            [] => {}
+            [only] => only.push(Delivery::Direct(Arc::new(msg))),
+            many => {
+                let shared = Arc::new(msg);
+                for q in many {
+                    q.push(Delivery::Direct(shared.clone()));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+struct InputQueue {
+    rx: flume::Receiver<Delivery>,
+    stats: Arc<EdgeStats>,
+    decoder: Decoder,
+    ended: bool,
+    from: String,
+    _subscriber: Option<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl InputQueue {
+    /// The message, unwrapped without a copy when this queue holds the only reference.
+    fn open(&mut self, delivery: Delivery) -> Result<Message, NodeError> {
+        match delivery {
+            Delivery::Direct(shared) => Ok(Arc::try_unwrap(shared).unwrap_or_else(|s| (*s).clone())),
+            Delivery::Zenoh(sample) => self
+                .decoder
+                .decode(&sample.payload().to_bytes())
+                .map_err(|e| anyhow::anyhow!("malformed message from `{}`: {e}", self.from)),
+        }
+    }
+}
+
+async fn subscribe(session: &zenoh::Session, input: &PlannedInput) -> anyhow::Result<InputQueue> {
+    let (queue, rx) = Queue::new(input);
+    let stats = queue.stats.clone();
+    let subscriber = session
+        .declare_subscriber(input.key.clone())
+        .callback(move |sample: Sample| queue.push(Delivery::Zenoh(sample)))
         .await
         .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", input.key))?;
     Ok(InputQueue {
@@ -241,12 +318,12 @@ async fn declare_input(
         decoder: Decoder::new(),
         ended: false,
         from: input.from.clone(),
-        _subscriber: subscriber,
+        _subscriber: Some(subscriber),
     })
 }
 
 /// The next payload from any input that has not ended; `None` once all have.
-fn next_input(inputs: &mut [InputQueue]) -> Option<(usize, Sample)> {
+fn next_input(inputs: &mut [InputQueue]) -> Option<(usize, Delivery)> {
     loop {
         let live: Vec<usize> = (0..inputs.len()).filter(|i| !inputs[*i].ended).collect();
         let received = match live.as_slice() {
@@ -261,7 +338,7 @@ fn next_input(inputs: &mut [InputQueue]) -> Option<(usize, Sample)> {
             }
         };
         match received {
-            (i, Ok(sample)) => return Some((i, sample)),
+            (i, Ok(delivery)) => return Some((i, delivery)),
             // The subscription is gone: nothing more can arrive on it.
             (i, Err(_)) => inputs[i].ended = true,
         }
@@ -290,12 +367,9 @@ fn drive(
             }
         }
     } else {
-        while let Some((i, sample)) = next_input(inputs) {
+        while let Some((i, delivery)) = next_input(inputs) {
             let input = &mut inputs[i];
-            let msg = input
-                .decoder
-                .decode(&sample.payload().to_bytes())
-                .map_err(|e| anyhow::anyhow!("malformed message from `{}`: {e}", input.from))?;
+            let msg = input.open(delivery)?;
             input.stats.messages.fetch_add(1, Ordering::Relaxed);
             match &msg.body {
                 Body::EndOfStream => {
@@ -333,6 +407,37 @@ struct NodeOutcome {
     summary: Option<String>,
 }
 
+async fn declare_edge(session: &zenoh::Session, output: &PlannedOutput, direct: Vec<Queue>) -> anyhow::Result<Edge> {
+    let congestion = match output.congestion {
+        Congestion::Block => CongestionControl::Block,
+        Congestion::Drop => CongestionControl::Drop,
+    };
+    let publisher = session
+        .declare_publisher(output.key.clone())
+        .congestion_control(congestion)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot publish on {}: {e}", output.key))?;
+    let listened = Arc::new(AtomicBool::new(false));
+    let flag = listened.clone();
+    let matching = publisher
+        .matching_listener()
+        .callback(move |status| flag.store(status.matching(), Ordering::Release))
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot watch subscribers of {}: {e}", output.key))?;
+    // Subscribers already declared in this session count from the start.
+    let now = publisher
+        .matching_status()
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot query subscribers of {}: {e}", output.key))?;
+    listened.fetch_or(now.matching(), Ordering::AcqRel);
+    Ok(Edge {
+        publisher,
+        listened,
+        _matching: matching,
+        direct,
+    })
+}
+
 /// Runs `options.machine`'s nodes until every one has finished.
 pub async fn run(
     deployment: &Deployment,
@@ -352,9 +457,39 @@ pub async fn run(
         .await
         .map_err(|e| RunError::Transport(anyhow::anyhow!("cannot open a session: {e}")))?;
 
-    let mut prepared = Vec::new();
+    // Inputs first: an input whose producer runs in this process gets a direct queue, which
+    // its producer's edge fills; any other input subscribes to the producer's key.
+    let here: std::collections::HashSet<&str> = plan.nodes.iter().map(|n| n.id.as_str()).collect();
+    let mut direct: HashMap<String, Vec<Queue>> = HashMap::new();
+    let mut inputs_of: Vec<Vec<InputQueue>> = Vec::new();
     let mut edges = Vec::new();
     for planned in &plan.nodes {
+        let mut inputs = Vec::new();
+        for i in &planned.inputs {
+            let producer = i.from.split('.').next().unwrap_or_default();
+            let queue = if options.local_edges == LocalEdges::Direct && here.contains(producer) {
+                let (queue, rx) = Queue::new(i);
+                let stats = queue.stats.clone();
+                direct.entry(i.from.clone()).or_default().push(queue);
+                InputQueue {
+                    rx,
+                    stats,
+                    decoder: Decoder::new(),
+                    ended: false,
+                    from: i.from.clone(),
+                    _subscriber: None,
+                }
+            } else {
+                subscribe(&session, i).await.map_err(RunError::Transport)?
+            };
+            edges.push((i.from.clone(), format!("{}.{}", planned.id, i.port), queue.stats.clone()));
+            inputs.push(queue);
+        }
+        inputs_of.push(inputs);
+    }
+
+    let mut prepared = Vec::new();
+    for (planned, inputs) in plan.nodes.iter().zip(inputs_of) {
         let info = registry.get(&planned.kind).ok_or_else(|| RunError::Build {
             node: planned.id.clone(),
             kind: planned.kind.clone(),
@@ -374,40 +509,13 @@ pub async fn run(
             })?;
         let mut publishers: Vec<Box<dyn Publish>> = Vec::new();
         for o in &planned.outputs {
-            let congestion = match o.congestion {
-                Congestion::Block => CongestionControl::Block,
-                Congestion::Drop => CongestionControl::Drop,
-            };
-            let publisher = session
-                .declare_publisher(o.key.clone())
-                .congestion_control(congestion)
-                .await
-                .map_err(|e| {
-                    RunError::Transport(anyhow::anyhow!("cannot publish on {}: {e}", o.key))
-                })?;
-            publishers.push(Box::new(ZenohPublisher(publisher)));
-        }
-        let mut inputs = Vec::new();
-        for i in &planned.inputs {
-            let queue = declare_input(&session, i)
+            let edge = declare_edge(&session, o, direct.remove(&format!("{}.{}", planned.id, o.port)).unwrap_or_default())
                 .await
                 .map_err(RunError::Transport)?;
-            edges.push((
-                i.from.clone(),
-                format!("{}.{}", planned.id, i.port),
-                queue.stats.clone(),
-            ));
-            inputs.push(queue);
+            publishers.push(Box::new(edge));
         }
         let out = Outputs::publishing(info.outputs, publishers);
-        prepared.push((
-            planned.id.clone(),
-            info.kind,
-            info.is_source(),
-            node,
-            out,
-            inputs,
-        ));
+        prepared.push((planned.id.clone(), info.kind, info.is_source(), node, out, inputs));
     }
 
     // Every subscriber exists before any node starts, so nothing sent is missed. A failing

@@ -138,8 +138,8 @@ pub fn encode(msg: &Message) -> Result<Vec<u8>, WireError> {
                 max: u32::MAX as usize,
             })?;
             out.extend_from_slice(&n_samples.to_le_bytes());
-            put_array(&mut out, &s.timestamps_ns, |v| v.to_le_bytes());
-            put_array(&mut out, &s.values, |v| v.to_le_bytes());
+            put_array(&mut out, &s.timestamps_ns);
+            put_array(&mut out, &s.values);
         }
         Body::ChangePoint(c) => {
             out.extend_from_slice(&c.t_ns.to_le_bytes());
@@ -207,13 +207,38 @@ fn put_str(out: &mut Vec<u8>, field: &'static str, s: &str) -> Result<(), WireEr
     Ok(())
 }
 
-/// Writes 8-byte numbers into a pre-sized region, which compiles to a plain copy on
-/// little-endian machines.
-fn put_array<T: Copy>(out: &mut Vec<u8>, values: &[T], to_le: impl Fn(T) -> [u8; 8]) {
-    let start = out.len();
-    out.resize(start + values.len() * 8, 0);
-    for (dst, v) in out[start..].chunks_exact_mut(8).zip(values) {
-        dst.copy_from_slice(&to_le(*v));
+/// Appends 8-byte numbers little-endian: one copy on little-endian machines.
+fn put_array<T: bytemuck::Pod + ToLe>(out: &mut Vec<u8>, values: &[T]) {
+    if cfg!(target_endian = "little") {
+        out.extend_from_slice(bytemuck::cast_slice(values));
+    } else {
+        for v in values {
+            out.extend_from_slice(&v.to_le());
+        }
+    }
+}
+
+/// The 8-byte numbers of the format.
+trait ToLe: Sized {
+    fn to_le(self) -> [u8; 8];
+    fn from_le(bytes: [u8; 8]) -> Self;
+}
+
+impl ToLe for f64 {
+    fn to_le(self) -> [u8; 8] {
+        self.to_le_bytes()
+    }
+    fn from_le(bytes: [u8; 8]) -> Self {
+        f64::from_le_bytes(bytes)
+    }
+}
+
+impl ToLe for i64 {
+    fn to_le(self) -> [u8; 8] {
+        self.to_le_bytes()
+    }
+    fn from_le(bytes: [u8; 8]) -> Self {
+        i64::from_le_bytes(bytes)
     }
 }
 
@@ -315,7 +340,7 @@ impl Decoder {
             }
         };
         let n_samples = r.u32("n_samples")? as usize;
-        let timestamps_ns = r.array("timestamps", n_samples, i64::from_le_bytes)?;
+        let timestamps_ns = r.array::<i64>("timestamps", n_samples)?;
         let n_values = n_samples
             .checked_mul(n_channels)
             .ok_or(WireError::Truncated {
@@ -323,7 +348,7 @@ impl Decoder {
                 offset: r.pos,
                 needed: usize::MAX,
             })?;
-        let values = r.array("values", n_values, f64::from_le_bytes)?;
+        let values = r.array::<f64>("values", n_values)?;
         Ok(Samples {
             recv_time_ns,
             channels,
@@ -397,26 +422,29 @@ impl<'a> Reader<'a> {
             .map_err(|_| WireError::BadUtf8 { field, offset })
     }
 
-    fn array<T>(
-        &mut self,
-        field: &'static str,
-        n: usize,
-        from_le: impl Fn([u8; 8]) -> T,
-    ) -> Result<Vec<T>, WireError> {
+    /// Reads `n` 8-byte numbers: one copy on little-endian machines (the payload need not be
+    /// aligned).
+    fn array<T: bytemuck::Pod + ToLe>(&mut self, field: &'static str, n: usize) -> Result<Vec<T>, WireError> {
         let len = n.checked_mul(8).ok_or(WireError::Truncated {
             field,
             offset: self.pos,
             needed: usize::MAX,
         })?;
         let bytes = self.take(field, len)?;
-        Ok(bytes
-            .chunks_exact(8)
-            .map(|c| {
-                let mut a = [0u8; 8];
-                a.copy_from_slice(c);
-                from_le(a)
-            })
-            .collect())
+        if cfg!(target_endian = "little") {
+            let mut values = vec![T::zeroed(); n];
+            bytemuck::cast_slice_mut::<T, u8>(&mut values).copy_from_slice(bytes);
+            Ok(values)
+        } else {
+            Ok(bytes
+                .chunks_exact(8)
+                .map(|c| {
+                    let mut a = [0u8; 8];
+                    a.copy_from_slice(c);
+                    T::from_le(a)
+                })
+                .collect())
+        }
     }
 }
 

@@ -5,7 +5,7 @@
 use std::collections::{BTreeMap, HashMap};
 
 use petgraph::graph::{DiGraph, NodeIndex};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::spec::{GraphSpec, ParsedGraph, QueuePolicy, SpanMap};
 use crate::diagnostic::{Diagnostic, LoadError, Span};
@@ -14,7 +14,7 @@ use crate::registry::{BuildContext, KindInfo, Registry};
 use crate::suggest::closest;
 
 /// A checked graph, nodes in topological order.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Graph {
     /// Graph name.
     pub name: String,
@@ -27,7 +27,7 @@ pub struct Graph {
 }
 
 /// A node whose kind, parameters and inputs are known to be valid.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckedNode {
     /// Node id.
     pub id: String,
@@ -42,7 +42,7 @@ pub struct CheckedNode {
 }
 
 /// One edge, seen from its consumer.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Wire {
     /// The consumer's input port.
     pub port: String,

@@ -1,7 +1,7 @@
 //! Stage 3: a checked [`Graph`] to a [`Deployment`]: every node placed on a machine and every
 //! edge given its Zenoh key.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::check::Graph;
 use super::spec::QueuePolicy;
@@ -17,7 +17,7 @@ pub fn output_key(graph: &str, node: &str, port: &str) -> String {
 }
 
 /// What to run where.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Deployment {
     /// Graph name.
     pub graph: String,
@@ -28,7 +28,7 @@ pub struct Deployment {
 }
 
 /// The share of one machine.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MachinePlan {
     /// Machine name.
     pub name: String,
@@ -39,7 +39,7 @@ pub struct MachinePlan {
 }
 
 /// A node ready to run.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlannedNode {
     /// Node id.
     pub id: String,
@@ -54,7 +54,7 @@ pub struct PlannedNode {
 }
 
 /// A subscription.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlannedInput {
     /// Input port.
     pub port: String,
@@ -71,7 +71,7 @@ pub struct PlannedInput {
 }
 
 /// How a publisher behaves when the network cannot keep up.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Congestion {
     /// Wait: some consumer must see everything.
@@ -81,7 +81,7 @@ pub enum Congestion {
 }
 
 /// A publication.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlannedOutput {
     /// Output port.
     pub port: String,
@@ -94,7 +94,7 @@ pub struct PlannedOutput {
 }
 
 /// An edge and the machines at its two ends.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlannedEdge {
     /// Zenoh key.
     pub key: String,

@@ -57,7 +57,7 @@ fn default_queue_size() -> usize {
 
 /// A parsed graph: names, kinds and the raw fields of each node. Parameters and wirings are
 /// told apart by the checker, which knows each kind's ports.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GraphSpec {
     /// Graph name (a Zenoh key chunk).
     pub name: String,
@@ -74,7 +74,7 @@ pub struct GraphSpec {
 }
 
 /// One `[nodes.<id>]` table.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NodeSpec {
     /// Node id (a Zenoh key chunk).
     pub id: String,

@@ -1,0 +1,352 @@
+//! Framework overhead against raw Zenoh, side by side in one run.
+//!
+//! `cargo bench -p segflow-nodes --bench pipeline` (add `-- --quick` for a short run).
+//!
+//! For chains of 1, 4 and 16 pass-through nodes and batches of 1, 64 and 1024 samples of 6
+//! channels it measures throughput (back-to-back sending) and latency (paced sending) through
+//! the segflow runtime, and through raw Zenoh with the same shape: a publisher, the same number
+//! of forwarders (subscriber → bounded queue → thread → publisher) and a final subscriber, with
+//! payloads of the same size. It then times `segflow run` of a three-node graph over a small
+//! CSV as a whole process.
+
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use segflow::graph::{load_str, plan::plan};
+use segflow::message::Body;
+use segflow::runtime::{LocalEdges, RunOptions, run};
+use segflow::wire;
+use segflow::{
+    BuildContext, Channel, Flow, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
+    ParamError, Registry, Samples,
+};
+use zenoh::Wait;
+
+const CHANNELS: usize = 6;
+
+fn clock() -> i64 {
+    static START: OnceLock<Instant> = OnceLock::new();
+    START.get_or_init(Instant::now).elapsed().as_nanos() as i64
+}
+
+fn template(batch: usize) -> Samples {
+    Samples {
+        recv_time_ns: 0,
+        channels: (0..CHANNELS).map(|i| Channel::new(format!("c{i}"), "N")).collect::<Vec<_>>().into(),
+        timestamps_ns: (0..batch as i64).map(|i| i * 8_000_000).collect(),
+        values: (0..batch * CHANNELS).map(|i| i as f64 * 0.5).collect(),
+    }
+}
+
+/// What a sink saw.
+#[derive(Default, Clone)]
+struct Seen {
+    samples: u64,
+    first_ns: i64,
+    last_ns: i64,
+    latencies_ns: Vec<i64>,
+}
+
+static SEEN: Mutex<Option<Seen>> = Mutex::new(None);
+
+#[derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+struct SourceParams {
+    /// Messages to send.
+    messages: u64,
+    /// Samples per message.
+    batch: usize,
+    /// Pause between messages, µs (0: back to back).
+    interval_us: u64,
+}
+
+struct BenchSource {
+    params: SourceParams,
+    template: Samples,
+    sent: u64,
+}
+
+impl NodeKind for BenchSource {
+    type Params = SourceParams;
+    const KIND: &'static str = "bench.source";
+    const SUMMARY: &'static str = "benchmark source";
+    const INPUTS: &'static [InputPort] = &[];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort { name: "out", kind: MessageKind::Samples, doc: "" }];
+    fn build(params: SourceParams, _: &BuildContext) -> Result<Self, ParamError> {
+        Ok(BenchSource { template: template(params.batch), params, sent: 0 })
+    }
+}
+
+impl Node for BenchSource {
+    fn produce(&mut self, out: &mut Outputs) -> Result<Flow, NodeError> {
+        if self.sent == self.params.messages {
+            return Ok(Flow::Finished);
+        }
+        if self.params.interval_us > 0 {
+            std::thread::sleep(Duration::from_micros(self.params.interval_us));
+        }
+        // A fresh batch per message, as a sensor driver makes one.
+        let mut batch = self.template.clone();
+        batch.recv_time_ns = clock();
+        out.send_samples(0, "bench", batch);
+        self.sent += 1;
+        Ok(Flow::Continue)
+    }
+}
+
+struct Pass;
+
+#[derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+struct NoParams {}
+
+impl NodeKind for Pass {
+    type Params = NoParams;
+    const KIND: &'static str = "bench.pass";
+    const SUMMARY: &'static str = "pass-through";
+    const INPUTS: &'static [InputPort] = &[InputPort::new("input", &[MessageKind::Samples], "")];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort { name: "out", kind: MessageKind::Samples, doc: "" }];
+    fn build(_: NoParams, _: &BuildContext) -> Result<Self, ParamError> {
+        Ok(Pass)
+    }
+}
+
+impl Node for Pass {
+    fn process(&mut self, _: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+        out.send(0, msg);
+        Ok(())
+    }
+}
+
+struct BenchSink(Seen);
+
+impl NodeKind for BenchSink {
+    type Params = NoParams;
+    const KIND: &'static str = "bench.sink";
+    const SUMMARY: &'static str = "benchmark sink";
+    const INPUTS: &'static [InputPort] = &[InputPort::new("input", &[], "")];
+    const OUTPUTS: &'static [OutputPort] = &[];
+    fn build(_: NoParams, _: &BuildContext) -> Result<Self, ParamError> {
+        Ok(BenchSink(Seen::default()))
+    }
+}
+
+impl Node for BenchSink {
+    fn process(&mut self, _: usize, msg: Message, _: &mut Outputs) -> Result<(), NodeError> {
+        if let Body::Samples(s) = &msg.body {
+            let now = clock();
+            if self.0.samples == 0 {
+                self.0.first_ns = s.recv_time_ns;
+            }
+            self.0.samples += s.len() as u64;
+            self.0.last_ns = now;
+            self.0.latencies_ns.push(now - s.recv_time_ns);
+        }
+        Ok(())
+    }
+    fn finish(&mut self, _: &mut Outputs) -> Result<(), NodeError> {
+        *SEEN.lock().unwrap() = Some(std::mem::take(&mut self.0));
+        Ok(())
+    }
+}
+
+fn registry() -> Registry {
+    let mut r = Registry::new();
+    r.register::<BenchSource>().register::<Pass>().register::<BenchSink>();
+    r
+}
+
+fn chain_graph(hops: usize, messages: u64, batch: usize, interval_us: u64) -> String {
+    let mut g = format!(
+        "[graph]\nname = \"bench\"\n[nodes.src]\nkind = \"bench.source\"\nmessages = {messages}\nbatch = {batch}\ninterval_us = {interval_us}\n"
+    );
+    let mut prev = "src".to_owned();
+    for i in 0..hops {
+        g += &format!("[nodes.p{i}]\nkind = \"bench.pass\"\ninput = \"{prev}.out\"\n");
+        prev = format!("p{i}");
+    }
+    g += &format!("[nodes.sink]\nkind = \"bench.sink\"\ninput = \"{prev}.out\"\n");
+    g
+}
+
+async fn framework(local_edges: LocalEdges, hops: usize, messages: u64, batch: usize, interval_us: u64) -> Seen {
+    let registry = registry();
+    let graph = load_str("bench.toml", &chain_graph(hops, messages, batch, interval_us), &[], &registry).expect("valid");
+    let options = RunOptions { local_edges, ..RunOptions::default() };
+    run(&plan(&graph, &registry), &registry, options).await.expect("runs");
+    SEEN.lock().unwrap().take().expect("the sink reported")
+}
+
+fn hermetic_config() -> zenoh::Config {
+    segflow::transport::session_config(&toml::Table::new(), None).expect("valid")
+}
+
+/// The same chain in raw Zenoh: publisher, `hops` forwarders, subscriber; payloads of `size`
+/// bytes whose first 8 bytes carry the send time.
+fn raw(hops: usize, messages: u64, size: usize, interval_us: u64) -> Seen {
+    let session = zenoh::open(hermetic_config()).wait().expect("zenoh opens");
+    let key = |i: usize| format!("raw/{i}");
+    let mut threads = Vec::new();
+    let mut subscribers = Vec::new();
+    for i in 0..=hops {
+        let (tx, rx) = flume::bounded::<zenoh::sample::Sample>(64);
+        subscribers.push(
+            session
+                .declare_subscriber(key(i))
+                .callback(move |s| {
+                    let _ = tx.send(s);
+                })
+                .wait()
+                .expect("subscribes"),
+        );
+        if i < hops {
+            let publisher = session.declare_publisher(key(i + 1)).wait().expect("publishes");
+            threads.push(std::thread::spawn(move || {
+                for _ in 0..messages {
+                    let s = rx.recv().expect("forwarded");
+                    publisher.put(s.payload().clone()).wait().expect("put");
+                }
+                Seen::default()
+            }));
+        } else {
+            threads.push(std::thread::spawn(move || {
+                let mut seen = Seen::default();
+                for m in 0..messages {
+                    let s = rx.recv().expect("delivered");
+                    let now = clock();
+                    let bytes = s.payload().to_bytes();
+                    let sent = i64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
+                    if m == 0 {
+                        seen.first_ns = sent;
+                    }
+                    seen.last_ns = now;
+                    seen.latencies_ns.push(now - sent);
+                }
+                seen
+            }));
+        }
+    }
+    let publisher = session.declare_publisher(key(0)).wait().expect("publishes");
+    let template = vec![7u8; size];
+    for _ in 0..messages {
+        if interval_us > 0 {
+            std::thread::sleep(Duration::from_micros(interval_us));
+        }
+        let mut payload = template.clone();
+        payload[..8].copy_from_slice(&clock().to_le_bytes());
+        publisher.put(payload).wait().expect("put");
+    }
+    let seen = threads.into_iter().map(|t| t.join().expect("joins")).next_back().expect("a last thread");
+    drop(subscribers);
+    session.close().wait().expect("closes");
+    seen
+}
+
+fn percentile(sorted: &[i64], p: f64) -> f64 {
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i] as f64 / 1e3
+}
+
+struct Row {
+    throughput: f64,
+    p50_us: f64,
+    p99_us: f64,
+}
+
+fn summarise(throughput_runs: &mut [f64], latency: &Seen) -> Row {
+    throughput_runs.sort_by(f64::total_cmp);
+    let mut l = latency.latencies_ns.clone();
+    l.sort_unstable();
+    Row { throughput: throughput_runs[throughput_runs.len() / 2], p50_us: percentile(&l, 0.5), p99_us: percentile(&l, 0.99) }
+}
+
+fn rate(seen: &Seen, samples: u64) -> f64 {
+    samples as f64 / ((seen.last_ns - seen.first_ns) as f64 * 1e-9)
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| c.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    format!("{} cores, {cpu}", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0))
+}
+
+fn startup(quick: bool) {
+    let bin = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/release/segflow");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    if !bin.exists() {
+        println!("\n(start-up not measured: build `cargo build --release -p segflow-nodes` first)");
+        return;
+    }
+    let out = tempfile::tempdir().expect("temp dir");
+    let runs = if quick { 5 } else { 20 };
+    let mut walls = Vec::new();
+    for _ in 0..runs {
+        let started = Instant::now();
+        let status = std::process::Command::new(&bin)
+            .current_dir(&root)
+            .args(["run", "graphs/demo.toml", "--set"])
+            .arg(format!("sink.path={}", out.path().join("o.csv").display()))
+            .stderr(std::process::Stdio::null())
+            .status()
+            .expect("segflow runs");
+        walls.push(started.elapsed().as_secs_f64() * 1e3);
+        assert!(status.success());
+    }
+    walls.sort_by(f64::total_cmp);
+    let started = Instant::now();
+    let session = zenoh::open(hermetic_config()).wait().expect("zenoh opens");
+    let open_ms = started.elapsed().as_secs_f64() * 1e3;
+    session.close().wait().expect("closes");
+    println!("\n### Start-up: `segflow run graphs/demo.toml` (3 nodes, 1500-sample CSV), whole process, {runs} runs\n");
+    println!("| min | median | max | zenoh::open alone |");
+    println!("|---|---|---|---|");
+    println!("| {:.1} ms | {:.1} ms | {:.1} ms | {open_ms:.1} ms |", walls[0], walls[walls.len() / 2], walls[walls.len() - 1]);
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let repeats = if quick { 1 } else { 3 };
+    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("tokio");
+    println!("## Pipeline overhead against raw Zenoh\n");
+    println!("Machine: {}. Throughput: median of {repeats} back-to-back runs. Latency: paced sending (1 message per ms), sink receive time minus source send time.\n", machine());
+    println!("Variants: raw Zenoh; segflow with `direct` same-process edges (the default); segflow with `--local-edges zenoh` (every edge encoded and sent through Zenoh, as between machines). Ratios are segflow / raw, higher is better.\n");
+    println!("| hops | batch | payload | raw zenoh samples/s | segflow direct samples/s (ratio) | segflow over zenoh samples/s (ratio) | latency p50 / p99 µs: raw · direct · over zenoh |");
+    println!("|---|---|---|---|---|---|---|");
+    for hops in [1usize, 4, 16] {
+        for batch in [1usize, 64, 1024] {
+            let messages: u64 = if quick { 2_000 } else { ((4_000_000 / batch) as u64).clamp(2_000, 100_000) };
+            let latency_messages = if quick { 200 } else { 1_000 };
+            let size = wire::encode(&Message::new("bench", Body::Samples(template(batch)))).expect("encodes").len();
+            let samples = messages * batch as u64;
+            let (mut raw_runs, mut direct_runs, mut zenoh_runs) = (Vec::new(), Vec::new(), Vec::new());
+            for _ in 0..repeats {
+                raw_runs.push(rate(&raw(hops, messages, size, 0), samples));
+                for (mode, runs) in [(LocalEdges::Direct, &mut direct_runs), (LocalEdges::Zenoh, &mut zenoh_runs)] {
+                    let seen = rt.block_on(framework(mode, hops, messages, batch, 0));
+                    assert_eq!(seen.samples, samples, "the framework lost samples");
+                    runs.push(rate(&seen, samples));
+                }
+            }
+            let r = summarise(&mut raw_runs, &raw(hops, latency_messages, size, 1000));
+            let d = summarise(&mut direct_runs, &rt.block_on(framework(LocalEdges::Direct, hops, latency_messages, batch, 1000)));
+            let z = summarise(&mut zenoh_runs, &rt.block_on(framework(LocalEdges::Zenoh, hops, latency_messages, batch, 1000)));
+            println!(
+                "| {hops} | {batch} | {size} B | {:.3e} | {:.3e} ({:.2}) | {:.3e} ({:.2}) | {:.0} / {:.0} · {:.0} / {:.0} · {:.0} / {:.0} |",
+                r.throughput,
+                d.throughput,
+                d.throughput / r.throughput,
+                z.throughput,
+                z.throughput / r.throughput,
+                r.p50_us,
+                r.p99_us,
+                d.p50_us,
+                d.p99_us,
+                z.p50_us,
+                z.p99_us
+            );
+        }
+    }
+    startup(quick);
+}
