@@ -142,10 +142,18 @@ async fn run_with(
     local_edges: LocalEdges,
 ) -> Result<RunReport, RunError> {
     let registry = registry();
-    let overrides: Vec<Override> = overrides.iter().map(|o| Override::parse(o).unwrap()).collect();
-    let graph = load_str("test.toml", text, &overrides, &registry).unwrap_or_else(|e| panic!("{e}"));
+    let overrides: Vec<Override> = overrides
+        .iter()
+        .map(|o| Override::parse(o).unwrap())
+        .collect();
+    let graph =
+        load_str("test.toml", text, &overrides, &registry).unwrap_or_else(|e| panic!("{e}"));
     let deployment = plan(&graph, &registry);
-    let options = RunOptions { stop, local_edges, ..RunOptions::default() };
+    let options = RunOptions {
+        stop,
+        local_edges,
+        ..RunOptions::default()
+    };
     run(&deployment, &registry, options).await
 }
 
@@ -249,13 +257,20 @@ async fn same_input_same_output_bit_for_bit() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_failing_node_is_named_and_downstream_still_flushes() {
-    for (panic, edges) in [(false, LocalEdges::Direct), (true, LocalEdges::Direct), (false, LocalEdges::Zenoh), (true, LocalEdges::Zenoh)] {
+    for (panic, edges) in [
+        (false, LocalEdges::Direct),
+        (true, LocalEdges::Direct),
+        (false, LocalEdges::Zenoh),
+        (true, LocalEdges::Zenoh),
+    ] {
         let dir = tempfile::tempdir().unwrap();
         let graph = format!(
             "[nodes.src]\nkind = \"test.counter\"\ncount = 100\n[nodes.bad]\nkind = \"test.faulty\"\nfail_at = 10\npanic = {panic}\ninput = \"src.out\"\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}/out.csv\"\ninput = \"bad.out\"\n",
             dir.path().display()
         );
-        let err = run_with(&graph, &[], StopSignal::new(), edges).await.unwrap_err();
+        let err = run_with(&graph, &[], StopSignal::new(), edges)
+            .await
+            .unwrap_err();
         let text = err.to_string();
         let cause = if panic {
             "panicked: exploded at message 10"
@@ -301,7 +316,9 @@ input = "slow2.out"
 "#,
         dir.path().display()
     );
-    let report = run_with(&graph, &[], StopSignal::new(), edges).await.unwrap();
+    let report = run_with(&graph, &[], StopSignal::new(), edges)
+        .await
+        .unwrap();
     let edge = |to: &str| report.edges.iter().find(|e| e.to == to).unwrap().clone();
     let lossy = edge("slow.input");
     assert!(lossy.dropped > 0, "{lossy:?}");
@@ -438,18 +455,29 @@ fn every_stage_is_a_plain_serde_type() {
     let text = "[graph]\nname = \"g\"\n[nodes.src]\nkind = \"test.counter\"\ncount = 3\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"x.csv\"\ninput = { from = \"src.out\", queue_size = 8, queue_policy = \"drop_oldest\" }\n";
     let parsed = segflow::graph::spec::parse("g.toml", text, &[]).unwrap();
     let spec_json = serde_json::to_string(&parsed.spec).unwrap();
-    assert_eq!(serde_json::from_str::<segflow::graph::GraphSpec>(&spec_json).unwrap(), parsed.spec);
+    assert_eq!(
+        serde_json::from_str::<segflow::graph::GraphSpec>(&spec_json).unwrap(),
+        parsed.spec
+    );
     let graph = segflow::graph::check::check(parsed, &registry).unwrap();
-    let back: segflow::graph::Graph = serde_json::from_str(&serde_json::to_string(&graph).unwrap()).unwrap();
+    let back: segflow::graph::Graph =
+        serde_json::from_str(&serde_json::to_string(&graph).unwrap()).unwrap();
     assert_eq!(back, graph);
     let deployment = plan(&graph, &registry);
-    let back: segflow::graph::Deployment = serde_json::from_str(&serde_json::to_string(&deployment).unwrap()).unwrap();
+    let back: segflow::graph::Deployment =
+        serde_json::from_str(&serde_json::to_string(&deployment).unwrap()).unwrap();
     assert_eq!(back, deployment);
     let input = &deployment.machines[0].nodes[1].inputs[0];
-    assert_eq!((input.key.as_str(), input.queue_size), ("segflow/g/src/out", 8));
+    assert_eq!(
+        (input.key.as_str(), input.queue_size),
+        ("segflow/g/src/out", 8)
+    );
     assert_eq!(input.queue_policy, segflow::graph::QueuePolicy::DropOldest);
     // A producer whose every consumer drops old data does not block on the network either.
-    assert_eq!(deployment.machines[0].nodes[0].outputs[0].congestion, segflow::graph::plan::Congestion::Drop);
+    assert_eq!(
+        deployment.machines[0].nodes[0].outputs[0].congestion,
+        segflow::graph::plan::Congestion::Drop
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -466,12 +494,30 @@ async fn direct_and_zenoh_edges_give_identical_results() {
         let sub = dir.path().join(format!("{edges:?}"));
         let csv = format!("csv.path={}/out.csv", sub.display());
         let json = format!("json.path={}/out.jsonl", sub.display());
-        let report = run_with(&graph, &[&csv, &json], StopSignal::new(), edges).await.unwrap();
-        let counts: Vec<_> = report.edges.iter().map(|e| (e.from.clone(), e.to.clone(), e.messages, e.samples, e.dropped)).collect();
+        let report = run_with(&graph, &[&csv, &json], StopSignal::new(), edges)
+            .await
+            .unwrap();
+        let counts: Vec<_> = report
+            .edges
+            .iter()
+            .map(|e| {
+                (
+                    e.from.clone(),
+                    e.to.clone(),
+                    e.messages,
+                    e.samples,
+                    e.dropped,
+                )
+            })
+            .collect();
         let mut json_lines = lines(&sub.join("out.jsonl"));
         // Two inputs interleave in arrival order; compare them as sets.
         json_lines.sort();
-        results.push((std::fs::read(sub.join("out.csv")).unwrap(), json_lines, counts));
+        results.push((
+            std::fs::read(sub.join("out.csv")).unwrap(),
+            json_lines,
+            counts,
+        ));
     }
     assert_eq!(results[0], results[1]);
     assert_eq!(results[0].1.len(), 2 * 777);

@@ -43,6 +43,21 @@ impl InputPort {
         }
     }
 
+    /// A required port taking a list of wirings, each its own input number.
+    pub const fn list(
+        name: &'static str,
+        accepts: &'static [MessageKind],
+        doc: &'static str,
+    ) -> Self {
+        InputPort {
+            name,
+            accepts,
+            multiple: true,
+            required: true,
+            doc,
+        }
+    }
+
     /// Whether this port accepts messages of `kind`.
     pub fn accepts(&self, kind: MessageKind) -> bool {
         self.accepts.is_empty() || self.accepts.contains(&kind)

@@ -200,7 +200,10 @@ impl fmt::Display for RunReport {
 
 /// What an input queue holds: a message handed over in-process, or a Zenoh sample to decode.
 enum Delivery {
-    Direct(Arc<Message>),
+    /// The only consumer's copy, moved without an allocation.
+    Owned(Message),
+    /// One of several consumers' shared copy.
+    Shared(Arc<Message>),
     Zenoh(Sample),
 }
 
@@ -270,11 +273,11 @@ impl Publish for Edge {
         }
         match self.direct.as_slice() {
             [] => {}
-            [only] => only.push(Delivery::Direct(Arc::new(msg))),
+            [only] => only.push(Delivery::Owned(msg)),
             many => {
                 let shared = Arc::new(msg);
                 for q in many {
-                    q.push(Delivery::Direct(shared.clone()));
+                    q.push(Delivery::Shared(shared.clone()));
                 }
             }
         }
@@ -295,7 +298,10 @@ impl InputQueue {
     /// The message, unwrapped without a copy when this queue holds the only reference.
     fn open(&mut self, delivery: Delivery) -> Result<Message, NodeError> {
         match delivery {
-            Delivery::Direct(shared) => Ok(Arc::try_unwrap(shared).unwrap_or_else(|s| (*s).clone())),
+            Delivery::Owned(msg) => Ok(msg),
+            Delivery::Shared(shared) => {
+                Ok(Arc::try_unwrap(shared).unwrap_or_else(|s| (*s).clone()))
+            }
             Delivery::Zenoh(sample) => self
                 .decoder
                 .decode(&sample.payload().to_bytes())
@@ -325,14 +331,14 @@ async fn subscribe(session: &zenoh::Session, input: &PlannedInput) -> anyhow::Re
 /// The next payload from any input that has not ended; `None` once all have.
 fn next_input(inputs: &mut [InputQueue]) -> Option<(usize, Delivery)> {
     loop {
-        let live: Vec<usize> = (0..inputs.len()).filter(|i| !inputs[*i].ended).collect();
-        let received = match live.as_slice() {
-            [] => return None,
-            [only] => (*only, inputs[*only].rx.recv()),
-            many => {
+        let mut live = (0..inputs.len()).filter(|i| !inputs[*i].ended);
+        let received = match (live.next(), live.next()) {
+            (None, _) => return None,
+            (Some(only), None) => (only, inputs[only].rx.recv()),
+            _ => {
                 let mut selector = flume::Selector::new();
-                for &i in many {
-                    selector = selector.recv(&inputs[i].rx, move |r| (i, r));
+                for (i, input) in inputs.iter().enumerate().filter(|(_, q)| !q.ended) {
+                    selector = selector.recv(&input.rx, move |r| (i, r));
                 }
                 selector.wait()
             }
@@ -407,7 +413,11 @@ struct NodeOutcome {
     summary: Option<String>,
 }
 
-async fn declare_edge(session: &zenoh::Session, output: &PlannedOutput, direct: Vec<Queue>) -> anyhow::Result<Edge> {
+async fn declare_edge(
+    session: &zenoh::Session,
+    output: &PlannedOutput,
+    direct: Vec<Queue>,
+) -> anyhow::Result<Edge> {
     let congestion = match output.congestion {
         Congestion::Block => CongestionControl::Block,
         Congestion::Drop => CongestionControl::Drop,
@@ -482,7 +492,11 @@ pub async fn run(
             } else {
                 subscribe(&session, i).await.map_err(RunError::Transport)?
             };
-            edges.push((i.from.clone(), format!("{}.{}", planned.id, i.port), queue.stats.clone()));
+            edges.push((
+                i.from.clone(),
+                format!("{}.{}", planned.id, i.port),
+                queue.stats.clone(),
+            ));
             inputs.push(queue);
         }
         inputs_of.push(inputs);
@@ -509,13 +523,26 @@ pub async fn run(
             })?;
         let mut publishers: Vec<Box<dyn Publish>> = Vec::new();
         for o in &planned.outputs {
-            let edge = declare_edge(&session, o, direct.remove(&format!("{}.{}", planned.id, o.port)).unwrap_or_default())
-                .await
-                .map_err(RunError::Transport)?;
+            let edge = declare_edge(
+                &session,
+                o,
+                direct
+                    .remove(&format!("{}.{}", planned.id, o.port))
+                    .unwrap_or_default(),
+            )
+            .await
+            .map_err(RunError::Transport)?;
             publishers.push(Box::new(edge));
         }
         let out = Outputs::publishing(info.outputs, publishers);
-        prepared.push((planned.id.clone(), info.kind, info.is_source(), node, out, inputs));
+        prepared.push((
+            planned.id.clone(),
+            info.kind,
+            info.is_source(),
+            node,
+            out,
+            inputs,
+        ));
     }
 
     // Every subscriber exists before any node starts, so nothing sent is missed. A failing

@@ -424,7 +424,11 @@ impl<'a> Reader<'a> {
 
     /// Reads `n` 8-byte numbers: one copy on little-endian machines (the payload need not be
     /// aligned).
-    fn array<T: bytemuck::Pod + ToLe>(&mut self, field: &'static str, n: usize) -> Result<Vec<T>, WireError> {
+    fn array<T: bytemuck::Pod + ToLe>(
+        &mut self,
+        field: &'static str,
+        n: usize,
+    ) -> Result<Vec<T>, WireError> {
         let len = n.checked_mul(8).ok_or(WireError::Truncated {
             field,
             offset: self.pos,

@@ -9,7 +9,7 @@
 //! payloads of the same size. It then times `segflow run` of a three-node graph over a small
 //! CSV as a whole process.
 
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 use segflow::graph::{load_str, plan::plan};
@@ -17,8 +17,8 @@ use segflow::message::Body;
 use segflow::runtime::{LocalEdges, RunOptions, run};
 use segflow::wire;
 use segflow::{
-    BuildContext, Channel, Flow, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError, Registry, Samples,
+    BuildContext, Channel, Flow, InputPort, Message, MessageKind, Node, NodeError, NodeKind,
+    OutputPort, Outputs, ParamError, Registry, Samples,
 };
 use zenoh::Wait;
 
@@ -32,7 +32,10 @@ fn clock() -> i64 {
 fn template(batch: usize) -> Samples {
     Samples {
         recv_time_ns: 0,
-        channels: (0..CHANNELS).map(|i| Channel::new(format!("c{i}"), "N")).collect::<Vec<_>>().into(),
+        channels: (0..CHANNELS)
+            .map(|i| Channel::new(format!("c{i}"), "N"))
+            .collect::<Vec<_>>()
+            .into(),
         timestamps_ns: (0..batch as i64).map(|i| i * 8_000_000).collect(),
         values: (0..batch * CHANNELS).map(|i| i as f64 * 0.5).collect(),
     }
@@ -71,9 +74,17 @@ impl NodeKind for BenchSource {
     const KIND: &'static str = "bench.source";
     const SUMMARY: &'static str = "benchmark source";
     const INPUTS: &'static [InputPort] = &[];
-    const OUTPUTS: &'static [OutputPort] = &[OutputPort { name: "out", kind: MessageKind::Samples, doc: "" }];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+        name: "out",
+        kind: MessageKind::Samples,
+        doc: "",
+    }];
     fn build(params: SourceParams, _: &BuildContext) -> Result<Self, ParamError> {
-        Ok(BenchSource { template: template(params.batch), params, sent: 0 })
+        Ok(BenchSource {
+            template: template(params.batch),
+            params,
+            sent: 0,
+        })
     }
 }
 
@@ -105,7 +116,11 @@ impl NodeKind for Pass {
     const KIND: &'static str = "bench.pass";
     const SUMMARY: &'static str = "pass-through";
     const INPUTS: &'static [InputPort] = &[InputPort::new("input", &[MessageKind::Samples], "")];
-    const OUTPUTS: &'static [OutputPort] = &[OutputPort { name: "out", kind: MessageKind::Samples, doc: "" }];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+        name: "out",
+        kind: MessageKind::Samples,
+        doc: "",
+    }];
     fn build(_: NoParams, _: &BuildContext) -> Result<Self, ParamError> {
         Ok(Pass)
     }
@@ -152,7 +167,9 @@ impl Node for BenchSink {
 
 fn registry() -> Registry {
     let mut r = Registry::new();
-    r.register::<BenchSource>().register::<Pass>().register::<BenchSink>();
+    r.register::<BenchSource>()
+        .register::<Pass>()
+        .register::<BenchSink>();
     r
 }
 
@@ -169,11 +186,28 @@ fn chain_graph(hops: usize, messages: u64, batch: usize, interval_us: u64) -> St
     g
 }
 
-async fn framework(local_edges: LocalEdges, hops: usize, messages: u64, batch: usize, interval_us: u64) -> Seen {
+async fn framework(
+    local_edges: LocalEdges,
+    hops: usize,
+    messages: u64,
+    batch: usize,
+    interval_us: u64,
+) -> Seen {
     let registry = registry();
-    let graph = load_str("bench.toml", &chain_graph(hops, messages, batch, interval_us), &[], &registry).expect("valid");
-    let options = RunOptions { local_edges, ..RunOptions::default() };
-    run(&plan(&graph, &registry), &registry, options).await.expect("runs");
+    let graph = load_str(
+        "bench.toml",
+        &chain_graph(hops, messages, batch, interval_us),
+        &[],
+        &registry,
+    )
+    .expect("valid");
+    let options = RunOptions {
+        local_edges,
+        ..RunOptions::default()
+    };
+    run(&plan(&graph, &registry), &registry, options)
+        .await
+        .expect("runs");
     SEEN.lock().unwrap().take().expect("the sink reported")
 }
 
@@ -200,7 +234,10 @@ fn raw(hops: usize, messages: u64, size: usize, interval_us: u64) -> Seen {
                 .expect("subscribes"),
         );
         if i < hops {
-            let publisher = session.declare_publisher(key(i + 1)).wait().expect("publishes");
+            let publisher = session
+                .declare_publisher(key(i + 1))
+                .wait()
+                .expect("publishes");
             threads.push(std::thread::spawn(move || {
                 for _ in 0..messages {
                     let s = rx.recv().expect("forwarded");
@@ -236,7 +273,11 @@ fn raw(hops: usize, messages: u64, size: usize, interval_us: u64) -> Seen {
         payload[..8].copy_from_slice(&clock().to_le_bytes());
         publisher.put(payload).wait().expect("put");
     }
-    let seen = threads.into_iter().map(|t| t.join().expect("joins")).next_back().expect("a last thread");
+    let seen = threads
+        .into_iter()
+        .map(|t| t.join().expect("joins"))
+        .next_back()
+        .expect("a last thread");
     drop(subscribers);
     session.close().wait().expect("closes");
     seen
@@ -257,7 +298,11 @@ fn summarise(throughput_runs: &mut [f64], latency: &Seen) -> Row {
     throughput_runs.sort_by(f64::total_cmp);
     let mut l = latency.latencies_ns.clone();
     l.sort_unstable();
-    Row { throughput: throughput_runs[throughput_runs.len() / 2], p50_us: percentile(&l, 0.5), p99_us: percentile(&l, 0.99) }
+    Row {
+        throughput: throughput_runs[throughput_runs.len() / 2],
+        p50_us: percentile(&l, 0.5),
+        p99_us: percentile(&l, 0.99),
+    }
 }
 
 fn rate(seen: &Seen, samples: u64) -> f64 {
@@ -267,9 +312,18 @@ fn rate(seen: &Seen, samples: u64) -> f64 {
 fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|c| c.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned()))
+        .and_then(|c| {
+            c.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
+        })
         .unwrap_or_else(|| "unknown CPU".into());
-    format!("{} cores, {cpu}", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0))
+    format!(
+        "{} cores, {cpu}",
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(0)
+    )
 }
 
 fn startup(quick: bool) {
@@ -299,39 +353,84 @@ fn startup(quick: bool) {
     let session = zenoh::open(hermetic_config()).wait().expect("zenoh opens");
     let open_ms = started.elapsed().as_secs_f64() * 1e3;
     session.close().wait().expect("closes");
-    println!("\n### Start-up: `segflow run graphs/demo.toml` (3 nodes, 1500-sample CSV), whole process, {runs} runs\n");
+    println!(
+        "\n### Start-up: `segflow run graphs/demo.toml` (3 nodes, 1500-sample CSV), whole process, {runs} runs\n"
+    );
     println!("| min | median | max | zenoh::open alone |");
     println!("|---|---|---|---|");
-    println!("| {:.1} ms | {:.1} ms | {:.1} ms | {open_ms:.1} ms |", walls[0], walls[walls.len() / 2], walls[walls.len() - 1]);
+    println!(
+        "| {:.1} ms | {:.1} ms | {:.1} ms | {open_ms:.1} ms |",
+        walls[0],
+        walls[walls.len() / 2],
+        walls[walls.len() - 1]
+    );
 }
 
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
-    let repeats = if quick { 1 } else { 3 };
-    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("tokio");
+    let repeats = if quick { 1 } else { 5 };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .expect("tokio");
     println!("## Pipeline overhead against raw Zenoh\n");
-    println!("Machine: {}. Throughput: median of {repeats} back-to-back runs. Latency: paced sending (1 message per ms), sink receive time minus source send time.\n", machine());
-    println!("Variants: raw Zenoh; segflow with `direct` same-process edges (the default); segflow with `--local-edges zenoh` (every edge encoded and sent through Zenoh, as between machines). Ratios are segflow / raw, higher is better.\n");
-    println!("| hops | batch | payload | raw zenoh samples/s | segflow direct samples/s (ratio) | segflow over zenoh samples/s (ratio) | latency p50 / p99 µs: raw · direct · over zenoh |");
+    println!(
+        "Machine: {}. Throughput: median of {repeats} back-to-back runs. Latency: paced sending (1 message per ms), sink receive time minus source send time.\n",
+        machine()
+    );
+    println!(
+        "Variants: raw Zenoh; segflow with `direct` same-process edges (the default); segflow with `--local-edges zenoh` (every edge encoded and sent through Zenoh, as between machines). Ratios are segflow / raw, higher is better.\n"
+    );
+    println!(
+        "| hops | batch | payload | raw zenoh samples/s | segflow direct samples/s (ratio) | segflow over zenoh samples/s (ratio) | latency p50 / p99 µs: raw · direct · over zenoh |"
+    );
     println!("|---|---|---|---|---|---|---|");
     for hops in [1usize, 4, 16] {
         for batch in [1usize, 64, 1024] {
-            let messages: u64 = if quick { 2_000 } else { ((4_000_000 / batch) as u64).clamp(2_000, 100_000) };
+            let messages: u64 = if quick {
+                2_000
+            } else {
+                ((4_000_000 / batch) as u64).clamp(2_000, 100_000)
+            };
             let latency_messages = if quick { 200 } else { 1_000 };
-            let size = wire::encode(&Message::new("bench", Body::Samples(template(batch)))).expect("encodes").len();
+            let size = wire::encode(&Message::new("bench", Body::Samples(template(batch))))
+                .expect("encodes")
+                .len();
             let samples = messages * batch as u64;
-            let (mut raw_runs, mut direct_runs, mut zenoh_runs) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut raw_runs, mut direct_runs, mut zenoh_runs) =
+                (Vec::new(), Vec::new(), Vec::new());
             for _ in 0..repeats {
                 raw_runs.push(rate(&raw(hops, messages, size, 0), samples));
-                for (mode, runs) in [(LocalEdges::Direct, &mut direct_runs), (LocalEdges::Zenoh, &mut zenoh_runs)] {
+                for (mode, runs) in [
+                    (LocalEdges::Direct, &mut direct_runs),
+                    (LocalEdges::Zenoh, &mut zenoh_runs),
+                ] {
                     let seen = rt.block_on(framework(mode, hops, messages, batch, 0));
                     assert_eq!(seen.samples, samples, "the framework lost samples");
                     runs.push(rate(&seen, samples));
                 }
             }
             let r = summarise(&mut raw_runs, &raw(hops, latency_messages, size, 1000));
-            let d = summarise(&mut direct_runs, &rt.block_on(framework(LocalEdges::Direct, hops, latency_messages, batch, 1000)));
-            let z = summarise(&mut zenoh_runs, &rt.block_on(framework(LocalEdges::Zenoh, hops, latency_messages, batch, 1000)));
+            let d = summarise(
+                &mut direct_runs,
+                &rt.block_on(framework(
+                    LocalEdges::Direct,
+                    hops,
+                    latency_messages,
+                    batch,
+                    1000,
+                )),
+            );
+            let z = summarise(
+                &mut zenoh_runs,
+                &rt.block_on(framework(
+                    LocalEdges::Zenoh,
+                    hops,
+                    latency_messages,
+                    batch,
+                    1000,
+                )),
+            );
             println!(
                 "| {hops} | {batch} | {size} B | {:.3e} | {:.3e} ({:.2}) | {:.3e} ({:.2}) | {:.0} / {:.0} · {:.0} / {:.0} · {:.0} / {:.0} |",
                 r.throughput,

@@ -26,13 +26,7 @@ impl NodeKind for SinkConsole {
     const KIND: &'static str = "sink.console";
     const SUMMARY: &'static str =
         "Prints events, and one line per sample batch, on standard output.";
-    const INPUTS: &'static [InputPort] = &[InputPort {
-        name: "inputs",
-        accepts: &[],
-        multiple: true,
-        required: true,
-        doc: "any streams",
-    }];
+    const INPUTS: &'static [InputPort] = &[InputPort::list("inputs", &[], "any streams")];
     const OUTPUTS: &'static [OutputPort] = &[];
 
     fn build(params: Params, _ctx: &BuildContext) -> Result<Self, ParamError> {

@@ -31,13 +31,8 @@ impl NodeKind for SinkJsonl {
     type Params = Params;
     const KIND: &'static str = "sink.jsonl";
     const SUMMARY: &'static str = "Writes every sample and event as one JSON object per line.";
-    const INPUTS: &'static [InputPort] = &[InputPort {
-        name: "inputs",
-        accepts: &[],
-        multiple: true,
-        required: true,
-        doc: "any streams, mixed freely",
-    }];
+    const INPUTS: &'static [InputPort] =
+        &[InputPort::list("inputs", &[], "any streams, mixed freely")];
     const OUTPUTS: &'static [OutputPort] = &[];
 
     fn build(params: Params, _ctx: &BuildContext) -> Result<Self, ParamError> {
