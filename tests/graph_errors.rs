@@ -442,3 +442,64 @@ fn rendered_errors_show_the_line() {
         "{shown}"
     );
 }
+
+const TWO_MACHINES: &str = r#"[graph]
+name = "g"
+
+[zenoh.lab]
+listen = ["tcp/0.0.0.0:7447"]
+
+[zenoh.gpu]
+connect = ["tcp/10.0.0.2:7447"]
+
+[nodes.ft]
+kind = "replay.csv"
+machine = "lab"
+path = "ft.csv"
+
+[nodes.sink]
+kind = "sink.csv"
+machine = "gpu"
+path = "out.csv"
+input = "ft.out"
+"#;
+
+#[test]
+fn machines_that_exchange_data_must_be_linked() {
+    assert_eq!(problems(TWO_MACHINES), Vec::<String>::new());
+    let text = TWO_MACHINES.replace("tcp/10.0.0.2:7447", "tcp/10.0.0.2:7448");
+    assert_one(
+        &text,
+        &[
+            "g.toml:4:8: machines `lab` and `gpu` exchange data (ft -> sink) but neither connects to an endpoint the other listens on",
+            "Zenoh peers do not relay",
+            "add e.g. `listen = [\"tcp/0.0.0.0:7447\"]` to [zenoh.lab] and `connect = [\"tcp/<address of lab>:7447\"]` to [zenoh.gpu]",
+        ],
+    );
+    // Without any [zenoh] table the machines cannot find each other either.
+    let text = TWO_MACHINES.replace("[zenoh.lab]\nlisten = [\"tcp/0.0.0.0:7447\"]\n\n[zenoh.gpu]\nconnect = [\"tcp/10.0.0.2:7447\"]\n", "");
+    assert_one(&text, &["machines `lab` and `gpu` exchange data"]);
+    // The other direction counts too.
+    let text = TWO_MACHINES
+        .replace(
+            "listen = [\"tcp/0.0.0.0:7447\"]",
+            "connect = [\"tcp/10.0.0.3:7000\"]",
+        )
+        .replace(
+            "connect = [\"tcp/10.0.0.2:7447\"]",
+            "listen = [\"tcp/10.0.0.3:7000\"]",
+        );
+    assert_eq!(problems(&text), Vec::<String>::new());
+}
+
+#[test]
+fn zenoh_tables_must_name_machines_of_the_graph() {
+    let text = TWO_MACHINES.replace("[zenoh.gpu]", "[zenoh.gpus]");
+    let found = problems(&text);
+    assert!(
+        found.iter().any(|p| p
+            .contains("g.toml:7:8: [zenoh.gpus] configures a machine that runs no node")
+            && p.contains("did you mean `gpu`?")),
+        "{found:#?}"
+    );
+}

@@ -40,6 +40,15 @@ impl ChildGuard {
         self.0.as_ref().map(Child::id).unwrap_or(0)
     }
 
+    /// Kills it if it is still running, then collects its output.
+    pub fn wait_or_kill(mut self) -> Output {
+        let mut child = self.0.take().expect("not yet waited for");
+        let _ = child.kill();
+        child
+            .wait_with_output()
+            .expect("the child can be waited for")
+    }
+
     /// Waits for it and collects its output.
     pub fn wait(mut self) -> Output {
         self.0

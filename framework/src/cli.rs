@@ -21,6 +21,10 @@ pub struct GraphArgs {
     /// Repeatable.
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
     pub set: Vec<String>,
+    /// A Zenoh JSON5 configuration file replacing the hermetic defaults; the graph's
+    /// `[zenoh.<machine>]` settings apply on top, and links between machines are not verified.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
 }
 
 impl GraphArgs {
@@ -32,7 +36,11 @@ impl GraphArgs {
             .map(|s| Override::parse(s))
             .collect::<Result<Vec<_>, _>>()
             .map_err(CliError::Usage)?;
-        graph::load_file(&self.graph, &overrides, registry).map_err(CliError::Graph)
+        let links = match self.zenoh_config {
+            Some(_) => graph::Links::Trust,
+            None => graph::Links::Verify,
+        };
+        graph::load_file(&self.graph, &overrides, registry, links).map_err(CliError::Graph)
     }
 }
 
@@ -52,17 +60,19 @@ pub enum Command {
     Run {
         #[command(flatten)]
         graph: GraphArgs,
-        /// Run only the nodes placed on this machine.
+        /// Run only the nodes placed on this machine; `*` runs the whole graph in this process
+        /// (with the hermetic Zenoh defaults).
         #[arg(long, default_value = graph::DEFAULT_MACHINE)]
         machine: String,
-        /// A Zenoh JSON5 configuration file replacing the hermetic defaults.
-        #[arg(long, value_name = "FILE")]
-        zenoh_config: Option<PathBuf>,
         /// How edges between nodes of this process travel: `direct` hands messages over in
         /// memory (still published on Zenoh when someone outside listens); `zenoh` encodes
         /// and sends them through Zenoh.
         #[arg(long, value_enum, default_value = "direct")]
         local_edges: LocalEdges,
+        /// Seconds to wait at start-up for the nodes on other machines that this one
+        /// exchanges data with.
+        #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
+        wait_timeout: f64,
         /// Print the end-of-run summary as JSON on stdout.
         #[arg(long)]
         json: bool,
@@ -154,10 +164,16 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
         Command::Run {
             graph,
             machine,
-            zenoh_config,
             local_edges,
+            wait_timeout,
             json,
         } => {
+            let peer_timeout =
+                std::time::Duration::try_from_secs_f64(wait_timeout).map_err(|_| {
+                    CliError::Usage(format!(
+                        "--wait-timeout takes seconds >= 0, found {wait_timeout}"
+                    ))
+                })?;
             let checked = graph.load(registry)?;
             let deployment = graph::plan::plan(&checked, registry);
             let report = tokio_runtime()?.block_on(async {
@@ -168,9 +184,10 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
                     registry,
                     RunOptions {
                         machine,
-                        zenoh_config,
+                        zenoh_config: graph.zenoh_config.clone(),
                         stop,
                         local_edges,
+                        peer_timeout,
                     },
                 )
                 .await

@@ -9,6 +9,7 @@ pub mod graph;
 pub mod message;
 pub mod node;
 pub mod params;
+pub mod peers;
 pub mod registry;
 pub mod suggest;
 pub mod wire;

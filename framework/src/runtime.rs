@@ -2,7 +2,7 @@
 //! blocking tokio task (its own thread, so long computations and device reads stall nothing
 //! else), every input a bounded queue with its policy.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt;
 use std::panic::AssertUnwindSafe;
 use std::path::PathBuf;
@@ -14,10 +14,12 @@ use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 
-use crate::graph::plan::{Congestion, Deployment, PlannedInput, PlannedOutput};
-use crate::graph::spec::QueuePolicy;
+use crate::graph::links::Endpoints;
+use crate::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, PlannedOutput};
+use crate::graph::spec::{PeerLoss, QueuePolicy};
 use crate::message::{Body, Message};
 use crate::node::{Flow, Node, NodeError, Outputs, Publish};
+use crate::peers::{Inject, InputLink, Peers, Remote, token_key};
 use crate::registry::{BuildContext, Registry};
 use crate::wire::{self, Decoder};
 
@@ -54,10 +56,14 @@ pub enum LocalEdges {
     Zenoh,
 }
 
+/// The machine name that runs the whole graph in one process.
+pub const ALL_MACHINES: &str = "*";
+
 /// How to run.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
-    /// The machine whose nodes run here.
+    /// The machine whose nodes run here; [`ALL_MACHINES`] runs every node of the graph in
+    /// this process with the hermetic Zenoh defaults.
     pub machine: String,
     /// A Zenoh JSON5 configuration file replacing the hermetic defaults.
     pub zenoh_config: Option<PathBuf>,
@@ -65,6 +71,9 @@ pub struct RunOptions {
     pub stop: StopSignal,
     /// How same-process edges travel.
     pub local_edges: LocalEdges,
+    /// How long to wait at start-up for the nodes on other machines this one exchanges data
+    /// with.
+    pub peer_timeout: Duration,
 }
 
 impl Default for RunOptions {
@@ -74,6 +83,7 @@ impl Default for RunOptions {
             zenoh_config: None,
             stop: StopSignal::new(),
             local_edges: LocalEdges::default(),
+            peer_timeout: Duration::from_secs(30),
         }
     }
 }
@@ -82,7 +92,9 @@ impl Default for RunOptions {
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     /// `--machine` names a machine with no nodes.
-    #[error("no node runs on machine `{machine}`; the graph's machines are: {known}")]
+    #[error(
+        "no node runs on machine `{machine}`; the graph's machines are: {known} (--machine NAME runs one of them, --machine '*' the whole graph in this process)"
+    )]
     UnknownMachine {
         /// The name asked for.
         machine: String,
@@ -112,6 +124,46 @@ pub enum RunError {
     /// Zenoh could not be set up.
     #[error("Zenoh: {0:#}")]
     Transport(anyhow::Error),
+    /// Nodes on other machines never appeared.
+    #[error(
+        "gave up after {waited:.0?} waiting for nodes on other machines: {missing}. This machine (`{machine}`) {endpoints}. Start them (`segflow run GRAPH --machine NAME` on each) and check that the endpoints are reachable"
+    )]
+    PeersMissing {
+        /// How long it waited.
+        waited: Duration,
+        /// `node` on `machine`, listed.
+        missing: String,
+        /// This machine.
+        machine: String,
+        /// What this machine listens on and connects to.
+        endpoints: String,
+    },
+    /// Nodes on other machines vanished before finishing.
+    #[error("lost {lost} before it finished; the rest of the graph was drained and flushed")]
+    PeerLost {
+        /// `node` on `machine`, listed.
+        lost: String,
+    },
+}
+
+fn remote_peer<'a>(
+    remote: &'a mut BTreeMap<String, Remote>,
+    machine_of: &HashMap<&str, &str>,
+    node: &str,
+) -> &'a mut Remote {
+    remote.entry(node.to_owned()).or_insert_with(|| Remote {
+        machine: machine_of.get(node).copied().unwrap_or("?").to_owned(),
+        inputs: Vec::new(),
+        outputs: Vec::new(),
+    })
+}
+
+fn list_nodes(nodes: &[(String, String)]) -> String {
+    nodes
+        .iter()
+        .map(|(n, m)| format!("node `{n}` on machine `{m}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Counters of one edge, at its consumer.
@@ -251,19 +303,29 @@ impl Queue {
     }
 }
 
+impl Inject for Queue {
+    fn inject(&self, msg: Message) {
+        self.push(Delivery::Owned(msg));
+    }
+}
+
 /// One output port: the queues of its consumers in this process, and its Zenoh key for
 /// everyone else.
 struct Edge {
+    // Undeclared before its publisher.
+    _matching: zenoh::matching::MatchingListener<()>,
     publisher: zenoh::pubsub::Publisher<'static>,
     /// Whether any Zenoh subscriber (another machine, a tool, a same-process consumer in
     /// `LocalEdges::Zenoh` mode) listens; nothing is encoded while none does.
     listened: Arc<AtomicBool>,
-    _matching: zenoh::matching::MatchingListener<()>,
     direct: Vec<Queue>,
+    /// Set once end-of-stream was sent, so a consumer that vanishes afterwards is not a loss.
+    ended: Arc<AtomicBool>,
 }
 
 impl Publish for Edge {
     fn publish(&mut self, msg: Message) -> Result<(), NodeError> {
+        let end = matches!(msg.body, Body::EndOfStream);
         if self.listened.load(Ordering::Acquire) {
             let bytes = wire::encode(&msg)?;
             self.publisher
@@ -280,6 +342,9 @@ impl Publish for Edge {
                     q.push(Delivery::Shared(shared.clone()));
                 }
             }
+        }
+        if end {
+            self.ended.store(true, Ordering::Release);
         }
         Ok(())
     }
@@ -310,22 +375,36 @@ impl InputQueue {
     }
 }
 
-async fn subscribe(session: &zenoh::Session, input: &PlannedInput) -> anyhow::Result<InputQueue> {
+/// Subscribes an input to its producer's key; also returns the queue (to tell it about a lost
+/// producer) and a flag raised when end-of-stream arrives.
+async fn subscribe(
+    session: &zenoh::Session,
+    input: &PlannedInput,
+) -> anyhow::Result<(InputQueue, Queue, Arc<AtomicBool>)> {
     let (queue, rx) = Queue::new(input);
     let stats = queue.stats.clone();
+    let ended = Arc::new(AtomicBool::new(false));
+    let (filler, flag) = (queue.clone(), ended.clone());
     let subscriber = session
         .declare_subscriber(input.key.clone())
-        .callback(move |sample: Sample| queue.push(Delivery::Zenoh(sample)))
+        .callback(move |sample: Sample| {
+            let end = wire::is_end_of_stream(&sample.payload().to_bytes());
+            filler.push(Delivery::Zenoh(sample));
+            if end {
+                flag.store(true, Ordering::Release);
+            }
+        })
         .await
         .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", input.key))?;
-    Ok(InputQueue {
+    let input_queue = InputQueue {
         rx,
         stats,
         decoder: Decoder::new(),
         ended: false,
         from: input.from.clone(),
         _subscriber: Some(subscriber),
-    })
+    };
+    Ok((input_queue, queue, ended))
 }
 
 /// The next payload from any input that has not ended; `None` once all have.
@@ -445,6 +524,7 @@ async fn declare_edge(
         listened,
         _matching: matching,
         direct,
+        ended: Arc::new(AtomicBool::new(false)),
     })
 }
 
@@ -455,13 +535,24 @@ pub async fn run(
     options: RunOptions,
 ) -> Result<RunReport, RunError> {
     let started = Instant::now();
-    let plan = deployment
-        .machine(&options.machine)
-        .ok_or_else(|| RunError::UnknownMachine {
-            machine: options.machine.clone(),
-            known: deployment.machine_names().join(", "),
-        })?;
-    let config = crate::transport::session_config(&plan.zenoh, options.zenoh_config.as_deref())
+    let no_settings = toml::Table::new();
+    let (nodes, zenoh_settings): (Vec<&PlannedNode>, &toml::Table) =
+        if options.machine == ALL_MACHINES {
+            (
+                deployment.machines.iter().flat_map(|m| &m.nodes).collect(),
+                &no_settings,
+            )
+        } else {
+            let plan =
+                deployment
+                    .machine(&options.machine)
+                    .ok_or_else(|| RunError::UnknownMachine {
+                        machine: options.machine.clone(),
+                        known: deployment.machine_names().join(", "),
+                    })?;
+            (plan.nodes.iter().collect(), &plan.zenoh)
+        };
+    let config = crate::transport::session_config(zenoh_settings, options.zenoh_config.as_deref())
         .map_err(RunError::Transport)?;
     let session = zenoh::open(config)
         .await
@@ -469,11 +560,24 @@ pub async fn run(
 
     // Inputs first: an input whose producer runs in this process gets a direct queue, which
     // its producer's edge fills; any other input subscribes to the producer's key.
-    let here: std::collections::HashSet<&str> = plan.nodes.iter().map(|n| n.id.as_str()).collect();
+    let here: std::collections::HashSet<&str> = nodes.iter().map(|n| n.id.as_str()).collect();
     let mut direct: HashMap<String, Vec<Queue>> = HashMap::new();
+    let machine_of: HashMap<&str, &str> = deployment
+        .machines
+        .iter()
+        .flat_map(|m| {
+            m.nodes
+                .iter()
+                .map(move |n| (n.id.as_str(), m.name.as_str()))
+        })
+        .collect();
+    let mut remote: BTreeMap<String, Remote> = BTreeMap::new();
+    // Outputs with consumers on other machines must be matched before their node starts.
+    let mut must_match: Vec<(String, Arc<AtomicBool>)> = Vec::new();
+    let mut remote_consumers: HashMap<String, Vec<String>> = HashMap::new();
     let mut inputs_of: Vec<Vec<InputQueue>> = Vec::new();
     let mut edges = Vec::new();
-    for planned in &plan.nodes {
+    for planned in &nodes {
         let mut inputs = Vec::new();
         for i in &planned.inputs {
             let producer = i.from.split('.').next().unwrap_or_default();
@@ -490,7 +594,18 @@ pub async fn run(
                     _subscriber: None,
                 }
             } else {
-                subscribe(&session, i).await.map_err(RunError::Transport)?
+                let (input, queue, ended) =
+                    subscribe(&session, i).await.map_err(RunError::Transport)?;
+                if !here.contains(producer) {
+                    remote_peer(&mut remote, &machine_of, producer)
+                        .inputs
+                        .push(InputLink {
+                            queue: Box::new(queue),
+                            ended,
+                            consumer: format!("{}.{}", planned.id, i.port),
+                        });
+                }
+                input
             };
             edges.push((
                 i.from.clone(),
@@ -503,7 +618,7 @@ pub async fn run(
     }
 
     let mut prepared = Vec::new();
-    for (planned, inputs) in plan.nodes.iter().zip(inputs_of) {
+    for (planned, inputs) in nodes.iter().zip(inputs_of) {
         let info = registry.get(&planned.kind).ok_or_else(|| RunError::Build {
             node: planned.id.clone(),
             kind: planned.kind.clone(),
@@ -532,6 +647,20 @@ pub async fn run(
             )
             .await
             .map_err(RunError::Transport)?;
+            let from = format!("{}.{}", planned.id, o.port);
+            for e in deployment.edges.iter().filter(|e| e.from == from) {
+                let consumer = e.to.split('.').next().unwrap_or_default();
+                if !here.contains(consumer) {
+                    remote_peer(&mut remote, &machine_of, consumer)
+                        .outputs
+                        .push(edge.ended.clone());
+                    remote_consumers
+                        .entry(planned.id.clone())
+                        .or_default()
+                        .push(consumer.to_owned());
+                    must_match.push((o.key.clone(), edge.listened.clone()));
+                }
+            }
             publishers.push(Box::new(edge));
         }
         let out = Outputs::publishing(info.outputs, publishers);
@@ -545,11 +674,70 @@ pub async fn run(
         ));
     }
 
+    // Watch the remote nodes, announce ours (after their queues exist, so a producer that
+    // sees our token can send), then wait for every remote node and every remote subscriber.
+    let stop_on_loss = options.stop.clone();
+    let peers = Arc::new(
+        Peers::watch(
+            &session,
+            &deployment.graph,
+            remote,
+            deployment.on_peer_loss,
+            move || stop_on_loss.request(),
+        )
+        .await
+        .map_err(RunError::Transport)?,
+    );
+    let mut tokens = Vec::new();
+    for (id, ..) in &prepared {
+        let token = session
+            .liveliness()
+            .declare_token(token_key(&deployment.graph, id))
+            .await
+            .map_err(|e| {
+                RunError::Transport(anyhow::anyhow!("cannot declare liveliness of `{id}`: {e}"))
+            })?;
+        tokens.push(token);
+    }
+    let waiting = Instant::now();
+    let missing_error = |missing: Vec<(String, String)>| RunError::PeersMissing {
+        waited: waiting.elapsed(),
+        missing: list_nodes(&missing),
+        machine: options.machine.clone(),
+        endpoints: match &options.zenoh_config {
+            Some(file) => format!("uses the Zenoh configuration {}", file.display()),
+            None => {
+                let e = Endpoints::of(Some(zenoh_settings));
+                format!(
+                    "listens on [{}] and connects to [{}]",
+                    e.listen.join(", "),
+                    e.connect.join(", ")
+                )
+            }
+        },
+    };
+    peers
+        .wait_all(options.peer_timeout, || options.stop.is_requested())
+        .await
+        .map_err(missing_error)?;
+    while let Some((key, _)) = must_match.iter().find(|(_, m)| !m.load(Ordering::Acquire)) {
+        if waiting.elapsed() > options.peer_timeout || options.stop.is_requested() {
+            return Err(RunError::Transport(anyhow::anyhow!(
+                "the consumers of {key} are alive but their subscription never reached this machine"
+            )));
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+
     // Every subscriber exists before any node starts, so nothing sent is missed. A failing
     // node raises the stop signal too, so the sources end and the rest of the graph drains.
     let mut handles = Vec::new();
-    for (id, kind, is_source, mut node, mut out, mut inputs) in prepared {
+    for ((id, kind, is_source, mut node, mut out, mut inputs), token) in
+        prepared.into_iter().zip(tokens)
+    {
         let stop = options.stop.clone();
+        let (peers, linger) = (peers.clone(), options.peer_timeout);
+        let consumers = remote_consumers.remove(&id).unwrap_or_default();
         handles.push(tokio::task::spawn_blocking(move || {
             let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
                 drive(node.as_mut(), &mut out, &mut inputs, &stop, is_source)
@@ -560,6 +748,10 @@ pub async fn run(
             }
             // Downstream nodes finish and flush even when this one failed.
             out.end_all();
+            // The token says the node is alive to the other machines; it stays until the
+            // remote consumers have finished with what was sent.
+            peers.wait_gone(&consumers, linger);
+            drop(token);
             NodeOutcome {
                 id,
                 kind: kind.to_owned(),
@@ -594,6 +786,12 @@ pub async fn run(
     }
     if let Some(e) = first_error {
         return Err(e);
+    }
+    let lost = peers.lost();
+    if !lost.is_empty() && deployment.on_peer_loss == PeerLoss::Stop {
+        return Err(RunError::PeerLost {
+            lost: list_nodes(&lost),
+        });
     }
     Ok(RunReport {
         graph: deployment.graph.clone(),

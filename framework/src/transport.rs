@@ -21,6 +21,9 @@ pub fn session_config(table: &toml::Table, file: Option<&Path>) -> anyhow::Resul
             insert(&mut c, "scouting/multicast/enabled", "false")?;
             insert(&mut c, "listen/endpoints", "[]")?;
             insert(&mut c, "connect/endpoints", "[]")?;
+            // The runtime waits for the nodes it needs itself (liveliness), with its own
+            // timeout and message; opening the session need not wait for peers.
+            insert(&mut c, "open/return_conditions/connect_scouted", "false")?;
             c
         }
     };

@@ -104,6 +104,11 @@ pub enum WireError {
     },
 }
 
+/// Whether an encoded payload is an end-of-stream, without decoding it.
+pub fn is_end_of_stream(payload: &[u8]) -> bool {
+    payload.len() >= HEADER_LEN && payload[..2] == MAGIC && payload[3] == KIND_END_OF_STREAM
+}
+
 /// Encodes a message. Fails only for strings over 65535 bytes or more than 65535 channels.
 pub fn encode(msg: &Message) -> Result<Vec<u8>, WireError> {
     let mut out = Vec::with_capacity(encoded_len_hint(msg));

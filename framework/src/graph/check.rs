@@ -22,6 +22,8 @@ pub struct Graph {
     pub description: String,
     /// Zenoh settings per machine, as written.
     pub zenoh: toml::Table,
+    /// What to do when a remote node vanishes.
+    pub on_peer_loss: super::spec::PeerLoss,
     /// Nodes, each after all of its producers.
     pub nodes: Vec<CheckedNode>,
 }
@@ -93,8 +95,27 @@ struct PendingWire {
     queue_policy: QueuePolicy,
 }
 
+/// Whether to verify that machines exchanging data can reach each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Links {
+    /// From the graph's `[zenoh.<machine>]` endpoints.
+    #[default]
+    Verify,
+    /// Not at all: the endpoints come from a Zenoh configuration file.
+    Trust,
+}
+
 /// Checks a parsed graph against `registry`.
 pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadError> {
+    check_with(parsed, registry, Links::Verify)
+}
+
+/// [`check`], choosing whether links between machines are verified.
+pub fn check_with(
+    parsed: ParsedGraph,
+    registry: &Registry,
+    links: Links,
+) -> Result<Graph, LoadError> {
     let ParsedGraph {
         spec,
         sources,
@@ -341,6 +362,16 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
     if diags.is_empty() {
         structure(&nodes, &spans, &mut diags);
     }
+    if diags.is_empty() && links == Links::Verify {
+        let placed: Vec<(&str, Option<&str>, Vec<&str>)> = nodes
+            .iter()
+            .map(|(n, _, _)| {
+                let producers = n.inputs.iter().map(|w| w.from_node.as_str()).collect();
+                (n.id.as_str(), n.machine.as_deref(), producers)
+            })
+            .collect();
+        super::links::check_links(&placed, &spec.zenoh, &spans, &mut diags);
+    }
     if !diags.is_empty() {
         return Err(LoadError {
             sources,
@@ -356,6 +387,7 @@ pub fn check(parsed: ParsedGraph, registry: &Registry) -> Result<Graph, LoadErro
         name: spec.name,
         description: spec.description,
         zenoh: spec.zenoh,
+        on_peer_loss: spec.on_peer_loss,
         nodes: order.iter().filter_map(|id| by_id.remove(id)).collect(),
     })
 }

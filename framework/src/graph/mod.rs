@@ -3,6 +3,7 @@
 
 pub mod check;
 pub mod export;
+pub mod links;
 pub mod plan;
 pub mod spec;
 
@@ -11,7 +12,7 @@ use std::path::Path;
 use crate::diagnostic::{Diagnostic, LoadError, Sources};
 use crate::registry::Registry;
 
-pub use check::{CheckedNode, Graph, Wire};
+pub use check::{CheckedNode, Graph, Links, Wire};
 pub use plan::{DEFAULT_MACHINE, Deployment, PlannedNode};
 pub use spec::{GraphSpec, NodeSpec, Override, QueuePolicy};
 
@@ -22,8 +23,19 @@ pub fn load_str(
     overrides: &[Override],
     registry: &Registry,
 ) -> Result<Graph, LoadError> {
+    load_str_with(name, text, overrides, registry, Links::Verify)
+}
+
+/// [`load_str`], choosing whether links between machines are verified.
+pub fn load_str_with(
+    name: &str,
+    text: &str,
+    overrides: &[Override],
+    registry: &Registry,
+    links: Links,
+) -> Result<Graph, LoadError> {
     let parsed = spec::parse(name, text, overrides)?;
-    check::check(parsed, registry)
+    check::check_with(parsed, registry, links)
 }
 
 /// Reads, parses and checks a graph file.
@@ -31,6 +43,7 @@ pub fn load_file(
     path: &Path,
     overrides: &[Override],
     registry: &Registry,
+    links: Links,
 ) -> Result<Graph, LoadError> {
     let name = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|e| LoadError {
@@ -40,5 +53,5 @@ pub fn load_file(
                 .expected("a readable TOML file"),
         ],
     })?;
-    load_str(&name, &text, overrides, registry)
+    load_str_with(&name, &text, overrides, registry, links)
 }

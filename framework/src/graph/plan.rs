@@ -25,6 +25,8 @@ pub struct Deployment {
     pub machines: Vec<MachinePlan>,
     /// Every edge.
     pub edges: Vec<PlannedEdge>,
+    /// What to do when a remote node vanishes.
+    pub on_peer_loss: super::spec::PeerLoss,
 }
 
 /// The share of one machine.
@@ -212,5 +214,6 @@ pub fn plan(graph: &Graph, registry: &Registry) -> Deployment {
         graph: graph.name.clone(),
         machines,
         edges,
+        on_peer_loss: graph.on_peer_loss,
     }
 }

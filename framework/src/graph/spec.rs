@@ -32,6 +32,19 @@ impl QueuePolicy {
     }
 }
 
+/// What a machine does when a node on another machine that it exchanges data with vanishes.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum PeerLoss {
+    /// End the lost producer's edges, let the graph drain and flush, exit non-zero naming it.
+    #[default]
+    Stop,
+    /// Mark the hole with a gap event and carry on; data resumes when the node comes back.
+    Wait,
+}
+
 /// The `[graph]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -49,6 +62,9 @@ pub struct GraphSettings {
     /// Default policy of every input queue.
     #[serde(default)]
     pub queue_policy: QueuePolicy,
+    /// What to do when a node on another machine vanishes mid-run.
+    #[serde(default)]
+    pub on_peer_loss: PeerLoss,
 }
 
 fn default_queue_size() -> usize {
@@ -67,6 +83,8 @@ pub struct GraphSpec {
     pub queue_size: usize,
     /// Default input queue policy.
     pub queue_policy: QueuePolicy,
+    /// What to do when a remote node vanishes.
+    pub on_peer_loss: PeerLoss,
     /// Zenoh settings per machine (`[zenoh.<machine>]`), passed through to Zenoh.
     pub zenoh: toml::Table,
     /// Nodes in file order.
@@ -505,6 +523,7 @@ pub fn parse(
             description: settings.description,
             queue_size: settings.queue_size,
             queue_policy: settings.queue_policy,
+            on_peer_loss: settings.on_peer_loss,
             zenoh,
             nodes,
         },

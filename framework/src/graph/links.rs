@@ -1,0 +1,173 @@
+//! Whether every producer can reach each of its consumers on another machine. Zenoh 1.9+ peers
+//! do not relay for each other, so two machines that exchange data need a direct link: one of
+//! them must connect to an endpoint the other listens on.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use super::plan::DEFAULT_MACHINE;
+use super::spec::SpanMap;
+use crate::diagnostic::Diagnostic;
+use crate::suggest::closest;
+
+/// The endpoints a machine's `[zenoh.<machine>]` table listens on and connects to.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Endpoints {
+    /// `listen = [...]` (or `listen.endpoints`).
+    pub listen: Vec<String>,
+    /// `connect = [...]` (or `connect.endpoints`).
+    pub connect: Vec<String>,
+}
+
+impl Endpoints {
+    /// Reads the shorthand and the long form from a `[zenoh.<machine>]` table.
+    pub fn of(table: Option<&toml::Table>) -> Self {
+        let list = |key: &str| -> Vec<String> {
+            let value = table.and_then(|t| t.get(key));
+            let value = match value {
+                Some(toml::Value::Table(t)) => t.get("endpoints"),
+                other => other,
+            };
+            value
+                .and_then(toml::Value::as_array)
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|v| v.as_str().map(str::to_owned))
+                        .collect()
+                })
+                .unwrap_or_default()
+        };
+        Endpoints {
+            listen: list("listen"),
+            connect: list("connect"),
+        }
+    }
+}
+
+/// Whether a client connecting to `connect` reaches a listener on `listen`: the same protocol
+/// and address, or the same protocol and port when the listener binds every address.
+pub fn reaches(connect: &str, listen: &str) -> bool {
+    let split = |e: &str| -> Option<(String, String, String)> {
+        let (proto, rest) = e.split_once('/')?;
+        let rest = rest.split('#').next().unwrap_or(rest);
+        let (host, port) = rest.rsplit_once(':')?;
+        Some((
+            proto.to_owned(),
+            host.trim_matches(['[', ']']).to_owned(),
+            port.to_owned(),
+        ))
+    };
+    if connect.trim() == listen.trim() {
+        return true;
+    }
+    match (split(connect), split(listen)) {
+        (Some((cp, _, cport)), Some((lp, lhost, lport))) => {
+            cp == lp && cport == lport && (lhost == "0.0.0.0" || lhost == "::")
+        }
+        _ => false,
+    }
+}
+
+fn linked(a: &Endpoints, b: &Endpoints) -> bool {
+    let one_way = |from: &Endpoints, to: &Endpoints| {
+        from.connect
+            .iter()
+            .any(|c| to.listen.iter().any(|l| reaches(c, l)))
+    };
+    one_way(a, b) || one_way(b, a)
+}
+
+/// Checks `[zenoh.*]` names and the links between machines that exchange data. `nodes` are
+/// `(id, machine, producer ids)`.
+pub fn check_links(
+    nodes: &[(&str, Option<&str>, Vec<&str>)],
+    zenoh: &toml::Table,
+    spans: &SpanMap,
+    diags: &mut Vec<Diagnostic>,
+) {
+    let machine_of: BTreeMap<&str, &str> = nodes
+        .iter()
+        .map(|(id, m, _)| (*id, m.unwrap_or(DEFAULT_MACHINE)))
+        .collect();
+    let machines: BTreeSet<&str> = machine_of.values().copied().collect();
+    for (name, value) in zenoh {
+        if !machines.contains(name.as_str()) {
+            diags.push(
+                Diagnostic::new(
+                    format!("[zenoh.{name}] configures a machine that runs no node"),
+                    spans.key(&format!("zenoh.{name}")),
+                )
+                .expected(format!(
+                    "one of the graph's machines: {}",
+                    machines.iter().copied().collect::<Vec<_>>().join(", ")
+                ))
+                .did_you_mean(closest(name, machines.iter().copied())),
+            );
+        } else if !value.is_table() {
+            diags.push(
+                Diagnostic::new(
+                    format!("`zenoh.{name}` must be a table"),
+                    spans.value(&format!("zenoh.{name}")),
+                )
+                .expected("mode, listen, connect and other Zenoh settings"),
+            );
+        }
+    }
+    // Each pair of machines once, named producer first as its first edge has it.
+    let mut pairs: BTreeMap<(&str, &str), (&str, &str, BTreeSet<String>)> = BTreeMap::new();
+    for (id, _, producers) in nodes {
+        for p in producers {
+            let (pm, cm) = (machine_of[p], machine_of[id]);
+            if pm != cm {
+                let key = if pm < cm { (pm, cm) } else { (cm, pm) };
+                pairs
+                    .entry(key)
+                    .or_insert((pm, cm, BTreeSet::new()))
+                    .2
+                    .insert(format!("{p} -> {id}"));
+            }
+        }
+    }
+    for (a, b, edges) in pairs.into_values() {
+        let (ea, eb) = (
+            Endpoints::of(zenoh.get(a).and_then(toml::Value::as_table)),
+            Endpoints::of(zenoh.get(b).and_then(toml::Value::as_table)),
+        );
+        if !linked(&ea, &eb) {
+            let span = spans
+                .key(&format!("zenoh.{a}"))
+                .or(spans.key(&format!("zenoh.{b}")));
+            diags.push(
+                Diagnostic::new(
+                    format!(
+                        "machines `{a}` and `{b}` exchange data ({}) but neither connects to an endpoint the other listens on",
+                        edges.into_iter().collect::<Vec<_>>().join(", ")
+                    ),
+                    span,
+                )
+                .expected("a direct Zenoh link: Zenoh peers do not relay for each other")
+                .help(format!(
+                    "add e.g. `listen = [\"tcp/0.0.0.0:7447\"]` to [zenoh.{a}] and `connect = [\"tcp/<address of {a}>:7447\"]` to [zenoh.{b}]"
+                )),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reaches;
+
+    #[test]
+    fn endpoints_match_by_address_or_by_port_on_a_wildcard_listener() {
+        assert!(reaches("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7447"));
+        assert!(reaches("tcp/10.0.0.2:7447", "tcp/0.0.0.0:7447"));
+        assert!(reaches("tcp/[fe80::1]:7447", "tcp/[::]:7447"));
+        assert!(!reaches("tcp/10.0.0.2:7448", "tcp/0.0.0.0:7447"));
+        assert!(!reaches("udp/10.0.0.2:7447", "tcp/0.0.0.0:7447"));
+        assert!(!reaches("tcp/10.0.0.3:7447", "tcp/10.0.0.2:7447"));
+        assert!(reaches(
+            "unixsock-stream//tmp/a.sock",
+            "unixsock-stream//tmp/a.sock"
+        ));
+    }
+}

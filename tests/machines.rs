@@ -1,0 +1,281 @@
+//! One graph split over several OS processes ("machines") on loopback: identical results,
+//! no loss when a machine starts late, a lost machine noticed within 2 s with every sink
+//! flushed, and a clear error when a peer never comes.
+
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use support::{ChildGuard, output, text};
+
+fn segflow() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
+    c.current_dir(support::workspace()).env_remove("RUST_LOG");
+    c
+}
+
+/// A port that was free a moment ago.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn write_input(dir: &Path, rows: usize) -> PathBuf {
+    let path = dir.join("in.csv");
+    let mut s = String::from("t,fx[N],fz[N]\n");
+    for i in 0..rows {
+        s.push_str(&format!(
+            "{},{},{}\n",
+            i as f64 * 0.008,
+            (i as f64 * 0.1).sin(),
+            i
+        ));
+    }
+    std::fs::write(&path, s).unwrap();
+    path
+}
+
+/// `src → lpf → filtered`, and `src → raw` (a fan-out across machines), placed on `machines`
+/// (for src, lpf and both sinks), chained over loopback: each machine listens on its own port
+/// and connects to the previous machines.
+fn graph(dir: &Path, input: &Path, machines: [&str; 3], pace: &str) -> String {
+    let mut distinct: Vec<&str> = Vec::new();
+    for m in machines {
+        if !distinct.contains(&m) {
+            distinct.push(m);
+        }
+    }
+    let ports: Vec<u16> = distinct.iter().map(|_| free_port()).collect();
+    let mut g = String::from("[graph]\nname = \"split\"\n");
+    for (i, m) in distinct.iter().enumerate() {
+        let connect: Vec<String> = ports[..i]
+            .iter()
+            .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
+            .collect();
+        g += &format!(
+            "[zenoh.{m}]\nlisten = [\"tcp/127.0.0.1:{}\"]\nconnect = [{}]\n",
+            ports[i],
+            connect.join(", ")
+        );
+    }
+    let [src, lpf, sinks] = machines;
+    g += &format!(
+        r#"
+[nodes.src]
+kind = "replay.csv"
+machine = "{src}"
+path = "{}"
+batch = 16
+pace = "{pace}"
+[nodes.lpf]
+kind = "signal.lowpass"
+machine = "{lpf}"
+cutoff_hz = 4.0
+input = "src.out"
+[nodes.filtered]
+kind = "sink.csv"
+machine = "{sinks}"
+path = "{}"
+input = "lpf.out"
+[nodes.raw]
+kind = "sink.csv"
+machine = "{sinks}"
+path = "{}"
+input = "src.out"
+"#,
+        input.display(),
+        dir.join("filtered.csv").display(),
+        dir.join("raw.csv").display()
+    );
+    let path = dir.join("graph.toml");
+    std::fs::write(&path, &g).unwrap();
+    g
+}
+
+fn run_machine(graph: &Path, machine: &str) -> ChildGuard {
+    ChildGuard::spawn(
+        segflow()
+            .args(["run"])
+            .arg(graph)
+            .args(["--machine", machine]),
+    )
+}
+
+fn outputs(dir: &Path) -> (String, String) {
+    (
+        std::fs::read_to_string(dir.join("filtered.csv")).unwrap(),
+        std::fs::read_to_string(dir.join("raw.csv")).unwrap(),
+    )
+}
+
+#[test]
+fn one_two_and_three_processes_give_identical_output() {
+    let base = tempfile::tempdir().unwrap();
+    let input = write_input(base.path(), 3000);
+    let mut results = Vec::new();
+    for split in [["a", "a", "a"], ["a", "b", "b"], ["a", "b", "c"]] {
+        let dir = base.path().join(split.join(""));
+        std::fs::create_dir_all(&dir).unwrap();
+        graph(&dir, &input, split, "fast");
+        let g = dir.join("graph.toml");
+        let mut machines: Vec<&str> = split.to_vec();
+        machines.dedup();
+        if machines.len() == 1 {
+            let out = output(segflow().arg("run").arg(&g).args(["--machine", "*"]));
+            assert!(out.status.success(), "{:?}", text(&out));
+        } else {
+            // Consumers first, so the producer also waits for them: either order must work.
+            let children: Vec<ChildGuard> =
+                machines.iter().rev().map(|m| run_machine(&g, m)).collect();
+            for (m, child) in machines.iter().rev().zip(children) {
+                let out = child.wait();
+                assert!(out.status.success(), "machine {m}: {:?}", text(&out));
+            }
+        }
+        results.push(outputs(&dir));
+    }
+    assert_eq!(results[0].0.lines().count(), 3001);
+    assert_eq!(results[0].1.lines().count(), 3001);
+    assert_eq!(results[0], results[1], "two processes differ from one");
+    assert_eq!(results[0], results[2], "three processes differ from one");
+}
+
+#[test]
+fn a_machine_started_5_s_late_still_gets_every_sample() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 2000);
+    graph(dir.path(), &input, ["a", "b", "b"], "fast");
+    let g = dir.path().join("graph.toml");
+    let producer = run_machine(&g, "a");
+    std::thread::sleep(Duration::from_secs(5));
+    let consumer = run_machine(&g, "b");
+    let (p, c) = (producer.wait(), consumer.wait());
+    assert!(p.status.success(), "{:?}", text(&p));
+    assert!(c.status.success(), "{:?}", text(&c));
+    let (filtered, raw) = outputs(dir.path());
+    assert_eq!(filtered.lines().count(), 2001);
+    let rows: Vec<&str> = raw.lines().skip(1).collect();
+    assert_eq!(rows.len(), 2000);
+    for (i, row) in rows.iter().enumerate() {
+        assert_eq!(
+            row.split(',').nth(2).unwrap(),
+            i.to_string(),
+            "row {i}: {row}"
+        );
+    }
+    let summary = text(&c).1;
+    let edges: Vec<&str> = summary.lines().filter(|l| l.contains(" -> ")).collect();
+    assert_eq!(edges.len(), 3, "{summary}");
+    assert!(
+        edges
+            .iter()
+            .all(|l| l.contains("2000 samples") && l.ends_with("0 dropped")),
+        "{summary}"
+    );
+}
+
+#[test]
+fn a_killed_producer_is_noticed_within_2_s_and_the_consumer_flushes() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 20_000);
+    graph(dir.path(), &input, ["a", "b", "b"], "recorded");
+    let g = dir.path().join("graph.toml");
+    let consumer = run_machine(&g, "b");
+    let producer = run_machine(&g, "a");
+    std::thread::sleep(Duration::from_millis(2500));
+    // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+    assert_eq!(
+        unsafe { libc::kill(producer.id() as i32, libc::SIGKILL) },
+        0
+    );
+    let killed = Instant::now();
+    let out = consumer.wait();
+    let noticed = killed.elapsed();
+    drop(producer.wait_or_kill());
+    let (_, stderr) = text(&out);
+    assert!(
+        noticed < Duration::from_secs(2),
+        "took {noticed:?}: {stderr}"
+    );
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("lost node `src` on machine `a` before it finished"),
+        "{stderr}"
+    );
+    // Everything received before the loss is on disk, in order, without holes.
+    let raw = std::fs::read_to_string(dir.path().join("raw.csv")).unwrap();
+    let rows: Vec<&str> = raw.lines().skip(1).collect();
+    assert!(rows.len() > 100, "only {} rows", rows.len());
+    for (i, row) in rows.iter().enumerate() {
+        assert_eq!(
+            row.split(',').nth(2).unwrap(),
+            i.to_string(),
+            "row {i}: {row}"
+        );
+    }
+}
+
+#[test]
+fn a_killed_consumer_stops_the_producer() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 20_000);
+    graph(dir.path(), &input, ["a", "b", "b"], "recorded");
+    let g = dir.path().join("graph.toml");
+    let producer = run_machine(&g, "a");
+    let consumer = run_machine(&g, "b");
+    std::thread::sleep(Duration::from_millis(2500));
+    // SAFETY: as above.
+    assert_eq!(
+        unsafe { libc::kill(consumer.id() as i32, libc::SIGKILL) },
+        0
+    );
+    let killed = Instant::now();
+    let out = producer.wait();
+    let (_, stderr) = text(&out);
+    assert!(
+        killed.elapsed() < Duration::from_secs(2),
+        "took {:?}: {stderr}",
+        killed.elapsed()
+    );
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("on machine `b` before it finished"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_peer_that_never_comes_is_named_with_the_endpoints_tried() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 10);
+    graph(dir.path(), &input, ["a", "b", "b"], "fast");
+    let g = dir.path().join("graph.toml");
+    let started = Instant::now();
+    let out =
+        output(
+            segflow()
+                .arg("run")
+                .arg(&g)
+                .args(["--machine", "b", "--wait-timeout", "1.5"]),
+        );
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(started.elapsed() < Duration::from_secs(10));
+    assert!(
+        stderr.contains("waiting for nodes on other machines: node `src` on machine `a`"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("This machine (`b`) listens on [tcp/127.0.0.1:"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("and connects to [tcp/127.0.0.1:"),
+        "{stderr}"
+    );
+}
