@@ -279,3 +279,98 @@ fn a_peer_that_never_comes_is_named_with_the_endpoints_tried() {
         "{stderr}"
     );
 }
+
+#[test]
+fn status_lists_every_node_alive_or_missing() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 20_000);
+    graph(dir.path(), &input, ["a", "b", "b"], "recorded");
+    let g = dir.path().join("graph.toml");
+    let producer = run_machine(&g, "a");
+    let consumer = run_machine(&g, "b");
+    std::thread::sleep(Duration::from_millis(1500));
+    let out = output(segflow().arg("status").arg(&g));
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}{stderr}");
+    assert!(stdout.contains("4 of 4 nodes alive"), "{stdout}");
+    assert!(
+        stdout.contains("  lpf       signal.lowpass  alive    on b"),
+        "{stdout}"
+    );
+    drop((producer, consumer));
+    std::thread::sleep(Duration::from_millis(300));
+    let out = output(segflow().arg("status").arg(&g));
+    let (stdout, _) = text(&out);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stdout.contains("  src       replay.csv      missing  on a"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("0 of 4 nodes alive"), "{stdout}");
+}
+
+#[test]
+fn with_on_peer_loss_wait_a_lost_producer_leaves_a_gap_and_may_come_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 20_000);
+    let (pa, pb) = (free_port(), free_port());
+    let text_of = |pace: &str| {
+        format!(
+            r#"[graph]
+name = "waiting"
+on_peer_loss = "wait"
+[zenoh.a]
+listen = ["tcp/127.0.0.1:{pa}"]
+[zenoh.b]
+listen = ["tcp/127.0.0.1:{pb}"]
+connect = ["tcp/127.0.0.1:{pa}"]
+[nodes.src]
+kind = "replay.csv"
+machine = "a"
+path = "{}"
+pace = "{pace}"
+[nodes.log]
+kind = "sink.jsonl"
+machine = "b"
+path = "{}"
+inputs = ["src.out"]
+"#,
+            input.display(),
+            dir.path().join("log.jsonl").display()
+        )
+    };
+    let g = dir.path().join("graph.toml");
+    std::fs::write(&g, text_of("recorded")).unwrap();
+    let consumer = run_machine(&g, "b");
+    let first = run_machine(&g, "a");
+    std::thread::sleep(Duration::from_millis(2000));
+    // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+    assert_eq!(unsafe { libc::kill(first.id() as i32, libc::SIGKILL) }, 0);
+    drop(first.wait_or_kill());
+    std::thread::sleep(Duration::from_millis(1000));
+    // The producer comes back (at full speed this time) and the consumer carries on.
+    std::fs::write(&g, text_of("fast")).unwrap();
+    let second = run_machine(&g, "a");
+    let (s, c) = (second.wait(), consumer.wait());
+    assert!(s.status.success(), "{:?}", text(&s));
+    assert!(c.status.success(), "{:?}", text(&c));
+    let log = std::fs::read_to_string(dir.path().join("log.jsonl")).unwrap();
+    let gaps: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("\"type\":\"gap\""))
+        .collect();
+    assert_eq!(gaps.len(), 1, "{gaps:?}");
+    assert!(
+        gaps[0].contains("producer `src` on machine `a` lost"),
+        "{}",
+        gaps[0]
+    );
+    let samples = log
+        .lines()
+        .filter(|l| l.contains("\"type\":\"sample\""))
+        .count();
+    assert!(
+        samples > 20_000,
+        "the second run's 20000 samples follow the first run's: {samples}"
+    );
+}

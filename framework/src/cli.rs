@@ -11,6 +11,7 @@ use crate::diagnostic::LoadError;
 use crate::graph::{self, Deployment, Graph, Override};
 use crate::registry::{KindInfo, Registry};
 use crate::runtime::{self, LocalEdges, RunOptions, StopSignal};
+use crate::status;
 
 /// Options shared by the commands that load a graph.
 #[derive(Debug, Clone, Args)]
@@ -89,6 +90,21 @@ pub enum Command {
     Nodes {
         /// A kind, e.g. `signal.lowpass`.
         kind: Option<String>,
+    },
+    /// List every node of a running graph, alive or missing, and its machine.
+    Status {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// Connect with this machine's `[zenoh]` settings (without its listeners); by default
+        /// connect to every endpoint the graph's machines listen on or connect to.
+        #[arg(long)]
+        machine: Option<String>,
+        /// Extra endpoint to connect to, e.g. tcp/192.168.1.20:7447. Repeatable.
+        #[arg(long, value_name = "ENDPOINT")]
+        connect: Vec<String>,
+        /// Seconds to wait for answers.
+        #[arg(long, value_name = "SECONDS", default_value_t = 1.0)]
+        timeout: f64,
     },
     /// Draw a graph.
     Graph {
@@ -232,6 +248,63 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
                     .unwrap_or_default()
             ))),
         },
+        Command::Status {
+            graph,
+            machine,
+            connect,
+            timeout,
+        } => {
+            let checked = graph.load(registry)?;
+            let timeout = std::time::Duration::try_from_secs_f64(timeout).map_err(|_| {
+                CliError::Usage(format!("--timeout takes seconds >= 0, found {timeout}"))
+            })?;
+            let mut settings = match &machine {
+                Some(m) => checked
+                    .zenoh
+                    .get(m)
+                    .and_then(toml::Value::as_table)
+                    .cloned()
+                    .ok_or_else(|| {
+                        CliError::Usage(format!("the graph has no [zenoh.{m}] table"))
+                    })?,
+                None => toml::Table::new(),
+            };
+            settings.remove("listen");
+            let mut endpoints = connect;
+            if machine.is_none() {
+                for table in checked.zenoh.values().filter_map(toml::Value::as_table) {
+                    let e = graph::links::Endpoints::of(Some(table));
+                    let specific = e
+                        .listen
+                        .into_iter()
+                        .filter(|l| !l.contains("0.0.0.0") && !l.contains("[::]"));
+                    endpoints.extend(specific.chain(e.connect));
+                }
+            }
+            endpoints.sort();
+            endpoints.dedup();
+            if !endpoints.is_empty() {
+                settings.insert(
+                    "connect".into(),
+                    toml::Value::Array(endpoints.into_iter().map(Into::into).collect()),
+                );
+            }
+            let alive = tokio_runtime()?.block_on(status::alive_nodes(
+                &checked.name,
+                &settings,
+                graph.zenoh_config.as_deref(),
+                timeout,
+            ))?;
+            print!("{}", status::describe(&checked, &alive));
+            if checked.nodes.iter().all(|n| alive.contains(&n.id)) {
+                Ok(())
+            } else {
+                Err(CliError::Other(anyhow::anyhow!(
+                    "some nodes of `{}` are not running",
+                    checked.name
+                )))
+            }
+        }
         Command::Graph { graph, format } => {
             let checked = graph.load(registry)?;
             print!(

@@ -20,4 +20,5 @@ pub use params::{ParamError, ParamSchema};
 pub use registry::{BuildContext, InputPort, NodeKind, OutputPort, Registry};
 pub mod cli;
 pub mod runtime;
+pub mod status;
 pub mod transport;

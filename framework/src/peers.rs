@@ -16,6 +16,12 @@ pub fn token_key(graph: &str, node: &str) -> String {
     format!("segflow/{graph}/@alive/{node}")
 }
 
+/// The key on which a machine's runtime answers which nodes it knows to be alive (its own and
+/// the remote ones it exchanges data with), so `segflow status` sees through any one machine.
+pub fn status_key(graph: &str, machine: &str) -> String {
+    format!("segflow/{graph}/@status/{machine}")
+}
+
 /// Something that can be told about a lost producer: an input queue of this machine.
 pub(crate) trait Inject: Send + Sync {
     /// Puts a synthetic message into the queue.
@@ -58,7 +64,7 @@ struct State {
 pub(crate) struct Peers {
     remote: Arc<BTreeMap<String, Remote>>,
     state: Arc<Mutex<State>>,
-    _subscriber: Option<zenoh::pubsub::Subscriber<()>>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
 impl Peers {
@@ -73,13 +79,6 @@ impl Peers {
     ) -> anyhow::Result<Peers> {
         let remote = Arc::new(remote);
         let state = Arc::new(Mutex::new(State::default()));
-        if remote.is_empty() {
-            return Ok(Peers {
-                remote,
-                state,
-                _subscriber: None,
-            });
-        }
         let prefix = token_key(graph, "");
         let (watched, shared) = (remote.clone(), state.clone());
         let subscriber = session
@@ -90,10 +89,16 @@ impl Peers {
                 let Some(node) = sample.key_expr().as_str().strip_prefix(&prefix) else {
                     return;
                 };
+                let mut state = shared.lock().unwrap_or_else(|e| e.into_inner());
+                // Every token seen is remembered (for `segflow status`); only the nodes this
+                // machine exchanges data with are acted upon.
                 let Some(peer) = watched.get(node) else {
+                    match sample.kind() {
+                        SampleKind::Put => state.alive.insert(node.to_owned()),
+                        SampleKind::Delete => state.alive.remove(node),
+                    };
                     return;
                 };
-                let mut state = shared.lock().unwrap_or_else(|e| e.into_inner());
                 match sample.kind() {
                     SampleKind::Put => {
                         if !state.alive.insert(node.to_owned()) {
@@ -141,7 +146,7 @@ impl Peers {
         Ok(Peers {
             remote,
             state,
-            _subscriber: Some(subscriber),
+            _subscriber: subscriber,
         })
     }
 
@@ -187,6 +192,15 @@ impl Peers {
             std::thread::sleep(Duration::from_millis(5));
         }
         tracing::warn!("gave up waiting for {} to finish", nodes.join(", "));
+    }
+
+    /// The nodes of other machines seen alive now.
+    pub fn alive(&self) -> BTreeSet<String> {
+        self.state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .alive
+            .clone()
     }
 
     /// The nodes lost before they finished, `(node, machine)`.

@@ -2,12 +2,12 @@
 //! blocking tokio task (its own thread, so long computations and device reads stall nothing
 //! else), every input a bounded queue with its policy.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
 use std::panic::AssertUnwindSafe;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use zenoh::Wait;
@@ -19,7 +19,7 @@ use crate::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, Plan
 use crate::graph::spec::{PeerLoss, QueuePolicy};
 use crate::message::{Body, Message};
 use crate::node::{Flow, Node, NodeError, Outputs, Publish};
-use crate::peers::{Inject, InputLink, Peers, Remote, token_key};
+use crate::peers::{Inject, InputLink, Peers, Remote, status_key, token_key};
 use crate::registry::{BuildContext, Registry};
 use crate::wire::{self, Decoder};
 
@@ -699,6 +699,32 @@ pub async fn run(
             })?;
         tokens.push(token);
     }
+    let running: Arc<Mutex<BTreeSet<String>>> =
+        Arc::new(Mutex::new(prepared.iter().map(|p| p.0.clone()).collect()));
+    let (known, remote_alive) = (running.clone(), peers.clone());
+    let _status = session
+        .declare_queryable(status_key(
+            &deployment.graph,
+            &options.machine.replace('*', "all"),
+        ))
+        .callback(move |query| {
+            let mut alive = remote_alive.alive();
+            alive.extend(
+                known
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .iter()
+                    .cloned(),
+            );
+            let list: Vec<String> = alive.into_iter().collect();
+            if let Ok(json) = serde_json::to_string(&list)
+                && let Err(e) = query.reply(query.key_expr().clone(), json).wait()
+            {
+                tracing::debug!("status reply failed: {e}");
+            }
+        })
+        .await
+        .map_err(|e| RunError::Transport(anyhow::anyhow!("cannot answer status queries: {e}")))?;
     let waiting = Instant::now();
     let missing_error = |missing: Vec<(String, String)>| RunError::PeersMissing {
         waited: waiting.elapsed(),
@@ -738,6 +764,7 @@ pub async fn run(
         let stop = options.stop.clone();
         let (peers, linger) = (peers.clone(), options.peer_timeout);
         let consumers = remote_consumers.remove(&id).unwrap_or_default();
+        let running = running.clone();
         handles.push(tokio::task::spawn_blocking(move || {
             let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
                 drive(node.as_mut(), &mut out, &mut inputs, &stop, is_source)
@@ -751,6 +778,10 @@ pub async fn run(
             // The token says the node is alive to the other machines; it stays until the
             // remote consumers have finished with what was sent.
             peers.wait_gone(&consumers, linger);
+            running
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .remove(&id);
             drop(token);
             NodeOutcome {
                 id,

@@ -160,7 +160,6 @@ impl ReplayCsv {
                 values.push(v);
             }
         }
-        self.rows += timestamps_ns.len() as u64;
         if timestamps_ns.is_empty() {
             return Ok(None);
         }
@@ -225,13 +224,14 @@ impl Node for ReplayCsv {
                 }
             }
         }
+        self.rows += batch.len() as u64;
         out.send_samples(OUT, &self.stream, batch);
         Ok(Flow::Continue)
     }
 
     fn summary(&self) -> Option<String> {
         Some(format!(
-            "read {} samples from {}",
+            "sent {} samples from {}",
             self.rows,
             self.params.path.display()
         ))
