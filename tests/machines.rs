@@ -374,3 +374,177 @@ inputs = ["src.out"]
         "the second run's 20000 samples follow the first run's: {samples}"
     );
 }
+
+/// Two network namespaces joined by a veth pair: two hosts with their own addresses on this
+/// machine. Deleted (with the veth) on drop.
+struct TwoHosts {
+    names: [String; 2],
+    addresses: [String; 2],
+}
+
+impl TwoHosts {
+    fn create() -> Result<TwoHosts, String> {
+        let id = std::process::id() % 100_000;
+        let names = [format!("sf{id}a"), format!("sf{id}b")];
+        let subnet = 1 + id % 250;
+        let addresses = [format!("10.213.{subnet}.1"), format!("10.213.{subnet}.2")];
+        let hosts = TwoHosts { names, addresses };
+        let [a, b] = &hosts.names;
+        let steps: Vec<Vec<String>> = vec![
+            vec!["netns".into(), "add".into(), a.clone()],
+            vec!["netns".into(), "add".into(), b.clone()],
+            vec![
+                "link".into(),
+                "add".into(),
+                format!("{a}0"),
+                "type".into(),
+                "veth".into(),
+                "peer".into(),
+                "name".into(),
+                format!("{b}0"),
+            ],
+            vec![
+                "link".into(),
+                "set".into(),
+                format!("{a}0"),
+                "netns".into(),
+                a.clone(),
+            ],
+            vec![
+                "link".into(),
+                "set".into(),
+                format!("{b}0"),
+                "netns".into(),
+                b.clone(),
+            ],
+        ];
+        let mut all = steps;
+        for (ns, addr) in hosts.names.iter().zip(&hosts.addresses) {
+            let dev = format!("{ns}0");
+            all.push(vec![
+                "-n".into(),
+                ns.clone(),
+                "addr".into(),
+                "add".into(),
+                format!("{addr}/30"),
+                "dev".into(),
+                dev.clone(),
+            ]);
+            all.push(vec![
+                "-n".into(),
+                ns.clone(),
+                "link".into(),
+                "set".into(),
+                dev,
+                "up".into(),
+            ]);
+            all.push(vec![
+                "-n".into(),
+                ns.clone(),
+                "link".into(),
+                "set".into(),
+                "lo".into(),
+                "up".into(),
+            ]);
+        }
+        for args in all {
+            let out = Command::new("ip")
+                .args(&args)
+                .output()
+                .map_err(|e| format!("cannot run ip: {e}"))?;
+            if !out.status.success() {
+                return Err(format!(
+                    "`ip {}` failed: {}",
+                    args.join(" "),
+                    String::from_utf8_lossy(&out.stderr).trim()
+                ));
+            }
+        }
+        Ok(hosts)
+    }
+
+    fn exec(&self, host: usize) -> Command {
+        let mut c = Command::new("ip");
+        c.args([
+            "netns",
+            "exec",
+            &self.names[host],
+            env!("CARGO_BIN_EXE_segflow"),
+        ])
+        .current_dir(support::workspace())
+        .env_remove("RUST_LOG");
+        c
+    }
+}
+
+impl Drop for TwoHosts {
+    fn drop(&mut self) {
+        for ns in &self.names {
+            let _ = Command::new("ip").args(["netns", "del", ns]).output();
+        }
+    }
+}
+
+#[test]
+fn a_graph_runs_across_two_hosts_in_network_namespaces() {
+    let hosts = match TwoHosts::create() {
+        Ok(h) => h,
+        Err(why) => {
+            println!("skipped: network namespaces cannot be made here ({why})");
+            return;
+        }
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 2000);
+    let [a, b] = &hosts.addresses;
+    let g = dir.path().join("graph.toml");
+    std::fs::write(
+        &g,
+        format!(
+            r#"[graph]
+name = "two-hosts"
+[zenoh.a]
+listen = ["tcp/{a}:7447"]
+[zenoh.b]
+connect = ["tcp/{a}:7447"]
+[nodes.src]
+kind = "replay.csv"
+machine = "a"
+path = "{}"
+[nodes.lpf]
+kind = "signal.lowpass"
+machine = "b"
+cutoff_hz = 4.0
+input = "src.out"
+[nodes.sink]
+kind = "sink.csv"
+machine = "b"
+path = "{}"
+input = "lpf.out"
+"#,
+            input.display(),
+            dir.path().join("out.csv").display()
+        ),
+    )
+    .unwrap();
+    // The hosts cannot reach each other's loopback: the data must cross the veth link.
+    assert_ne!(a, b);
+    let consumer = ChildGuard::spawn(hosts.exec(1).arg("run").arg(&g).args(["--machine", "b"]));
+    let producer = ChildGuard::spawn(hosts.exec(0).arg("run").arg(&g).args(["--machine", "a"]));
+    let (p, c) = (producer.wait(), consumer.wait());
+    assert!(p.status.success(), "{:?}", text(&p));
+    assert!(c.status.success(), "{:?}", text(&c));
+    let out = std::fs::read_to_string(dir.path().join("out.csv")).unwrap();
+    assert_eq!(out.lines().count(), 2001);
+    // And the same graph in one process gives the same file.
+    let single = dir.path().join("single.csv");
+    let one = output(
+        segflow()
+            .arg("run")
+            .arg(&g)
+            .args(["--machine", "*", "--set"])
+            .arg(format!("sink.path={}", single.display())),
+    );
+    assert!(one.status.success(), "{:?}", text(&one));
+    assert_eq!(std::fs::read_to_string(single).unwrap(), out);
+}

@@ -9,7 +9,7 @@
 //! payloads of the same size. It then times `segflow run` of a three-node graph over a small
 //! CSV as a whole process.
 
-use std::sync::{Mutex, OnceLock};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use segflow::graph::{load_str, plan::plan};
@@ -24,9 +24,9 @@ use zenoh::Wait;
 
 const CHANNELS: usize = 6;
 
+/// Host wall-clock ns: comparable between the two processes of the cross-process part.
 fn clock() -> i64 {
-    static START: OnceLock<Instant> = OnceLock::new();
-    START.get_or_init(Instant::now).elapsed().as_nanos() as i64
+    segflow::message::now_ns()
 }
 
 fn template(batch: usize) -> Samples {
@@ -45,7 +45,11 @@ fn template(batch: usize) -> Samples {
 #[derive(Default, Clone)]
 struct Seen {
     samples: u64,
+    /// Receive time of the first message: throughput is timed from there, so connection
+    /// set-up does not count.
     first_ns: i64,
+    /// Samples in the first message.
+    first_batch: u64,
     last_ns: i64,
     latencies_ns: Vec<i64>,
 }
@@ -151,7 +155,8 @@ impl Node for BenchSink {
         if let Body::Samples(s) = &msg.body {
             let now = clock();
             if self.0.samples == 0 {
-                self.0.first_ns = s.recv_time_ns;
+                self.0.first_ns = now;
+                self.0.first_batch = s.len() as u64;
             }
             self.0.samples += s.len() as u64;
             self.0.last_ns = now;
@@ -217,7 +222,7 @@ fn hermetic_config() -> zenoh::Config {
 
 /// The same chain in raw Zenoh: publisher, `hops` forwarders, subscriber; payloads of `size`
 /// bytes whose first 8 bytes carry the send time.
-fn raw(hops: usize, messages: u64, size: usize, interval_us: u64) -> Seen {
+fn raw(hops: usize, messages: u64, batch: u64, size: usize, interval_us: u64) -> Seen {
     let session = zenoh::open(hermetic_config()).wait().expect("zenoh opens");
     let key = |i: usize| format!("raw/{i}");
     let mut threads = Vec::new();
@@ -254,7 +259,8 @@ fn raw(hops: usize, messages: u64, size: usize, interval_us: u64) -> Seen {
                     let bytes = s.payload().to_bytes();
                     let sent = i64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
                     if m == 0 {
-                        seen.first_ns = sent;
+                        seen.first_ns = now;
+                        seen.first_batch = batch;
                     }
                     seen.last_ns = now;
                     seen.latencies_ns.push(now - sent);
@@ -306,7 +312,7 @@ fn summarise(throughput_runs: &mut [f64], latency: &Seen) -> Row {
 }
 
 fn rate(seen: &Seen, samples: u64) -> f64 {
-    samples as f64 / ((seen.last_ns - seen.first_ns) as f64 * 1e-9)
+    (samples - seen.first_batch) as f64 / ((seen.last_ns - seen.first_ns) as f64 * 1e-9)
 }
 
 fn machine() -> String {
@@ -366,7 +372,210 @@ fn startup(quick: bool) {
     );
 }
 
+/// The publishing side of the cross-process part, run in a child process.
+fn child(role: &str) {
+    let parts: Vec<&str> = role.split('|').collect();
+    match parts.as_slice() {
+        ["framework", graph_path] => {
+            let registry = registry();
+            let text = std::fs::read_to_string(graph_path).expect("graph written");
+            let graph = load_str("bench.toml", &text, &[], &registry).expect("valid");
+            let options = RunOptions {
+                machine: "a".into(),
+                ..RunOptions::default()
+            };
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()
+                .expect("tokio");
+            rt.block_on(run(&plan(&graph, &registry), &registry, options))
+                .expect("runs");
+        }
+        ["raw", endpoint, messages, size, interval_us] => {
+            let mut settings = toml::Table::new();
+            settings.insert(
+                "listen".into(),
+                toml::Value::Array(vec![(*endpoint).into()]),
+            );
+            let config = segflow::transport::session_config(&settings, None).expect("valid");
+            let session = zenoh::open(config).wait().expect("zenoh opens");
+            let publisher = session
+                .declare_publisher("raw/x")
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .wait()
+                .expect("publishes");
+            while !publisher
+                .matching_status()
+                .wait()
+                .expect("status")
+                .matching()
+            {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let (messages, size, interval_us): (u64, usize, u64) = (
+                messages.parse().unwrap(),
+                size.parse().unwrap(),
+                interval_us.parse().unwrap(),
+            );
+            let template = vec![7u8; size];
+            for _ in 0..messages {
+                if interval_us > 0 {
+                    std::thread::sleep(Duration::from_micros(interval_us));
+                }
+                let mut payload = template.clone();
+                payload[..8].copy_from_slice(&clock().to_le_bytes());
+                publisher.put(payload).wait().expect("put");
+            }
+            // Stay until the subscriber has everything.
+            while publisher
+                .matching_status()
+                .wait()
+                .expect("status")
+                .matching()
+            {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+        _ => panic!("unknown child role {role}"),
+    }
+}
+
+const CHILD: &str = "SEGFLOW_BENCH_CHILD";
+
+fn spawn_child(role: String) -> std::process::Child {
+    std::process::Command::new(std::env::current_exe().expect("own path"))
+        .env(CHILD, role)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("child starts")
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Source on machine `a` (a child process), sink on machine `b` (this process), over TCP on
+/// loopback.
+fn framework_two_processes(
+    rt: &tokio::runtime::Runtime,
+    messages: u64,
+    batch: usize,
+    interval_us: u64,
+) -> Seen {
+    let port = free_port();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("graph.toml");
+    let text = format!(
+        "[graph]\nname = \"cross\"\n[zenoh.a]\nlisten = [\"tcp/127.0.0.1:{port}\"]\n[zenoh.b]\nconnect = [\"tcp/127.0.0.1:{port}\"]\n[nodes.src]\nkind = \"bench.source\"\nmachine = \"a\"\nmessages = {messages}\nbatch = {batch}\ninterval_us = {interval_us}\n[nodes.sink]\nkind = \"bench.sink\"\nmachine = \"b\"\ninput = \"src.out\"\n"
+    );
+    std::fs::write(&path, &text).expect("graph written");
+    let mut child = spawn_child(format!("framework|{}", path.display()));
+    let registry = registry();
+    let graph = load_str("bench.toml", &text, &[], &registry).expect("valid");
+    let options = RunOptions {
+        machine: "b".into(),
+        ..RunOptions::default()
+    };
+    rt.block_on(run(&plan(&graph, &registry), &registry, options))
+        .expect("runs");
+    child.wait().expect("child ends");
+    SEEN.lock().unwrap().take().expect("the sink reported")
+}
+
+fn raw_two_processes(messages: u64, batch: u64, size: usize, interval_us: u64) -> Seen {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut child = spawn_child(format!("raw|{endpoint}|{messages}|{size}|{interval_us}"));
+    let mut settings = toml::Table::new();
+    settings.insert("connect".into(), toml::Value::Array(vec![endpoint.into()]));
+    let session = zenoh::open(segflow::transport::session_config(&settings, None).expect("valid"))
+        .wait()
+        .expect("opens");
+    let (tx, rx) = flume::bounded::<zenoh::sample::Sample>(64);
+    let subscriber = session
+        .declare_subscriber("raw/x")
+        .callback(move |s| {
+            let _ = tx.send(s);
+        })
+        .wait()
+        .expect("subscribes");
+    let mut seen = Seen::default();
+    for m in 0..messages {
+        let s = rx.recv().expect("delivered");
+        let now = clock();
+        let sent = i64::from_le_bytes(s.payload().to_bytes()[..8].try_into().expect("8 bytes"));
+        if m == 0 {
+            seen.first_ns = now;
+            seen.first_batch = batch;
+        }
+        seen.last_ns = now;
+        seen.latencies_ns.push(now - sent);
+    }
+    drop(subscriber);
+    child.wait().expect("child ends");
+    session.close().wait().expect("closes");
+    seen
+}
+
+fn two_processes(rt: &tokio::runtime::Runtime, quick: bool, repeats: usize) {
+    println!("\n## Two processes on loopback (TCP), against raw Zenoh\n");
+    println!(
+        "A source in a child process, a sink in this one; raw Zenoh: a publisher in a child process, a subscriber here, same payload sizes. Ratios are segflow / raw.\n"
+    );
+    println!(
+        "| batch | payload | raw zenoh samples/s | segflow samples/s (ratio) | latency p50 / p99 µs: raw · segflow |"
+    );
+    println!("|---|---|---|---|---|");
+    for batch in [1usize, 64, 1024] {
+        let messages: u64 = if quick {
+            2_000
+        } else {
+            ((2_000_000 / batch) as u64).clamp(2_000, 50_000)
+        };
+        let latency_messages = if quick { 200 } else { 1_000 };
+        let size = wire::encode(&Message::new("bench", Body::Samples(template(batch))))
+            .expect("encodes")
+            .len();
+        let samples = messages * batch as u64;
+        let (mut raw_runs, mut fw_runs) = (Vec::new(), Vec::new());
+        for _ in 0..repeats {
+            raw_runs.push(rate(
+                &raw_two_processes(messages, batch as u64, size, 0),
+                samples,
+            ));
+            let seen = framework_two_processes(rt, messages, batch, 0);
+            assert_eq!(seen.samples, samples, "the framework lost samples");
+            fw_runs.push(rate(&seen, samples));
+        }
+        let r = summarise(
+            &mut raw_runs,
+            &raw_two_processes(latency_messages, batch as u64, size, 1000),
+        );
+        let f = summarise(
+            &mut fw_runs,
+            &framework_two_processes(rt, latency_messages, batch, 1000),
+        );
+        println!(
+            "| {batch} | {size} B | {:.3e} | {:.3e} ({:.2}) | {:.0} / {:.0} · {:.0} / {:.0} |",
+            r.throughput,
+            f.throughput,
+            f.throughput / r.throughput,
+            r.p50_us,
+            r.p99_us,
+            f.p50_us,
+            f.p99_us
+        );
+    }
+}
+
 fn main() {
+    if let Ok(role) = std::env::var(CHILD) {
+        child(&role);
+        return;
+    }
     let quick = std::env::args().any(|a| a == "--quick");
     let repeats = if quick { 1 } else { 5 };
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -375,7 +584,7 @@ fn main() {
         .expect("tokio");
     println!("## Pipeline overhead against raw Zenoh\n");
     println!(
-        "Machine: {}. Throughput: median of {repeats} back-to-back runs. Latency: paced sending (1 message per ms), sink receive time minus source send time.\n",
+        "Machine: {}. Throughput: median of {repeats} back-to-back runs, timed from the first message received to the last. Latency: paced sending (1 message per ms), sink receive time minus source send time.\n",
         machine()
     );
     println!(
@@ -400,7 +609,7 @@ fn main() {
             let (mut raw_runs, mut direct_runs, mut zenoh_runs) =
                 (Vec::new(), Vec::new(), Vec::new());
             for _ in 0..repeats {
-                raw_runs.push(rate(&raw(hops, messages, size, 0), samples));
+                raw_runs.push(rate(&raw(hops, messages, batch as u64, size, 0), samples));
                 for (mode, runs) in [
                     (LocalEdges::Direct, &mut direct_runs),
                     (LocalEdges::Zenoh, &mut zenoh_runs),
@@ -410,7 +619,10 @@ fn main() {
                     runs.push(rate(&seen, samples));
                 }
             }
-            let r = summarise(&mut raw_runs, &raw(hops, latency_messages, size, 1000));
+            let r = summarise(
+                &mut raw_runs,
+                &raw(hops, latency_messages, batch as u64, size, 1000),
+            );
             let d = summarise(
                 &mut direct_runs,
                 &rt.block_on(framework(
@@ -447,5 +659,6 @@ fn main() {
             );
         }
     }
+    two_processes(&rt, quick, repeats);
     startup(quick);
 }
