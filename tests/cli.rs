@@ -187,6 +187,7 @@ fn every_command_has_help() {
         vec!["check", "--help"],
         vec!["nodes", "--help"],
         vec!["graph", "--help"],
+        vec!["status", "--help"],
     ] {
         let out = output(segflow_cmd().args(&cmd));
         assert!(out.status.success(), "{cmd:?}");

@@ -179,29 +179,34 @@ fn a_machine_started_5_s_late_still_gets_every_sample() {
     );
 }
 
-#[test]
-fn a_killed_producer_is_noticed_within_2_s_and_the_consumer_flushes() {
+/// Runs the split graph with a slow source, kills machine `victim` mid-run, and returns the
+/// other machine's output, how long it took to end after the kill, and the run's folder.
+fn kill_mid_run(victim: &str) -> (std::process::Output, Duration, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     let input = write_input(dir.path(), 20_000);
     graph(dir.path(), &input, ["a", "b", "b"], "recorded");
     let g = dir.path().join("graph.toml");
-    let consumer = run_machine(&g, "b");
-    let producer = run_machine(&g, "a");
+    let (producer, consumer) = (run_machine(&g, "a"), run_machine(&g, "b"));
+    let (killed, survivor) = if victim == "a" {
+        (producer, consumer)
+    } else {
+        (consumer, producer)
+    };
     std::thread::sleep(Duration::from_millis(2500));
     // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
-    assert_eq!(
-        unsafe { libc::kill(producer.id() as i32, libc::SIGKILL) },
-        0
-    );
-    let killed = Instant::now();
-    let out = consumer.wait();
-    let noticed = killed.elapsed();
-    drop(producer.wait_or_kill());
+    assert_eq!(unsafe { libc::kill(killed.id() as i32, libc::SIGKILL) }, 0);
+    let at = Instant::now();
+    let out = survivor.wait();
+    let took = at.elapsed();
+    drop(killed.wait_or_kill());
+    (out, took, dir)
+}
+
+#[test]
+fn a_killed_producer_is_noticed_within_2_s_and_the_consumer_flushes() {
+    let (out, took, dir) = kill_mid_run("a");
     let (_, stderr) = text(&out);
-    assert!(
-        noticed < Duration::from_secs(2),
-        "took {noticed:?}: {stderr}"
-    );
+    assert!(took < Duration::from_secs(2), "took {took:?}: {stderr}");
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(
         stderr.contains("lost node `src` on machine `a` before it finished"),
@@ -222,26 +227,9 @@ fn a_killed_producer_is_noticed_within_2_s_and_the_consumer_flushes() {
 
 #[test]
 fn a_killed_consumer_stops_the_producer() {
-    let dir = tempfile::tempdir().unwrap();
-    let input = write_input(dir.path(), 20_000);
-    graph(dir.path(), &input, ["a", "b", "b"], "recorded");
-    let g = dir.path().join("graph.toml");
-    let producer = run_machine(&g, "a");
-    let consumer = run_machine(&g, "b");
-    std::thread::sleep(Duration::from_millis(2500));
-    // SAFETY: as above.
-    assert_eq!(
-        unsafe { libc::kill(consumer.id() as i32, libc::SIGKILL) },
-        0
-    );
-    let killed = Instant::now();
-    let out = producer.wait();
+    let (out, took, _dir) = kill_mid_run("b");
     let (_, stderr) = text(&out);
-    assert!(
-        killed.elapsed() < Duration::from_secs(2),
-        "took {:?}: {stderr}",
-        killed.elapsed()
-    );
+    assert!(took < Duration::from_secs(2), "took {took:?}: {stderr}");
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(
         stderr.contains("on machine `b` before it finished"),
