@@ -300,6 +300,44 @@ struct Row {
     p99_us: f64,
 }
 
+/// A benchmark variant: sends `messages` (paced by `interval_us` when non-zero) and reports
+/// what its sink saw.
+type Variant<'a> = Box<dyn FnMut(u64, u64) -> Seen + 'a>;
+
+/// Runs the variants back to back, interleaved, `repeats` times each for throughput, then once
+/// paced for latency; one row per variant.
+fn compare<const N: usize>(
+    mut variants: [Variant<'_>; N],
+    messages: u64,
+    latency_messages: u64,
+    batch: usize,
+    repeats: usize,
+) -> [Row; N] {
+    let samples = messages * batch as u64;
+    let mut runs: [Vec<f64>; N] = std::array::from_fn(|_| Vec::new());
+    for _ in 0..repeats {
+        for (variant, runs) in variants.iter_mut().zip(runs.iter_mut()) {
+            runs.push(rate(&variant(messages, 0), samples));
+        }
+    }
+    let mut i = 0;
+    runs.map(|mut r| {
+        let row = summarise(&mut r, &variants[i](latency_messages, 1000));
+        i += 1;
+        row
+    })
+}
+
+/// A framework run's result, after checking that nothing was lost.
+fn checked(seen: Seen, messages: u64, batch: usize) -> Seen {
+    assert_eq!(
+        seen.samples,
+        messages * batch as u64,
+        "the framework lost samples"
+    );
+    seen
+}
+
 fn summarise(throughput_runs: &mut [f64], latency: &Seen) -> Row {
     throughput_runs.sort_by(f64::total_cmp);
     let mut l = latency.latencies_ns.clone();
@@ -539,24 +577,17 @@ fn two_processes(rt: &tokio::runtime::Runtime, quick: bool, repeats: usize) {
         let size = wire::encode(&Message::new("bench", Body::Samples(template(batch))))
             .expect("encodes")
             .len();
-        let samples = messages * batch as u64;
-        let (mut raw_runs, mut fw_runs) = (Vec::new(), Vec::new());
-        for _ in 0..repeats {
-            raw_runs.push(rate(
-                &raw_two_processes(messages, batch as u64, size, 0),
-                samples,
-            ));
-            let seen = framework_two_processes(rt, messages, batch, 0);
-            assert_eq!(seen.samples, samples, "the framework lost samples");
-            fw_runs.push(rate(&seen, samples));
-        }
-        let r = summarise(
-            &mut raw_runs,
-            &raw_two_processes(latency_messages, batch as u64, size, 1000),
-        );
-        let f = summarise(
-            &mut fw_runs,
-            &framework_two_processes(rt, latency_messages, batch, 1000),
+        let [r, f] = compare(
+            [
+                Box::new(|m, interval| raw_two_processes(m, batch as u64, size, interval)),
+                Box::new(|m, interval| {
+                    checked(framework_two_processes(rt, m, batch, interval), m, batch)
+                }),
+            ],
+            messages,
+            latency_messages,
+            batch,
+            repeats,
         );
         println!(
             "| {batch} | {size} B | {:.3e} | {:.3e} ({:.2}) | {:.0} / {:.0} · {:.0} / {:.0} |",
@@ -605,43 +636,28 @@ fn main() {
             let size = wire::encode(&Message::new("bench", Body::Samples(template(batch))))
                 .expect("encodes")
                 .len();
-            let samples = messages * batch as u64;
-            let (mut raw_runs, mut direct_runs, mut zenoh_runs) =
-                (Vec::new(), Vec::new(), Vec::new());
-            for _ in 0..repeats {
-                raw_runs.push(rate(&raw(hops, messages, batch as u64, size, 0), samples));
-                for (mode, runs) in [
-                    (LocalEdges::Direct, &mut direct_runs),
-                    (LocalEdges::Zenoh, &mut zenoh_runs),
-                ] {
-                    let seen = rt.block_on(framework(mode, hops, messages, batch, 0));
-                    assert_eq!(seen.samples, samples, "the framework lost samples");
-                    runs.push(rate(&seen, samples));
-                }
-            }
-            let r = summarise(
-                &mut raw_runs,
-                &raw(hops, latency_messages, batch as u64, size, 1000),
-            );
-            let d = summarise(
-                &mut direct_runs,
-                &rt.block_on(framework(
-                    LocalEdges::Direct,
-                    hops,
-                    latency_messages,
-                    batch,
-                    1000,
-                )),
-            );
-            let z = summarise(
-                &mut zenoh_runs,
-                &rt.block_on(framework(
-                    LocalEdges::Zenoh,
-                    hops,
-                    latency_messages,
-                    batch,
-                    1000,
-                )),
+            let [r, d, z] = compare(
+                [
+                    Box::new(|m, interval| raw(hops, m, batch as u64, size, interval)),
+                    Box::new(|m, interval| {
+                        checked(
+                            rt.block_on(framework(LocalEdges::Direct, hops, m, batch, interval)),
+                            m,
+                            batch,
+                        )
+                    }),
+                    Box::new(|m, interval| {
+                        checked(
+                            rt.block_on(framework(LocalEdges::Zenoh, hops, m, batch, interval)),
+                            m,
+                            batch,
+                        )
+                    }),
+                ],
+                messages,
+                latency_messages,
+                batch,
+                repeats,
             );
             println!(
                 "| {hops} | {batch} | {size} B | {:.3e} | {:.3e} ({:.2}) | {:.3e} ({:.2}) | {:.0} / {:.0} · {:.0} / {:.0} · {:.0} / {:.0} |",
