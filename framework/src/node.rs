@@ -71,7 +71,6 @@ struct OutPort {
     name: &'static str,
     kind: MessageKind,
     seq: u64,
-    samples_sent: u64,
     destination: Destination,
 }
 
@@ -92,7 +91,6 @@ impl Outputs {
                     name: p.name,
                     kind: p.kind,
                     seq: 0,
-                    samples_sent: 0,
                     destination: Destination::Collect(Vec::new()),
                 })
                 .collect(),
@@ -113,7 +111,6 @@ impl Outputs {
                     name: p.name,
                     kind: p.kind,
                     seq: 0,
-                    samples_sent: 0,
                     destination: Destination::Publish(publisher),
                 })
                 .collect(),
@@ -147,9 +144,6 @@ impl Outputs {
         }
         msg.seq = out.seq;
         out.seq += 1;
-        if let Body::Samples(s) = &msg.body {
-            out.samples_sent += s.len() as u64;
-        }
         match &mut out.destination {
             Destination::Collect(v) => v.push(msg),
             Destination::Publish(p) => {
@@ -183,14 +177,6 @@ impl Outputs {
     /// The first send error since the last call, if any.
     pub fn take_error(&mut self) -> Option<NodeError> {
         self.error.take()
-    }
-
-    /// Samples sent per port so far, in port order.
-    pub fn samples_sent(&self) -> Vec<(&'static str, u64)> {
-        self.ports
-            .iter()
-            .map(|p| (p.name, p.samples_sent))
-            .collect()
     }
 }
 

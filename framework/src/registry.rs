@@ -50,11 +50,8 @@ impl InputPort {
         doc: &'static str,
     ) -> Self {
         InputPort {
-            name,
-            accepts,
             multiple: true,
-            required: true,
-            doc,
+            ..InputPort::new(name, accepts, doc)
         }
     }
 

@@ -300,6 +300,32 @@ struct Row {
     p99_us: f64,
 }
 
+struct Sizes {
+    /// Messages for a throughput run.
+    messages: u64,
+    /// Messages for a latency run.
+    latency_messages: u64,
+    /// Encoded size of one batch, the raw payload size.
+    size: usize,
+}
+
+/// About `samples` samples per throughput run, between 2000 and `max_messages` messages.
+fn sizes(batch: usize, quick: bool, samples: usize, max_messages: u64) -> Sizes {
+    let messages = if quick {
+        2_000
+    } else {
+        ((samples / batch) as u64).clamp(2_000, max_messages)
+    };
+    let size = wire::encode(&Message::new("bench", Body::Samples(template(batch))))
+        .expect("encodes")
+        .len();
+    Sizes {
+        messages,
+        latency_messages: if quick { 200 } else { 1_000 },
+        size,
+    }
+}
+
 /// A benchmark variant: sends `messages` (paced by `interval_us` when non-zero) and reports
 /// what its sink saw.
 type Variant<'a> = Box<dyn FnMut(u64, u64) -> Seen + 'a>;
@@ -568,15 +594,11 @@ fn two_processes(rt: &tokio::runtime::Runtime, quick: bool, repeats: usize) {
     );
     println!("|---|---|---|---|---|");
     for batch in [1usize, 64, 1024] {
-        let messages: u64 = if quick {
-            2_000
-        } else {
-            ((2_000_000 / batch) as u64).clamp(2_000, 50_000)
-        };
-        let latency_messages = if quick { 200 } else { 1_000 };
-        let size = wire::encode(&Message::new("bench", Body::Samples(template(batch))))
-            .expect("encodes")
-            .len();
+        let Sizes {
+            messages,
+            latency_messages,
+            size,
+        } = sizes(batch, quick, 2_000_000, 50_000);
         let [r, f] = compare(
             [
                 Box::new(|m, interval| raw_two_processes(m, batch as u64, size, interval)),
@@ -627,15 +649,11 @@ fn main() {
     println!("|---|---|---|---|---|---|---|");
     for hops in [1usize, 4, 16] {
         for batch in [1usize, 64, 1024] {
-            let messages: u64 = if quick {
-                2_000
-            } else {
-                ((4_000_000 / batch) as u64).clamp(2_000, 100_000)
-            };
-            let latency_messages = if quick { 200 } else { 1_000 };
-            let size = wire::encode(&Message::new("bench", Body::Samples(template(batch))))
-                .expect("encodes")
-                .len();
+            let Sizes {
+                messages,
+                latency_messages,
+                size,
+            } = sizes(batch, quick, 4_000_000, 100_000);
             let [r, d, z] = compare(
                 [
                     Box::new(|m, interval| raw(hops, m, batch as u64, size, interval)),

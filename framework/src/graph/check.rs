@@ -65,26 +65,6 @@ impl Graph {
     pub fn node(&self, id: &str) -> Option<&CheckedNode> {
         self.nodes.iter().find(|n| n.id == id)
     }
-
-    /// The graph as petgraph, node weights are ids, edge weights `from_port -> port`.
-    pub fn to_petgraph(&self) -> DiGraph<String, String> {
-        let mut g = DiGraph::new();
-        let index: HashMap<&str, NodeIndex> = self
-            .nodes
-            .iter()
-            .map(|n| (n.id.as_str(), g.add_node(n.id.clone())))
-            .collect();
-        for n in &self.nodes {
-            for w in &n.inputs {
-                g.add_edge(
-                    index[w.from_node.as_str()],
-                    index[n.id.as_str()],
-                    format!("{} -> {}", w.from_port, w.port),
-                );
-            }
-        }
-        g
-    }
 }
 
 struct PendingWire {
@@ -496,11 +476,8 @@ fn parse_wiring(
 }
 
 /// Cycles and nodes whose output reaches no sink.
-fn structure(
-    nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)],
-    spans: &SpanMap,
-    diags: &mut Vec<Diagnostic>,
-) {
+/// The wiring as petgraph; node weights are positions in `nodes`.
+fn dag(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)]) -> DiGraph<usize, ()> {
     let mut g: DiGraph<usize, ()> = DiGraph::new();
     let index: HashMap<&str, NodeIndex> = nodes
         .iter()
@@ -512,6 +489,15 @@ fn structure(
             g.add_edge(index[w.from_node.as_str()], index[n.id.as_str()], ());
         }
     }
+    g
+}
+
+fn structure(
+    nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)],
+    spans: &SpanMap,
+    diags: &mut Vec<Diagnostic>,
+) {
+    let g = dag(nodes);
     for scc in petgraph::algo::tarjan_scc(&g) {
         let self_loop = scc.len() == 1 && g.contains_edge(scc[0], scc[0]);
         if scc.len() > 1 || self_loop {
@@ -575,17 +561,13 @@ fn structure(
 }
 
 fn topological(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)]) -> Vec<String> {
-    let mut g: DiGraph<&str, ()> = DiGraph::new();
-    let index: HashMap<&str, NodeIndex> = nodes
-        .iter()
-        .map(|(n, _, _)| (n.id.as_str(), g.add_node(n.id.as_str())))
-        .collect();
-    for (n, _, _) in nodes {
-        for w in &n.inputs {
-            g.add_edge(index[w.from_node.as_str()], index[n.id.as_str()], ());
-        }
-    }
+    let g = dag(nodes);
     petgraph::algo::toposort(&g, None)
-        .map(|order| order.into_iter().map(|i| g[i].to_owned()).collect())
+        .map(|order| {
+            order
+                .into_iter()
+                .map(|i| nodes[g[i]].0.id.clone())
+                .collect()
+        })
         .unwrap_or_else(|_| nodes.iter().map(|(n, _, _)| n.id.clone()).collect())
 }
