@@ -16,15 +16,6 @@ fn segflow() -> Command {
     c
 }
 
-/// A port that was free a moment ago.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn write_input(dir: &Path, rows: usize) -> PathBuf {
     let path = dir.join("in.csv");
     let mut s = String::from("t,fx[N],fz[N]\n");
@@ -50,7 +41,7 @@ fn graph(dir: &Path, input: &Path, machines: [&str; 3], pace: &str) -> String {
             distinct.push(m);
         }
     }
-    let ports: Vec<u16> = distinct.iter().map(|_| free_port()).collect();
+    let ports: Vec<u16> = distinct.iter().map(|_| support::free_port()).collect();
     let mut g = String::from("[graph]\nname = \"split\"\n");
     for (i, m) in distinct.iter().enumerate() {
         let connect: Vec<String> = ports[..i]
@@ -301,7 +292,7 @@ fn status_lists_every_node_alive_or_missing() {
 fn with_on_peer_loss_wait_a_lost_producer_leaves_a_gap_and_may_come_back() {
     let dir = tempfile::tempdir().unwrap();
     let input = write_input(dir.path(), 20_000);
-    let (pa, pb) = (free_port(), free_port());
+    let (pa, pb) = (support::free_port(), support::free_port());
     let text_of = |pace: &str| {
         format!(
             r#"[graph]

@@ -148,7 +148,7 @@ async fn run_with(
         .collect();
     let graph =
         load_str("test.toml", text, &overrides, &registry).unwrap_or_else(|e| panic!("{e}"));
-    let deployment = plan(&graph, &registry);
+    let deployment = plan(&graph);
     let options = RunOptions {
         stop,
         local_edges,
@@ -463,7 +463,7 @@ fn every_stage_is_a_plain_serde_type() {
     let back: segflow::graph::Graph =
         serde_json::from_str(&serde_json::to_string(&graph).unwrap()).unwrap();
     assert_eq!(back, graph);
-    let deployment = plan(&graph, &registry);
+    let deployment = plan(&graph);
     let back: segflow::graph::Deployment =
         serde_json::from_str(&serde_json::to_string(&deployment).unwrap()).unwrap();
     assert_eq!(back, deployment);

@@ -191,7 +191,7 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
                     ))
                 })?;
             let checked = graph.load(registry)?;
-            let deployment = graph::plan::plan(&checked, registry);
+            let deployment = graph::plan::plan(&checked);
             let report = tokio_runtime()?.block_on(async {
                 let stop = StopSignal::new();
                 watch_ctrl_c(stop.clone());
@@ -220,7 +220,7 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
         }
         Command::Check { graph, json } => {
             let checked = graph.load(registry)?;
-            let deployment = graph::plan::plan(&checked, registry);
+            let deployment = graph::plan::plan(&checked);
             if json {
                 println!(
                     "{}",
@@ -400,7 +400,9 @@ pub fn describe_kind(info: &KindInfo) -> String {
         );
     }
     out.push_str("\noutputs:\n");
-    if info.outputs.is_empty() {
+    if info.outputs_from_params {
+        out.push_str("  (named by the node's parameters)\n");
+    } else if info.outputs.is_empty() {
         out.push_str("  (none: a sink)\n");
     }
     for p in info.outputs {

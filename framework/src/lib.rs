@@ -5,6 +5,7 @@
 //! (text → spec → checked graph → deployment), the Zenoh runtime and the CLI plumbing.
 
 pub mod diagnostic;
+pub mod external;
 pub mod graph;
 pub mod message;
 pub mod node;

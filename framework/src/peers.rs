@@ -41,6 +41,8 @@ pub(crate) struct InputLink {
 /// A remote node and what links it to this machine.
 pub(crate) struct Remote {
     pub machine: String,
+    /// What its loss means here.
+    pub policy: PeerLoss,
     pub inputs: Vec<InputLink>,
     /// End-of-stream flags of local outputs it consumes.
     pub outputs: Vec<Arc<AtomicBool>>,
@@ -69,12 +71,11 @@ pub(crate) struct Peers {
 
 impl Peers {
     /// Starts watching `remote` (node id → its links). `on_lost` is called once per node that
-    /// vanishes before finishing, after its inputs were told.
+    /// vanishes before finishing under the `stop` policy, after its inputs were told.
     pub async fn watch(
         session: &zenoh::Session,
         graph: &str,
         remote: BTreeMap<String, Remote>,
-        policy: PeerLoss,
         on_lost: impl Fn() + Send + Sync + 'static,
     ) -> anyhow::Result<Peers> {
         let remote = Arc::new(remote);
@@ -121,7 +122,7 @@ impl Peers {
                             .iter()
                             .filter(|i| !i.ended.load(Ordering::Acquire))
                         {
-                            let body = match policy {
+                            let body = match peer.policy {
                                 PeerLoss::Stop => Body::EndOfStream,
                                 PeerLoss::Wait => Body::Gap(Gap {
                                     from_ns: now,
@@ -135,7 +136,7 @@ impl Peers {
                             tracing::debug!("telling {} about the loss", input.consumer);
                             input.queue.inject(Message::new(node, body));
                         }
-                        if policy == PeerLoss::Stop {
+                        if peer.policy == PeerLoss::Stop {
                             on_lost();
                         }
                     }

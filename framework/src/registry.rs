@@ -85,6 +85,16 @@ pub struct OutputPort {
     pub doc: &'static str,
 }
 
+/// An output port as a checked graph knows it: declared by the kind, or by the node's own
+/// parameters for kinds whose ports are not fixed (`external`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub struct DeclaredOutput {
+    /// Port name.
+    pub port: String,
+    /// What it carries.
+    pub kind: MessageKind,
+}
+
 /// Facts about the node being built that it may need (for names and error messages).
 #[derive(Debug, Clone)]
 pub struct BuildContext {
@@ -112,9 +122,20 @@ pub trait NodeKind: Node + Sized + 'static {
 
     /// Builds the node. Must be cheap and touch no device: `segflow check` calls it too.
     fn build(params: Self::Params, ctx: &BuildContext) -> Result<Self, ParamError>;
+
+    /// Whether the graph file names the output ports (see [`NodeKind::outputs_for`]).
+    const OUTPUTS_FROM_PARAMS: bool = false;
+
+    /// The output ports of a node with these parameters, for the rare kind whose ports the
+    /// graph file names; `None` (the default) means [`NodeKind::OUTPUTS`].
+    fn outputs_for(params: &Self::Params) -> Option<Vec<DeclaredOutput>> {
+        let _ = params;
+        None
+    }
 }
 
 type BuildFn = fn(toml::Table, &BuildContext) -> Result<Box<dyn Node>, ParamError>;
+type OutputsFn = fn(&toml::Table) -> Option<Vec<DeclaredOutput>>;
 
 /// Everything the checker, the runtime and the CLI know about a kind.
 #[derive(Clone)]
@@ -127,9 +148,12 @@ pub struct KindInfo {
     pub inputs: &'static [InputPort],
     /// Output ports.
     pub outputs: &'static [OutputPort],
+    /// Whether each node's parameters name its output ports instead.
+    pub outputs_from_params: bool,
     /// Parameter documentation.
     pub params: ParamSchema,
     build: BuildFn,
+    outputs_for: OutputsFn,
 }
 
 impl KindInfo {
@@ -142,14 +166,26 @@ impl KindInfo {
         (self.build)(params, ctx)
     }
 
+    /// The output ports of a node with parameters `params`; `None` when they are named by
+    /// parameters that do not parse ([`KindInfo::build`] reports the mistake).
+    pub fn outputs_for(&self, params: &toml::Table) -> Option<Vec<DeclaredOutput>> {
+        if self.outputs_from_params {
+            return (self.outputs_for)(params);
+        }
+        Some(
+            self.outputs
+                .iter()
+                .map(|o| DeclaredOutput {
+                    port: o.name.to_owned(),
+                    kind: o.kind,
+                })
+                .collect(),
+        )
+    }
+
     /// Sources have no inputs.
     pub fn is_source(&self) -> bool {
         self.inputs.is_empty()
-    }
-
-    /// Sinks have no outputs.
-    pub fn is_sink(&self) -> bool {
-        self.outputs.is_empty()
     }
 
     /// The input port named `name`.
@@ -182,14 +218,29 @@ fn build_boxed<K: NodeKind>(
     Ok(Box::new(K::build(params, ctx)?))
 }
 
+fn outputs_boxed<K: NodeKind>(table: &toml::Table) -> Option<Vec<DeclaredOutput>> {
+    let params = crate::params::deserialize::<K::Params>(table.clone()).ok()?;
+    K::outputs_for(&params)
+}
+
 /// The node kinds an application knows.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Registry {
     kinds: BTreeMap<&'static str, KindInfo>,
 }
 
+impl Default for Registry {
+    fn default() -> Self {
+        let mut registry = Registry {
+            kinds: BTreeMap::new(),
+        };
+        registry.register::<crate::external::External>();
+        registry
+    }
+}
+
 impl Registry {
-    /// An empty registry.
+    /// A registry holding only the framework's own kind, `external` (a program run as a node).
     pub fn new() -> Self {
         Self::default()
     }
@@ -203,8 +254,10 @@ impl Registry {
                 summary: K::SUMMARY,
                 inputs: K::INPUTS,
                 outputs: K::OUTPUTS,
+                outputs_from_params: K::OUTPUTS_FROM_PARAMS,
                 params: ParamSchema::of::<K::Params>(),
                 build: build_boxed::<K>,
+                outputs_for: outputs_boxed::<K>,
             },
         );
         self

@@ -14,6 +14,7 @@ use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 
+use crate::external::{self, Handoff};
 use crate::graph::links::Endpoints;
 use crate::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, PlannedOutput};
 use crate::graph::spec::{PeerLoss, QueuePolicy};
@@ -148,11 +149,13 @@ pub enum RunError {
 
 fn remote_peer<'a>(
     remote: &'a mut BTreeMap<String, Remote>,
+    deployment: &Deployment,
     machine_of: &HashMap<&str, &str>,
     node: &str,
 ) -> &'a mut Remote {
     remote.entry(node.to_owned()).or_insert_with(|| Remote {
         machine: machine_of.get(node).copied().unwrap_or("?").to_owned(),
+        policy: external::loss_policy(deployment.node(node), deployment.on_peer_loss),
         inputs: Vec::new(),
         outputs: Vec::new(),
     })
@@ -528,6 +531,74 @@ async fn declare_edge(
     })
 }
 
+async fn join(handles: Vec<tokio::task::JoinHandle<NodeOutcome>>) -> Vec<NodeOutcome> {
+    let mut outcomes = Vec::new();
+    for h in handles {
+        match h.await {
+            Ok(o) => outcomes.push(o),
+            Err(e) => tracing::error!("a node task could not be joined: {e}"),
+        }
+    }
+    outcomes
+}
+
+/// The first failed node, each failure logged.
+fn first_failure(outcomes: Vec<NodeOutcome>) -> Option<RunError> {
+    let mut first = None;
+    for o in outcomes {
+        if let Err(cause) = o.result {
+            tracing::error!("node `{}` ({}) failed: {cause:#}", o.id, o.kind);
+            first.get_or_insert(RunError::Node {
+                node: o.id,
+                kind: o.kind,
+                cause,
+            });
+        }
+    }
+    first
+}
+
+/// Starts supervising the program of an external node. When it fails for good, end-of-stream
+/// is sent on its outputs for it, so its consumers everywhere finish.
+fn start_program(
+    deployment: &Deployment,
+    planned: &PlannedNode,
+    endpoint: &str,
+    session: &zenoh::Session,
+    options: &RunOptions,
+) -> Result<tokio::task::JoinHandle<NodeOutcome>, RunError> {
+    let build_error = |message: String| RunError::Build {
+        node: planned.id.clone(),
+        kind: planned.kind.clone(),
+        message,
+    };
+    let params = external::params_of(planned).map_err(|e| build_error(e.message))?;
+    let handoff = Handoff::of(deployment, planned, &params, endpoint, options.peer_timeout);
+    let (id, is_source) = (planned.id.clone(), planned.inputs.is_empty());
+    let keys: Vec<String> = planned.outputs.iter().map(|o| o.key.clone()).collect();
+    let (stop, session) = (options.stop.clone(), session.clone());
+    Ok(tokio::task::spawn_blocking(move || {
+        let result = external::supervise(&id, &params, is_source, handoff, &stop);
+        if result.is_err() {
+            stop.request();
+            let end = wire::encode(&Message::new(&id, Body::EndOfStream));
+            for key in &keys {
+                if let Ok(bytes) = &end
+                    && let Err(e) = session.put(key, bytes.clone()).wait()
+                {
+                    tracing::warn!("cannot end {key} for `{id}`: {e}");
+                }
+            }
+        }
+        NodeOutcome {
+            id,
+            kind: external::KIND.to_owned(),
+            result,
+            summary: None,
+        }
+    }))
+}
+
 /// Runs `options.machine`'s nodes until every one has finished.
 pub async fn run(
     deployment: &Deployment,
@@ -552,8 +623,27 @@ pub async fn run(
                     })?;
             (plan.nodes.iter().collect(), &plan.zenoh)
         };
-    let config = crate::transport::session_config(zenoh_settings, options.zenoh_config.as_deref())
-        .map_err(RunError::Transport)?;
+    let (programs, nodes): (Vec<&PlannedNode>, Vec<&PlannedNode>) =
+        nodes.into_iter().partition(|n| n.kind == external::KIND);
+    let mut config =
+        crate::transport::session_config(zenoh_settings, options.zenoh_config.as_deref())
+            .map_err(RunError::Transport)?;
+    // External programs connect to this session through a socket of their own.
+    let socket_dir = if programs.is_empty() {
+        None
+    } else {
+        Some(tempfile::tempdir().map_err(|e| {
+            RunError::Transport(anyhow::anyhow!(
+                "cannot make a directory for the external nodes' socket: {e}"
+            ))
+        })?)
+    };
+    let program_endpoint = socket_dir
+        .as_ref()
+        .map(|d| format!("unixsock-stream/{}", d.path().join("zenoh.sock").display()));
+    if let Some(endpoint) = &program_endpoint {
+        crate::transport::add_listener(&mut config, endpoint).map_err(RunError::Transport)?;
+    }
     let session = zenoh::open(config)
         .await
         .map_err(|e| RunError::Transport(anyhow::anyhow!("cannot open a session: {e}")))?;
@@ -597,7 +687,7 @@ pub async fn run(
                 let (input, queue, ended) =
                     subscribe(&session, i).await.map_err(RunError::Transport)?;
                 if !here.contains(producer) {
-                    remote_peer(&mut remote, &machine_of, producer)
+                    remote_peer(&mut remote, deployment, &machine_of, producer)
                         .inputs
                         .push(InputLink {
                             queue: Box::new(queue),
@@ -651,7 +741,7 @@ pub async fn run(
             for e in deployment.edges.iter().filter(|e| e.from == from) {
                 let consumer = e.to.split('.').next().unwrap_or_default();
                 if !here.contains(consumer) {
-                    remote_peer(&mut remote, &machine_of, consumer)
+                    remote_peer(&mut remote, deployment, &machine_of, consumer)
                         .outputs
                         .push(edge.ended.clone());
                     remote_consumers
@@ -678,16 +768,22 @@ pub async fn run(
     // sees our token can send), then wait for every remote node and every remote subscriber.
     let stop_on_loss = options.stop.clone();
     let peers = Arc::new(
-        Peers::watch(
-            &session,
-            &deployment.graph,
-            remote,
-            deployment.on_peer_loss,
-            move || stop_on_loss.request(),
-        )
+        Peers::watch(&session, &deployment.graph, remote, move || {
+            stop_on_loss.request()
+        })
         .await
         .map_err(RunError::Transport)?,
     );
+    let mut handles = Vec::new();
+    for planned in &programs {
+        handles.push(start_program(
+            deployment,
+            planned,
+            program_endpoint.as_deref().unwrap_or_default(),
+            &session,
+            &options,
+        )?);
+    }
     let mut tokens = Vec::new();
     for (id, ..) in &prepared {
         let token = session
@@ -742,22 +838,31 @@ pub async fn run(
             }
         },
     };
-    peers
+    let mut ready = peers
         .wait_all(options.peer_timeout, || options.stop.is_requested())
         .await
-        .map_err(missing_error)?;
+        .map_err(missing_error);
     while let Some((key, _)) = must_match.iter().find(|(_, m)| !m.load(Ordering::Acquire)) {
+        if ready.is_err() {
+            break;
+        }
         if waiting.elapsed() > options.peer_timeout || options.stop.is_requested() {
-            return Err(RunError::Transport(anyhow::anyhow!(
+            ready = Err(RunError::Transport(anyhow::anyhow!(
                 "the consumers of {key} are alive but their subscription never reached this machine"
             )));
+            break;
         }
         tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    if let Err(not_ready) = ready {
+        // A program that failed to start is the better explanation of a missing node.
+        options.stop.request();
+        let outcomes = join(handles).await;
+        return Err(first_failure(outcomes).unwrap_or(not_ready));
     }
 
     // Every subscriber exists before any node starts, so nothing sent is missed. A failing
     // node raises the stop signal too, so the sources end and the rest of the graph drains.
-    let mut handles = Vec::new();
     for ((id, kind, is_source, mut node, mut out, mut inputs), token) in
         prepared.into_iter().zip(tokens)
     {
@@ -791,35 +896,25 @@ pub async fn run(
             }
         }));
     }
-    let mut outcomes = Vec::new();
-    for h in handles {
-        match h.await {
-            Ok(o) => outcomes.push(o),
-            Err(e) => tracing::error!("a node task could not be joined: {e}"),
-        }
-    }
+    let outcomes = join(handles).await;
     let _ = session.close().await;
+    drop(socket_dir);
 
-    let mut first_error = None;
-    let mut summaries = Vec::new();
-    for o in outcomes {
-        if let Some(s) = o.summary {
-            summaries.push((o.id.clone(), s));
-        }
-        if let Err(cause) = o.result {
-            tracing::error!("node `{}` ({}) failed: {cause:#}", o.id, o.kind);
-            first_error.get_or_insert(RunError::Node {
-                node: o.id,
-                kind: o.kind,
-                cause,
-            });
-        }
-    }
-    if let Some(e) = first_error {
+    let summaries = outcomes
+        .iter()
+        .filter_map(|o| Some((o.id.clone(), o.summary.clone()?)))
+        .collect();
+    if let Some(e) = first_failure(outcomes) {
         return Err(e);
     }
-    let lost = peers.lost();
-    if !lost.is_empty() && deployment.on_peer_loss == PeerLoss::Stop {
+    let lost: Vec<(String, String)> = peers
+        .lost()
+        .into_iter()
+        .filter(|(node, _)| {
+            external::loss_policy(deployment.node(node), deployment.on_peer_loss) == PeerLoss::Stop
+        })
+        .collect();
+    if !lost.is_empty() {
         return Err(RunError::PeerLost {
             lost: list_nodes(&lost),
         });

@@ -39,6 +39,25 @@ pub fn session_config(table: &toml::Table, file: Option<&Path>) -> anyhow::Resul
     Ok(config)
 }
 
+/// Adds `endpoint` to the endpoints `config` listens on.
+pub fn add_listener(config: &mut zenoh::Config, endpoint: &str) -> anyhow::Result<()> {
+    let current = config
+        .get_json("listen/endpoints")
+        .map_err(|e| anyhow::anyhow!("cannot read the Zenoh listen endpoints: {e}"))?;
+    let mut endpoints: serde_json::Value = serde_json::from_str(&current)?;
+    match &mut endpoints {
+        serde_json::Value::Array(list) => list.push(endpoint.into()),
+        // Per-mode endpoints (`{ peer: [...], router: [...] }`): add to every mode.
+        serde_json::Value::Object(modes) => {
+            for list in modes.values_mut().filter_map(|v| v.as_array_mut()) {
+                list.push(endpoint.into());
+            }
+        }
+        other => anyhow::bail!("unexpected Zenoh listen endpoints {other}"),
+    }
+    insert(config, "listen/endpoints", &endpoints.to_string())
+}
+
 /// Nested tables become `a/b/c` paths so that each setting replaces only itself.
 fn flatten<'a>(prefix: &str, table: &'a toml::Table, out: &mut Vec<(String, &'a toml::Value)>) {
     for (key, value) in table {

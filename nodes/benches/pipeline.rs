@@ -210,9 +210,7 @@ async fn framework(
         local_edges,
         ..RunOptions::default()
     };
-    run(&plan(&graph, &registry), &registry, options)
-        .await
-        .expect("runs");
+    run(&plan(&graph), &registry, options).await.expect("runs");
     SEEN.lock().unwrap().take().expect("the sink reported")
 }
 
@@ -452,7 +450,7 @@ fn child(role: &str) {
                 .enable_all()
                 .build()
                 .expect("tokio");
-            rt.block_on(run(&plan(&graph, &registry), &registry, options))
+            rt.block_on(run(&plan(&graph), &registry, options))
                 .expect("runs");
         }
         ["raw", endpoint, messages, size, interval_us] => {
@@ -544,7 +542,7 @@ fn framework_two_processes(
         machine: "b".into(),
         ..RunOptions::default()
     };
-    rt.block_on(run(&plan(&graph, &registry), &registry, options))
+    rt.block_on(run(&plan(&graph), &registry, options))
         .expect("runs");
     child.wait().expect("child ends");
     SEEN.lock().unwrap().take().expect("the sink reported")

@@ -39,7 +39,7 @@ input = "half.out"
     let registry = segflow_examples::registry();
     // A LoadError prints every problem with its line and column.
     let checked = load_str("embedded.toml", &graph, &[], &registry)?;
-    let report = run(&plan(&checked, &registry), &registry, RunOptions::default()).await?;
+    let report = run(&plan(&checked), &registry, RunOptions::default()).await?;
     print!("{report}");
     Ok(())
 }

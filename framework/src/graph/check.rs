@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::spec::{GraphSpec, ParsedGraph, QueuePolicy, SpanMap};
 use crate::diagnostic::{Diagnostic, LoadError, Span};
 use crate::message::MessageKind;
-use crate::registry::{BuildContext, KindInfo, Registry};
+use crate::registry::{BuildContext, DeclaredOutput, KindInfo, Registry};
 use crate::suggest::closest;
 
 /// A checked graph, nodes in topological order.
@@ -41,6 +41,8 @@ pub struct CheckedNode {
     pub params: toml::Table,
     /// Wired inputs, numbered as [`crate::node::Node::process`] sees them.
     pub inputs: Vec<Wire>,
+    /// Output ports in port order; none for a sink.
+    pub outputs: Vec<DeclaredOutput>,
 }
 
 /// One edge, seen from its consumer.
@@ -106,6 +108,7 @@ pub fn check_with(
 
     // Nodes with a problem already reported are not built, so one mistake gives one message.
     let mut faulty: std::collections::HashSet<String> = std::collections::HashSet::new();
+    let mut unknown_outputs: std::collections::HashSet<String> = std::collections::HashSet::new();
     for node in &spec.nodes {
         let reported = diags.len();
         let base = format!("nodes.{}", node.id);
@@ -217,6 +220,11 @@ pub fn check_with(
         if diags.len() > reported {
             faulty.insert(node.id.clone());
         }
+        let outputs = info.outputs_for(&params).unwrap_or_else(|| {
+            // Wirings to its outputs cannot be checked; its parameter error will be reported.
+            unknown_outputs.insert(node.id.clone());
+            Vec::new()
+        });
         nodes.push((
             CheckedNode {
                 id: node.id.clone(),
@@ -224,6 +232,7 @@ pub fn check_with(
                 machine: node.machine.clone(),
                 params,
                 inputs: Vec::new(),
+                outputs,
             },
             info,
             wires,
@@ -231,8 +240,10 @@ pub fn check_with(
     }
 
     // Resolve wirings now that every node's kind is known.
-    let kinds: HashMap<&str, &KindInfo> =
-        nodes.iter().map(|(n, k, _)| (n.id.as_str(), *k)).collect();
+    let kinds: HashMap<&str, (&KindInfo, &[DeclaredOutput])> = nodes
+        .iter()
+        .map(|(n, k, _)| (n.id.as_str(), (*k, n.outputs.as_slice())))
+        .collect();
     let ids: Vec<&str> = spec.nodes.iter().map(|n| n.id.as_str()).collect();
     let mut resolved: Vec<Vec<Wire>> = Vec::new();
     for (node, info, pending) in &nodes {
@@ -252,7 +263,7 @@ pub fn check_with(
                 );
                 continue;
             };
-            let Some(producer) = kinds.get(from_node) else {
+            let Some((producer, outputs)) = kinds.get(from_node) else {
                 if !ids.contains(&from_node) {
                     diags.push(
                         Diagnostic::new(format!("node `{}`: input `{}` names node `{from_node}`, which the graph does not have", node.id, w.port), w.span.clone())
@@ -262,8 +273,11 @@ pub fn check_with(
                 }
                 continue;
             };
-            let Some((_, out)) = producer.output(from_port) else {
-                let outs: Vec<&str> = producer.outputs.iter().map(|o| o.name).collect();
+            if unknown_outputs.contains(from_node) {
+                continue;
+            }
+            let Some(out) = outputs.iter().find(|o| o.port == from_port) else {
+                let outs: Vec<&str> = outputs.iter().map(|o| o.port.as_str()).collect();
                 diags.push(
                     Diagnostic::new(
                         format!("node `{}`: input `{}` names port `{from_port}` of `{from_node}` ({}), which has no such output", node.id, w.port, producer.kind),
@@ -518,7 +532,7 @@ fn structure(
     let sinks: Vec<NodeIndex> = nodes
         .iter()
         .enumerate()
-        .filter(|(_, (_, k, _))| k.is_sink())
+        .filter(|(_, (n, _, _))| n.outputs.is_empty())
         .map(|(i, _)| NodeIndex::new(i))
         .collect();
     if sinks.is_empty() {
@@ -541,7 +555,7 @@ fn structure(
     }
     for ((n, k, _), ok) in nodes.iter().zip(reaches) {
         if !ok {
-            let port = k.outputs.first().map(|o| o.name).unwrap_or("out");
+            let port = n.outputs.first().map(|o| o.port.as_str()).unwrap_or("out");
             diags.push(
                 Diagnostic::new(
                     format!(

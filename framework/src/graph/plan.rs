@@ -6,7 +6,6 @@ use serde::{Deserialize, Serialize};
 use super::check::Graph;
 use super::spec::QueuePolicy;
 use crate::message::MessageKind;
-use crate::registry::Registry;
 
 /// The machine of nodes that name none.
 pub const DEFAULT_MACHINE: &str = "default";
@@ -123,6 +122,14 @@ impl Deployment {
         self.machines.iter().find(|m| m.name == name)
     }
 
+    /// The node with id `id`, on whichever machine.
+    pub fn node(&self, id: &str) -> Option<&PlannedNode> {
+        self.machines
+            .iter()
+            .flat_map(|m| &m.nodes)
+            .find(|n| n.id == id)
+    }
+
     /// All machine names.
     pub fn machine_names(&self) -> Vec<&str> {
         self.machines.iter().map(|m| m.name.as_str()).collect()
@@ -130,7 +137,7 @@ impl Deployment {
 }
 
 /// Places the nodes and names the keys.
-pub fn plan(graph: &Graph, registry: &Registry) -> Deployment {
+pub fn plan(graph: &Graph) -> Deployment {
     let machine_of = |id: &str| {
         graph
             .node(id)
@@ -140,9 +147,6 @@ pub fn plan(graph: &Graph, registry: &Registry) -> Deployment {
     let mut machines: Vec<MachinePlan> = Vec::new();
     let mut edges = Vec::new();
     for node in &graph.nodes {
-        let info = registry
-            .get(&node.kind)
-            .expect("a checked graph names registered kinds");
         let machine = machine_of(&node.id);
         let consumers: Vec<QueuePolicy> = graph
             .nodes
@@ -156,13 +160,13 @@ pub fn plan(graph: &Graph, registry: &Registry) -> Deployment {
             } else {
                 Congestion::Block
             };
-        let outputs = info
+        let outputs = node
             .outputs
             .iter()
             .map(|o| PlannedOutput {
-                port: o.name.to_owned(),
+                port: o.port.clone(),
                 kind: o.kind,
-                key: output_key(&graph.name, &node.id, o.name),
+                key: output_key(&graph.name, &node.id, &o.port),
                 congestion,
             })
             .collect();
