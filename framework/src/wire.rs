@@ -441,9 +441,7 @@ impl<'a> Reader<'a> {
         })?;
         let bytes = self.take(field, len)?;
         if cfg!(target_endian = "little") {
-            let mut values = vec![T::zeroed(); n];
-            bytemuck::cast_slice_mut::<T, u8>(&mut values).copy_from_slice(bytes);
-            Ok(values)
+            Ok(bytemuck::pod_collect_to_vec(bytes))
         } else {
             Ok(bytes
                 .chunks_exact(8)
