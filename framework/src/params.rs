@@ -119,15 +119,7 @@ fn param_doc(name: &str, p: &Json, required: bool) -> ParamDoc {
     };
     ParamDoc {
         name: name.to_owned(),
-        type_name: if choices.is_empty() {
-            type_name(p)
-        } else {
-            choices
-                .iter()
-                .map(|c| format!("\"{c}\""))
-                .collect::<Vec<_>>()
-                .join(" | ")
-        },
+        type_name: describe(p),
         description: p
             .get("description")
             .and_then(Json::as_str)
@@ -174,9 +166,25 @@ fn choices_of(p: &Json) -> Vec<String> {
         .unwrap_or_default()
 }
 
+/// The choices of an enumeration (`"a" | "b"`), or else the type.
+fn describe(p: &Json) -> String {
+    let choices = choices_of(p);
+    if choices.is_empty() {
+        return type_name(p);
+    }
+    choices
+        .iter()
+        .map(|c| format!("\"{c}\""))
+        .collect::<Vec<_>>()
+        .join(" | ")
+}
+
 fn type_name(p: &Json) -> String {
     match p.get("type") {
         Some(Json::String(t)) if t == "array" => match p.get("items") {
+            Some(items) if !choices_of(items).is_empty() => {
+                format!("array of ({})", describe(items))
+            }
             Some(items) => format!("array of {}", type_name(items)),
             None => "array".into(),
         },
@@ -188,12 +196,15 @@ fn type_name(p: &Json) -> String {
             .collect::<Vec<_>>()
             .join(" or "),
         _ => match p.get("anyOf").or(p.get("oneOf")).and_then(Json::as_array) {
-            Some(alts) => alts
-                .iter()
-                .map(type_name)
-                .filter(|t| t != "null")
-                .collect::<Vec<_>>()
-                .join(" or "),
+            Some(alts) => {
+                let mut names: Vec<String> = Vec::new();
+                for name in alts.iter().map(describe).filter(|t| t != "null") {
+                    if !names.contains(&name) {
+                        names.push(name);
+                    }
+                }
+                names.join(" or ")
+            }
             None => "value".into(),
         },
     }

@@ -58,6 +58,26 @@ impl OutputFile {
 
 /// Seconds with enough digits to round-trip a nanosecond timestamp.
 pub fn seconds(t_ns: i64) -> String {
-    let s = segflow::message::ns_to_seconds(t_ns);
-    format!("{s}")
+    // Exact decimal from the integer ns: 2920000000 is "2.92", not 2.9200000000000004.
+    let sign = if t_ns < 0 { "-" } else { "" };
+    let (whole, frac) = (
+        t_ns.unsigned_abs() / 1_000_000_000,
+        t_ns.unsigned_abs() % 1_000_000_000,
+    );
+    if frac == 0 {
+        return format!("{sign}{whole}");
+    }
+    let digits = format!("{frac:09}");
+    format!("{sign}{whole}.{}", digits.trim_end_matches('0'))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn seconds_are_exact_decimals() {
+        assert_eq!(super::seconds(2_920_000_000), "2.92");
+        assert_eq!(super::seconds(0), "0");
+        assert_eq!(super::seconds(8_000_000), "0.008");
+        assert_eq!(super::seconds(-1_500_000_001), "-1.500000001");
+    }
 }

@@ -1,0 +1,229 @@
+//! `changepoint.fearnhead`: exact offline segmentation at end-of-stream, of the whole input or
+//! of each segment an upstream node marks (paper 001's two stages: tactile segments first, then
+//! the audio inside each contact segment).
+
+use segflow::message::{Body, Segment};
+use segflow::{
+    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
+    ParamError,
+};
+
+use super::{Recorded, change, skipped_note};
+use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
+use crate::maths::changepoint::fearnhead::Fearnhead;
+use crate::maths::changepoint::standardize;
+
+/// One model or several.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(untagged)]
+pub enum Models {
+    /// A single model.
+    One(ModelName),
+    /// A set, equally weighted a priori.
+    Many(Vec<ModelName>),
+}
+
+/// Parameters of `changepoint.fearnhead`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+pub struct Params {
+    /// Model or list of models: `zero_mean`, `known_variance`, `normal_gamma` (default),
+    /// `threshold` (one per contact pattern), `ar1`, `ar2`, `ar3`.
+    #[serde(default = "default_models")]
+    pub model: Models,
+    /// Prior parameters of the models.
+    #[serde(flatten)]
+    pub prior: Prior,
+    /// Expected segment length in samples (geometric p = 1/lambda), ≥ 1; default: the length
+    /// of the input being segmented (paper 001's first stage, λ = 1/T).
+    #[serde(default)]
+    #[schemars(range(min = 1.0))]
+    pub lambda: Option<f64>,
+    /// Drop candidate segment starts this many nats behind the best path (near linear time;
+    /// no change probabilities then); default exact.
+    #[serde(default)]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub prune_nats: Option<f64>,
+    /// Standardise each channel over the input (each marked segment separately) first.
+    #[serde(default)]
+    pub standardize: bool,
+    /// Upstream segments with these labels are not segmented further (paper 001 drops `lr`,
+    /// no contact on either hand).
+    #[serde(default)]
+    pub skip_labels: Vec<String>,
+}
+
+fn default_models() -> Models {
+    Models::One(ModelName::NormalGamma)
+}
+
+/// The `changepoint.fearnhead` node.
+pub struct FearnheadNode {
+    id: String,
+    params: Params,
+    names: Vec<ModelName>,
+    samples: Recorded,
+    within: Vec<Segment>,
+    changes: u64,
+    segments: u64,
+}
+
+const OUT: usize = 0;
+const SEGMENTS: usize = 1;
+const WITHIN: usize = 1;
+
+impl NodeKind for FearnheadNode {
+    type Params = Params;
+    const KIND: &'static str = "changepoint.fearnhead";
+    const SUMMARY: &'static str = "Exact offline Bayesian segmentation (Fearnhead 2006) under a set of models, at end-of-stream.";
+    const INPUTS: &'static [InputPort] = &[
+        InputPort::new("input", &[MessageKind::Samples], "the stream to segment"),
+        InputPort {
+            name: "within",
+            accepts: &[MessageKind::Segments],
+            multiple: false,
+            required: false,
+            doc: "segments to segment further (each one on its own); default: the whole input",
+        },
+    ];
+    const OUTPUTS: &'static [OutputPort] = &[
+        OutputPort {
+            name: "out",
+            kind: MessageKind::ChangePoints,
+            doc: "first sample of every segment but the stream's first; probability = posterior (NaN when pruned)",
+        },
+        OutputPort {
+            name: "segments",
+            kind: MessageKind::Segments,
+            doc: "every segment, labelled with its MAP model (`parent/model` inside an upstream segment)",
+        },
+    ];
+
+    fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
+        let names = match &params.model {
+            Models::One(m) => vec![*m],
+            Models::Many(list) if list.is_empty() => {
+                return Err(ParamError::field("model", "the list of models is empty"));
+            }
+            Models::Many(list) => list.clone(),
+        };
+        Ok(FearnheadNode {
+            id: ctx.node_id.clone(),
+            params,
+            names,
+            samples: Recorded::default(),
+            within: Vec::new(),
+            changes: 0,
+            segments: 0,
+        })
+    }
+}
+
+impl FearnheadNode {
+    /// Segments kept samples `range` and sends what it found; `parent` labels the segments.
+    fn segment_range(
+        &mut self,
+        range: std::ops::Range<usize>,
+        parent: Option<&str>,
+        out: &mut Outputs,
+    ) {
+        let width = self.samples.channels.unwrap_or(1);
+        let n = range.len();
+        if n == 0 {
+            return;
+        }
+        let mut data = self.samples.values[range.start * width..range.end * width].to_vec();
+        if self.params.standardize {
+            standardize(&mut data, width);
+        }
+        let (labels, mut models): (Vec<String>, Vec<AnyModel>) = self
+            .names
+            .iter()
+            .flat_map(|name| self.params.prior.models(*name, width))
+            .unzip();
+        let lambda = self.params.lambda.unwrap_or(n as f64).max(1.0 + 1e-9);
+        let result = Fearnhead {
+            p: 1.0 / lambda,
+            prune_nats: self.params.prune_nats,
+        }
+        .segment(&mut models, &[], &data, width);
+        let stream = self.samples.stream.clone();
+        let mut starts = vec![0];
+        starts.extend(&result.changes);
+        for (k, &start) in starts.iter().enumerate() {
+            let end = starts.get(k + 1).copied().unwrap_or(n);
+            let (first, last) = (range.start + start, range.start + end - 1);
+            let index = self.samples.indices[first];
+            if index > 0 {
+                let probability = result
+                    .change_probability
+                    .as_ref()
+                    .map_or(f64::NAN, |p| if start == 0 { f64::NAN } else { p[start] });
+                self.changes += 1;
+                out.send(
+                    OUT,
+                    change(
+                        &stream,
+                        self.samples.timestamps_ns[first],
+                        index,
+                        result.log_map,
+                        probability,
+                    ),
+                );
+            }
+            let model = &labels[result.models[k]];
+            self.segments += 1;
+            out.send(
+                SEGMENTS,
+                Message::new(
+                    stream.clone(),
+                    Body::Segment(Segment {
+                        start_ns: self.samples.timestamps_ns[first],
+                        end_ns: self.samples.timestamps_ns[last],
+                        start_index: index,
+                        end_index: self.samples.indices[last] + 1,
+                        label: parent.map_or_else(|| model.clone(), |p| format!("{p}/{model}")),
+                    }),
+                ),
+            );
+        }
+    }
+}
+
+impl Node for FearnheadNode {
+    fn process(&mut self, input: usize, msg: Message, _out: &mut Outputs) -> Result<(), NodeError> {
+        match (&msg.body, input) {
+            (Body::Samples(s), _) => self.samples.push(&self.id, &msg.stream, s)?,
+            (Body::Segment(seg), WITHIN) => self.within.push(seg.clone()),
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        if self.within.is_empty() {
+            self.segment_range(0..self.samples.len(), None, out);
+            return Ok(());
+        }
+        for seg in std::mem::take(&mut self.within) {
+            if self.params.skip_labels.contains(&seg.label) {
+                continue;
+            }
+            // The kept samples whose time falls inside the upstream segment.
+            let t = &self.samples.timestamps_ns;
+            let range =
+                t.partition_point(|v| *v < seg.start_ns)..t.partition_point(|v| *v <= seg.end_ns);
+            self.segment_range(range, Some(&seg.label), out);
+        }
+        Ok(())
+    }
+
+    fn summary(&self) -> Option<String> {
+        Some(format!(
+            "{} segments, {} change points in {} samples{}",
+            self.segments,
+            self.changes,
+            self.samples.seen,
+            skipped_note(self.samples.skipped)
+        ))
+    }
+}

@@ -1,0 +1,495 @@
+//! Exact offline segmentation (Fearnhead 2006) with a geometric segment-length prior
+//! g(l) = p(1−p)^(l−1) and a set of models with prior weights: the log evidence, the MAP
+//! segmentation with the model of each segment (the Viterbi form of Fearnhead & Liu 2007), and
+//! the posterior probability of a change before each sample.
+//!
+//! The MAP and the evidence come from one forward sweep over candidate segment starts (the
+//! same shape as BOCPD's run lengths); the change probabilities need the backward recursion
+//! Q(t) too, which is the O(n²) part that pruning skips.
+
+use super::model::{ObservationModel, Sample};
+
+/// The result of a segmentation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segmentation {
+    /// Index of the first sample of every segment but the first, ascending.
+    pub changes: Vec<usize>,
+    /// The model (index into the model set) of each segment, `changes.len() + 1` of them.
+    pub models: Vec<usize>,
+    /// log of the joint density of the data and the MAP segmentation (with its models).
+    pub log_map: f64,
+    /// log p(data) summed over every segmentation and model (approximate when pruned).
+    pub log_evidence: f64,
+    /// P(a segment starts at sample s | data) for every s (0 at s = 0); `None` when pruned.
+    pub change_probability: Option<Vec<f64>>,
+}
+
+/// The segmenter's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fearnhead {
+    /// Geometric parameter p (1 / expected segment length), in (0, 1).
+    pub p: f64,
+    /// Drop a candidate segment start once its best path is this many nats (ln) behind the
+    /// best path that ends a segment at the current sample; `None` is exact.
+    pub prune_nats: Option<f64>,
+}
+
+fn logsumexp(values: impl Iterator<Item = f64> + Clone) -> f64 {
+    let max = values.clone().fold(f64::NEG_INFINITY, f64::max);
+    if max == f64::NEG_INFINITY {
+        return max;
+    }
+    max + values.map(|v| (v - max).exp()).sum::<f64>().ln()
+}
+
+/// The samples, and how to see one with its lags.
+struct Input<'a> {
+    data: &'a [f64],
+    channels: usize,
+    context: usize,
+    lags: usize,
+}
+
+impl Input<'_> {
+    /// Segmented sample `s` (after the context), its lags most recent first, zeros before
+    /// the data.
+    fn sample<'p>(&'p self, past: &'p mut [f64], s: usize) -> Sample<'p> {
+        let (c, row) = (self.channels, s + self.context);
+        for (k, lag) in past.chunks_exact_mut(c).enumerate() {
+            match row.checked_sub(k + 1) {
+                Some(i) => lag.copy_from_slice(&self.data[i * c..(i + 1) * c]),
+                None => lag.fill(0.0),
+            }
+        }
+        Sample {
+            now: &self.data[row * c..(row + 1) * c],
+            past,
+        }
+    }
+}
+
+impl Fearnhead {
+    fn ln_g(&self, len: usize) -> f64 {
+        self.p.ln() + (len as f64 - 1.0) * (-self.p).ln_1p()
+    }
+
+    /// ln(1 − G): a last segment of `len` samples has no change in its `len − 1` gaps.
+    fn ln_survive(&self, len: usize) -> f64 {
+        (len as f64 - 1.0) * (-self.p).ln_1p()
+    }
+
+    /// Segments `data` (`channels` values per sample, all finite) under `models` with prior
+    /// weights `weights` (normalised here; empty means uniform).
+    pub fn segment<M: ObservationModel>(
+        &self,
+        models: &mut [M],
+        weights: &[f64],
+        data: &[f64],
+        channels: usize,
+    ) -> Segmentation {
+        self.segment_with_context(models, weights, data, channels, 0)
+    }
+
+    /// [`Fearnhead::segment`] of `data` after its first `context` samples, which serve only
+    /// as the lags of the first samples (an AR model then needs no zeros). Indices in the
+    /// result count from the first segmented sample.
+    pub fn segment_with_context<M: ObservationModel>(
+        &self,
+        models: &mut [M],
+        weights: &[f64],
+        data: &[f64],
+        channels: usize,
+        context: usize,
+    ) -> Segmentation {
+        let n = (data.len() / channels.max(1)).saturating_sub(context);
+        if n == 0 || models.is_empty() {
+            return Segmentation {
+                changes: Vec::new(),
+                models: Vec::new(),
+                log_map: 0.0,
+                log_evidence: 0.0,
+                change_probability: (n == 0).then(Vec::new),
+            };
+        }
+        let ln_w = normalised_log_weights(weights, models.len());
+        for m in models.iter_mut() {
+            m.reserve(n + 1);
+        }
+        let lags = models.iter().map(|m| m.lags()).max().unwrap_or(0);
+        let input = Input {
+            data,
+            channels,
+            context,
+            lags,
+        };
+        let (forward, log_evidence) = self.forward(models, &ln_w, &input, n);
+        let change_probability = self.prune_nats.is_none().then(|| {
+            let q = self.backward(models, &ln_w, &input, n);
+            (0..n)
+                .map(|s| {
+                    if s == 0 {
+                        0.0
+                    } else {
+                        (forward.alpha[s] + q[s] - q[0]).exp()
+                    }
+                })
+                .collect()
+        });
+        let (changes, seg_models) = forward.trace();
+        Segmentation {
+            changes,
+            models: seg_models,
+            log_map: forward.best,
+            log_evidence,
+            change_probability,
+        }
+    }
+
+    /// One pass over the samples, extending every live candidate segment by one sample.
+    fn forward<M: ObservationModel>(
+        &self,
+        models: &[M],
+        ln_w: &[f64],
+        input: &Input<'_>,
+        n: usize,
+    ) -> (Forward, f64) {
+        let q = models.len();
+        let ks: Vec<usize> = models.iter().map(|m| m.stats_len()).collect();
+        let width: usize = ks.iter().sum();
+        let mut fwd = Forward {
+            f: vec![f64::NEG_INFINITY; n + 1],
+            alpha: vec![f64::NEG_INFINITY; n + 1],
+            from: vec![(0, 0); n + 1],
+            best: f64::NEG_INFINITY,
+            last: (0, 0),
+        };
+        fwd.f[0] = 0.0;
+        fwd.alpha[0] = 0.0;
+        // Live candidates: start, per-model accumulated log marginal, per-model statistics.
+        let mut starts: Vec<usize> = Vec::new();
+        let mut acc: Vec<f64> = Vec::new();
+        let mut stats: Vec<f64> = Vec::new();
+        let mut past = vec![0.0; input.lags * input.channels];
+        let mut seg_map: Vec<(f64, usize)> = Vec::new();
+        let mut seg_sum: Vec<f64> = Vec::new();
+        let mut log_evidence = f64::NEG_INFINITY;
+        for s in 0..n {
+            starts.push(s);
+            acc.extend(std::iter::repeat_n(0.0, q));
+            let base = stats.len();
+            stats.resize(base + width, 0.0);
+            let mut off = base;
+            for (m, k) in models.iter().zip(&ks) {
+                m.init(&mut stats[off..off + k]);
+                off += k;
+            }
+            let sample = input.sample(&mut past, s);
+            seg_map.clear();
+            seg_sum.clear();
+            for (c, cand) in stats.chunks_exact_mut(width).enumerate() {
+                let mut off = 0;
+                let mut best = (f64::NEG_INFINITY, 0);
+                for (j, (m, k)) in models.iter().zip(&ks).enumerate() {
+                    let a = &mut acc[c * q + j];
+                    *a += m.predict_update(&mut cand[off..off + k], sample);
+                    off += k;
+                    let v = ln_w[j] + *a;
+                    if v > best.0 {
+                        best = (v, j);
+                    }
+                }
+                seg_map.push(best);
+                seg_sum.push(logsumexp((0..q).map(|j| ln_w[j] + acc[c * q + j])));
+            }
+            if s + 1 < n {
+                // A segment ends at s: the next one starts at s + 1.
+                let mut best = (f64::NEG_INFINITY, (0, 0));
+                for (c, &j) in starts.iter().enumerate() {
+                    let v = fwd.f[j] + seg_map[c].0 + self.ln_g(s + 1 - j);
+                    if v > best.0 {
+                        best = (v, (j, seg_map[c].1));
+                    }
+                }
+                fwd.f[s + 1] = best.0;
+                fwd.from[s + 1] = best.1;
+                fwd.alpha[s + 1] = logsumexp(
+                    starts
+                        .iter()
+                        .enumerate()
+                        .map(|(c, &j)| fwd.alpha[j] + seg_sum[c] + self.ln_g(s + 1 - j)),
+                );
+                if let Some(nats) = self.prune_nats {
+                    let floor = fwd.f[s + 1] - nats;
+                    let mut kept = 0;
+                    for c in 0..starts.len() {
+                        if fwd.f[starts[c]] + seg_map[c].0 >= floor {
+                            starts[kept] = starts[c];
+                            acc.copy_within(c * q..(c + 1) * q, kept * q);
+                            stats.copy_within(c * width..(c + 1) * width, kept * width);
+                            kept += 1;
+                        }
+                    }
+                    starts.truncate(kept);
+                    acc.truncate(kept * q);
+                    stats.truncate(kept * width);
+                }
+            } else {
+                for (c, &j) in starts.iter().enumerate() {
+                    let v = fwd.f[j] + seg_map[c].0 + self.ln_survive(n - j);
+                    if v > fwd.best {
+                        fwd.best = v;
+                        fwd.last = (j, seg_map[c].1);
+                    }
+                }
+                log_evidence = logsumexp(
+                    starts
+                        .iter()
+                        .enumerate()
+                        .map(|(c, &j)| fwd.alpha[j] + seg_sum[c] + self.ln_survive(n - j)),
+                );
+            }
+        }
+        (fwd, log_evidence)
+    }
+
+    /// Q(t) = log p(data[t..] | a segment starts at t), for t in 0..n.
+    fn backward<M: ObservationModel>(
+        &self,
+        models: &[M],
+        ln_w: &[f64],
+        input: &Input<'_>,
+        n: usize,
+    ) -> Vec<f64> {
+        let q = models.len();
+        let mut big_q = vec![0.0; n + 1];
+        let mut stats: Vec<Vec<f64>> = models.iter().map(|m| vec![0.0; m.stats_len()]).collect();
+        let mut acc = vec![0.0; q];
+        let mut past = vec![0.0; input.lags * input.channels];
+        let mut terms = Vec::with_capacity(n);
+        for t in (0..n).rev() {
+            for (m, st) in models.iter().zip(stats.iter_mut()) {
+                m.init(st);
+            }
+            acc.fill(0.0);
+            terms.clear();
+            for s in t..n {
+                let sample = input.sample(&mut past, s);
+                for (j, (m, st)) in models.iter().zip(stats.iter_mut()).enumerate() {
+                    acc[j] += m.predict_update(st, sample);
+                }
+                let seg = logsumexp((0..q).map(|j| ln_w[j] + acc[j]));
+                terms.push(if s + 1 < n {
+                    seg + big_q[s + 1] + self.ln_g(s + 1 - t)
+                } else {
+                    seg + self.ln_survive(n - t)
+                });
+            }
+            big_q[t] = logsumexp(terms.iter().copied());
+        }
+        big_q.truncate(n);
+        big_q
+    }
+}
+
+fn normalised_log_weights(weights: &[f64], models: usize) -> Vec<f64> {
+    if weights.len() != models {
+        return vec![-(models as f64).ln(); models];
+    }
+    let total: f64 = weights.iter().sum();
+    weights.iter().map(|w| (w / total).ln()).collect()
+}
+
+struct Forward {
+    /// Best log joint of data[..s] with a segment ending at s − 1.
+    f: Vec<f64>,
+    /// log p(data[..s], a segment ends at s − 1).
+    alpha: Vec<f64>,
+    /// For each s: where the segment ending at s − 1 started, and its model.
+    from: Vec<(usize, usize)>,
+    best: f64,
+    last: (usize, usize),
+}
+
+impl Forward {
+    fn trace(&self) -> (Vec<usize>, Vec<usize>) {
+        let (mut start, mut model) = self.last;
+        let mut changes = Vec::new();
+        let mut models = vec![model];
+        while start > 0 {
+            changes.push(start);
+            (start, model) = self.from[start];
+            models.push(model);
+        }
+        changes.reverse();
+        models.reverse();
+        (changes, models)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::maths::changepoint::autoregressive::Autoregressive;
+    use crate::maths::changepoint::bocpd::{Bocpd, Rule};
+    use crate::maths::changepoint::testing::fixture;
+    use crate::maths::changepoint::zero_mean::ZeroMean;
+
+    fn exact(p: f64) -> Fearnhead {
+        Fearnhead {
+            p,
+            prune_nats: None,
+        }
+    }
+
+    #[test]
+    fn matches_the_oracle() {
+        let f = fixture("fearnhead_1d");
+        let x: Vec<f64> = serde_json::from_value(f["x"].clone()).unwrap();
+        let seg = exact(0.2).segment(&mut [ZeroMean::new(1.0, 0.1, 1)], &[], &x, 1);
+        assert!((seg.log_evidence - f["log_Q1"].as_f64().unwrap()).abs() < 1e-9);
+        assert!((seg.log_map - f["map_log_joint"].as_f64().unwrap()).abs() < 1e-9);
+        assert_eq!(seg.changes, [8]);
+        // BOCPD with hazard H gives the same evidence as Fearnhead with p = H.
+        let mut b = Bocpd::new(ZeroMean::new(1.0, 0.1, 1), 1, 5.0, Rule::HalfDrop, None);
+        x.iter().for_each(|v| {
+            b.step(std::slice::from_ref(v));
+        });
+        assert!((b.log_evidence() - seg.log_evidence).abs() < 1e-9);
+    }
+
+    #[test]
+    fn ar1_matches_the_oracle() {
+        let f = fixture("fearnhead_ar1");
+        let series: Vec<f64> = serde_json::from_value(f["series"].clone()).unwrap();
+        // The oracle segments series[1..], the first lag taken from series[0].
+        let seg = exact(0.1).segment_with_context(
+            &mut [Autoregressive::new(1, 2.0, 0.2, 1.0, 1)],
+            &[],
+            &series,
+            1,
+            1,
+        );
+        assert!(
+            (seg.log_evidence - f["log_Q1"].as_f64().unwrap()).abs() < 1e-9,
+            "{}",
+            seg.log_evidence
+        );
+        assert!(seg.changes.is_empty());
+    }
+
+    /// Every segmentation of `x` and every model of each segment, by enumeration.
+    fn brute_force(x: &[f64], p: f64, models: &mut [ZeroMean]) -> (f64, f64, Vec<usize>, Vec<f64>) {
+        use crate::maths::changepoint::model::ObservationModel as _;
+        let n = x.len();
+        let ln_w = -(models.len() as f64).ln();
+        let segment = |models: &mut [ZeroMean], a: usize, b: usize| -> Vec<f64> {
+            models
+                .iter_mut()
+                .map(|m| {
+                    let mut s = vec![0.0; m.stats_len()];
+                    m.reserve(n + 1);
+                    m.init(&mut s);
+                    for v in &x[a..b] {
+                        m.predict_update(
+                            &mut s,
+                            Sample {
+                                now: std::slice::from_ref(v),
+                                past: &[],
+                            },
+                        );
+                    }
+                    m.log_marginal(&s)
+                })
+                .collect()
+        };
+        let mut total = f64::NEG_INFINITY;
+        let mut best = (f64::NEG_INFINITY, Vec::new());
+        let mut with_change = vec![f64::NEG_INFINITY; n];
+        for mask in 0..1u32 << (n - 1) {
+            let changes: Vec<usize> = (1..n).filter(|i| mask >> (i - 1) & 1 == 1).collect();
+            let mut bounds = vec![0];
+            bounds.extend(&changes);
+            bounds.push(n);
+            let k = changes.len() as f64;
+            let mut sum = k * p.ln() + (n as f64 - 1.0 - k) * (-p).ln_1p();
+            let mut max = sum;
+            for w in bounds.windows(2) {
+                let per_model = segment(models, w[0], w[1]);
+                sum += logsumexp(per_model.iter().map(|l| l + ln_w));
+                max += per_model
+                    .iter()
+                    .map(|l| l + ln_w)
+                    .fold(f64::NEG_INFINITY, f64::max);
+            }
+            total = logsumexp([total, sum].into_iter());
+            for &c in &changes {
+                with_change[c] = logsumexp([with_change[c], sum].into_iter());
+            }
+            if max > best.0 {
+                best = (max, changes);
+            }
+        }
+        let probs = with_change.iter().map(|l| (l - total).exp()).collect();
+        (total, best.0, best.1, probs)
+    }
+
+    #[test]
+    fn equals_brute_force_over_every_segmentation() {
+        let x = [
+            0.1, -0.3, 0.2, 2.1, -1.8, 2.5, -2.2, 0.05, -0.15, 0.25, 1.9, -2.4,
+        ];
+        for n in [1, 2, 5, 12] {
+            let mut models = [ZeroMean::new(1.0, 0.1, 1), ZeroMean::new(2.0, 3.0, 1)];
+            let (total, map, changes, probs) = brute_force(&x[..n], 0.25, &mut models);
+            let seg = exact(0.25).segment(&mut models, &[], &x[..n], 1);
+            assert!(
+                (seg.log_evidence - total).abs() < 1e-9,
+                "n {n}: {} vs {total}",
+                seg.log_evidence
+            );
+            assert!((seg.log_map - map).abs() < 1e-9, "n {n}");
+            assert_eq!(seg.changes, changes, "n {n}");
+            for (s, (a, b)) in seg
+                .change_probability
+                .unwrap()
+                .iter()
+                .zip(&probs)
+                .enumerate()
+            {
+                let b = if s == 0 { 0.0 } else { *b };
+                assert!((a - b).abs() < 1e-9, "n {n}, s {s}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn pruned_and_exact_give_the_same_map_up_to_3000_samples() {
+        use crate::maths::changepoint::testing::piecewise;
+        let cases: [&[(usize, f64)]; 3] = [
+            &[(60, 1.0), (40, 3.0), (80, 0.5)],
+            &[(400, 1.0), (300, 4.0), (500, 0.7), (300, 2.0)],
+            &[(700, 1.0), (500, 3.0), (600, 0.5), (400, 2.0), (800, 1.5)],
+        ];
+        for (i, case) in cases.iter().enumerate() {
+            let x = piecewise(case, 2, 11 + i as u64);
+            let n = x.len() / 2;
+            let mut models = [ZeroMean::new(1.0, 1.0, 2)];
+            let lambda = 1.0 / 300.0;
+            let full = exact(lambda).segment(&mut models, &[], &x, 2);
+            let pruned = Fearnhead {
+                p: lambda,
+                prune_nats: Some(20.0),
+            }
+            .segment(&mut models, &[], &x, 2);
+            assert_eq!(pruned.changes, full.changes, "{n} samples");
+            assert!((pruned.log_map - full.log_map).abs() < 1e-9);
+            assert!((pruned.log_evidence - full.log_evidence).abs() < 1e-6);
+            assert_eq!(
+                full.changes.len(),
+                case.len() - 1,
+                "{n} samples: {:?}",
+                full.changes
+            );
+        }
+    }
+}
