@@ -7,6 +7,7 @@ use segflow::{
     BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
     ParamError,
 };
+use serde::Deserialize as _;
 
 use super::{Recorded, change, skipped_note};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
@@ -14,13 +15,41 @@ use crate::maths::changepoint::fearnhead::Fearnhead;
 use crate::maths::changepoint::standardize;
 
 /// One model or several.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, schemars::JsonSchema)]
 #[serde(untagged)]
 pub enum Models {
     /// A single model.
     One(ModelName),
     /// A set, equally weighted a priori.
     Many(Vec<ModelName>),
+}
+
+// By hand, so a misspelt name gets the list of names rather than "did not match any variant".
+impl<'de> serde::Deserialize<'de> for Models {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = Models;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a model name or a list of model names")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Models, E> {
+                use serde::de::IntoDeserializer;
+                ModelName::deserialize(v.into_deserializer()).map(Models::One)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<Models, A::Error> {
+                let mut list = Vec::new();
+                while let Some(m) = seq.next_element::<ModelName>()? {
+                    list.push(m);
+                }
+                Ok(Models::Many(list))
+            }
+        }
+        d.deserialize_any(Visit)
+    }
 }
 
 /// Parameters of `changepoint.fearnhead`.

@@ -151,14 +151,14 @@ impl<M: ObservationModel> Bocpd<M> {
         }
         self.remember(x);
 
-        let (map_index, map_log) = self
-            .log_r
-            .iter()
-            .copied()
-            .enumerate()
-            .fold((0, f64::NEG_INFINITY), |best, (i, l)| {
-                if l > best.1 { (i, l) } else { best }
-            });
+        let (map_index, map_log) =
+            self.log_r
+                .iter()
+                .copied()
+                .enumerate()
+                .fold((0, f64::NEG_INFINITY), |best, (i, l)| {
+                    if l > best.1 { (i, l) } else { best }
+                });
         let map_run = self.lens[map_index];
         let t = self.seen;
         self.seen += 1;
