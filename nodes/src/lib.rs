@@ -6,6 +6,7 @@ pub mod maths;
 pub mod replay;
 pub mod signal;
 pub mod sinks;
+pub mod tcpd;
 
 use segflow::Registry;
 

@@ -3,3 +3,4 @@
 
 pub mod changepoint;
 pub mod lowpass;
+pub mod tcpd;

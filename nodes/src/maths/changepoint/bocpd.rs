@@ -1,7 +1,7 @@
 //! Bayesian online change-point detection (Adams & MacKay 2007; paper 000 eqs. 2–5, 13): the
 //! exact run-length posterior under a constant hazard 1/λ, in log space, one sample at a time.
 
-use super::model::{ObservationModel, Sample};
+use super::model::{NEGLIGIBLE, ObservationModel, Sample, logsumexp};
 
 /// When a change is reported.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -47,7 +47,6 @@ pub struct Bocpd<M> {
     log_r: Vec<f64>,
     lens: Vec<usize>,
     stats: Vec<f64>,
-    scratch: Vec<f64>,
     /// The last `lags` samples, most recent first.
     past: Vec<f64>,
     seen: u64,
@@ -82,7 +81,6 @@ impl<M: ObservationModel> Bocpd<M> {
             log_r: vec![0.0],
             lens: vec![0],
             stats,
-            scratch: Vec::new(),
             past: vec![0.0; lags * channels],
             seen: 0,
             prev_map: 0,
@@ -122,43 +120,38 @@ impl<M: ObservationModel> Bocpd<M> {
             now: x,
             past: &self.past,
         };
-        self.scratch.clear();
-        let mut max = f64::NEG_INFINITY;
+        // One pass: each run's joint with x (into log_r), a running log-sum-exp, the MAP.
+        let (mut max, mut sum, mut map) = (f64::NEG_INFINITY, 0.0, 0);
         for (i, stats) in self.stats.chunks_exact_mut(k).enumerate() {
             let v = self.log_r[i] + self.model.predict_update(stats, sample);
-            max = max.max(v);
-            self.scratch.push(v);
+            self.log_r[i] = v;
+            if v > max {
+                sum = sum * (max - v).exp() + 1.0;
+                max = v;
+                map = i;
+            } else if v - max > NEGLIGIBLE {
+                sum += (v - max).exp();
+            }
         }
-        let norm = max
-            + self
-                .scratch
-                .iter()
-                .map(|v| (v - max).exp())
-                .sum::<f64>()
-                .ln();
+        let norm = max + sum.ln();
         self.log_evidence += norm;
-        for (i, v) in self.scratch.iter().enumerate() {
-            self.log_r[i] = v + self.ln_survive - norm;
-            self.lens[i] += 1;
-        }
+        let shift = self.ln_survive - norm;
+        self.log_r.iter_mut().for_each(|l| *l += shift);
+        self.lens.iter_mut().for_each(|l| *l += 1);
         // The change mass is H · Σ = H after normalising: a new run with the prior.
         self.log_r.push(self.ln_hazard);
         self.lens.push(0);
         self.stats.resize((runs + 1) * k, 0.0);
         self.model.init(&mut self.stats[runs * k..]);
+        if self.ln_hazard > self.log_r[map] {
+            map = runs;
+        }
         if self.ln_prune > f64::NEG_INFINITY {
-            self.prune(k);
+            map = self.prune(k, map);
         }
         self.remember(x);
 
-        let (map_index, map_log) =
-            self.log_r
-                .iter()
-                .copied()
-                .enumerate()
-                .fold((0, f64::NEG_INFINITY), |best, (i, l)| {
-                    if l > best.1 { (i, l) } else { best }
-                });
+        let (map_index, map_log) = (map, self.log_r[map]);
         let map_run = self.lens[map_index];
         let t = self.seen;
         self.seen += 1;
@@ -188,16 +181,16 @@ impl<M: ObservationModel> Bocpd<M> {
         }
     }
 
-    fn prune(&mut self, k: usize) {
+    /// Drops the improbable runs; returns where the MAP run ended up.
+    fn prune(&mut self, k: usize, map: usize) -> usize {
         let newest = self.lens.len() - 1;
-        let map =
-            self.log_r.iter().enumerate().fold(
-                0,
-                |best, (i, l)| if *l > self.log_r[best] { i } else { best },
-            );
         let mut kept = 0;
+        let mut new_map = 0;
         for i in 0..self.lens.len() {
             if self.log_r[i] >= self.ln_prune || i == newest || i == map {
+                if i == map {
+                    new_map = kept;
+                }
                 self.log_r[kept] = self.log_r[i];
                 self.lens[kept] = self.lens[i];
                 self.stats.copy_within(i * k..(i + 1) * k, kept * k);
@@ -208,9 +201,9 @@ impl<M: ObservationModel> Bocpd<M> {
         self.lens.truncate(kept);
         self.stats.truncate(kept * k);
         // Renormalise so the kept mass sums to one.
-        let max = self.log_r.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let total = max + self.log_r.iter().map(|l| (l - max).exp()).sum::<f64>().ln();
+        let total = logsumexp(self.log_r.iter().copied());
         self.log_r.iter_mut().for_each(|l| *l -= total);
+        new_map
     }
 
     fn remember(&mut self, x: &[f64]) {

@@ -7,7 +7,7 @@
 //! same shape as BOCPD's run lengths); the change probabilities need the backward recursion
 //! Q(t) too, which is the O(n²) part that pruning skips.
 
-use super::model::{ObservationModel, Sample};
+use super::model::{ObservationModel, Sample, logsumexp};
 
 /// The result of a segmentation.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,14 +32,6 @@ pub struct Fearnhead {
     /// Drop a candidate segment start once its best path is this many nats (ln) behind the
     /// best path that ends a segment at the current sample; `None` is exact.
     pub prune_nats: Option<f64>,
-}
-
-fn logsumexp(values: impl Iterator<Item = f64> + Clone) -> f64 {
-    let max = values.clone().fold(f64::NEG_INFINITY, f64::max);
-    if max == f64::NEG_INFINITY {
-        return max;
-    }
-    max + values.map(|v| (v - max).exp()).sum::<f64>().ln()
 }
 
 /// The samples, and how to see one with its lags.
@@ -68,16 +60,35 @@ impl Input<'_> {
     }
 }
 
-impl Fearnhead {
+/// The geometric segment-length prior in log space, its two logarithms taken once.
+#[derive(Debug, Clone, Copy)]
+struct Lengths {
+    ln_p: f64,
+    ln_q: f64,
+}
+
+impl Lengths {
+    fn new(p: f64) -> Self {
+        Lengths {
+            ln_p: p.ln(),
+            ln_q: (-p).ln_1p(),
+        }
+    }
+
+    /// ln g(len) = ln p + (len − 1) ln(1 − p).
+    #[inline]
     fn ln_g(&self, len: usize) -> f64 {
-        self.p.ln() + (len as f64 - 1.0) * (-self.p).ln_1p()
+        self.ln_p + (len as f64 - 1.0) * self.ln_q
     }
 
     /// ln(1 − G): a last segment of `len` samples has no change in its `len − 1` gaps.
+    #[inline]
     fn ln_survive(&self, len: usize) -> f64 {
-        (len as f64 - 1.0) * (-self.p).ln_1p()
+        (len as f64 - 1.0) * self.ln_q
     }
+}
 
+impl Fearnhead {
     /// Segments `data` (`channels` values per sample, all finite) under `models` with prior
     /// weights `weights` (normalised here; empty means uniform).
     pub fn segment<M: ObservationModel>(
@@ -153,6 +164,7 @@ impl Fearnhead {
         input: &Input<'_>,
         n: usize,
     ) -> (Forward, f64) {
+        let lengths = Lengths::new(self.p);
         let q = models.len();
         let ks: Vec<usize> = models.iter().map(|m| m.stats_len()).collect();
         let width: usize = ks.iter().sum();
@@ -205,7 +217,7 @@ impl Fearnhead {
                 // A segment ends at s: the next one starts at s + 1.
                 let mut best = (f64::NEG_INFINITY, (0, 0));
                 for (c, &j) in starts.iter().enumerate() {
-                    let v = fwd.f[j] + seg_map[c].0 + self.ln_g(s + 1 - j);
+                    let v = fwd.f[j] + seg_map[c].0 + lengths.ln_g(s + 1 - j);
                     if v > best.0 {
                         best = (v, (j, seg_map[c].1));
                     }
@@ -216,7 +228,7 @@ impl Fearnhead {
                     starts
                         .iter()
                         .enumerate()
-                        .map(|(c, &j)| fwd.alpha[j] + seg_sum[c] + self.ln_g(s + 1 - j)),
+                        .map(|(c, &j)| fwd.alpha[j] + seg_sum[c] + lengths.ln_g(s + 1 - j)),
                 );
                 if let Some(nats) = self.prune_nats {
                     let floor = fwd.f[s + 1] - nats;
@@ -235,7 +247,7 @@ impl Fearnhead {
                 }
             } else {
                 for (c, &j) in starts.iter().enumerate() {
-                    let v = fwd.f[j] + seg_map[c].0 + self.ln_survive(n - j);
+                    let v = fwd.f[j] + seg_map[c].0 + lengths.ln_survive(n - j);
                     if v > fwd.best {
                         fwd.best = v;
                         fwd.last = (j, seg_map[c].1);
@@ -245,7 +257,7 @@ impl Fearnhead {
                     starts
                         .iter()
                         .enumerate()
-                        .map(|(c, &j)| fwd.alpha[j] + seg_sum[c] + self.ln_survive(n - j)),
+                        .map(|(c, &j)| fwd.alpha[j] + seg_sum[c] + lengths.ln_survive(n - j)),
                 );
             }
         }
@@ -260,6 +272,7 @@ impl Fearnhead {
         input: &Input<'_>,
         n: usize,
     ) -> Vec<f64> {
+        let lengths = Lengths::new(self.p);
         let q = models.len();
         let mut big_q = vec![0.0; n + 1];
         let mut stats: Vec<Vec<f64>> = models.iter().map(|m| vec![0.0; m.stats_len()]).collect();
@@ -279,9 +292,9 @@ impl Fearnhead {
                 }
                 let seg = logsumexp((0..q).map(|j| ln_w[j] + acc[j]));
                 terms.push(if s + 1 < n {
-                    seg + big_q[s + 1] + self.ln_g(s + 1 - t)
+                    seg + big_q[s + 1] + lengths.ln_g(s + 1 - t)
                 } else {
-                    seg + self.ln_survive(n - t)
+                    seg + lengths.ln_survive(n - t)
                 });
             }
             big_q[t] = logsumexp(terms.iter().copied());

@@ -84,6 +84,29 @@ pub(crate) fn sum_ln(values: impl Iterator<Item = f64> + Clone) -> f64 {
     }
 }
 
+/// Terms this far (in nats) below the largest of a log-sum-exp are skipped: e^−40 ≈ 4e−18 is
+/// below a double's resolution next to 1, so the sum is unchanged to rounding while most
+/// run lengths (almost all of them improbable) cost no exponential.
+pub(crate) const NEGLIGIBLE: f64 = -40.0;
+
+/// ln Σ e^v.
+pub(crate) fn logsumexp(values: impl Iterator<Item = f64> + Clone) -> f64 {
+    let mut once = values.clone();
+    if let (Some(only), None) = (once.next(), once.next()) {
+        return only;
+    }
+    let max = values.clone().fold(f64::NEG_INFINITY, f64::max);
+    if max == f64::NEG_INFINITY {
+        return max;
+    }
+    let sum: f64 = values
+        .map(|v| v - max)
+        .filter(|d| *d > NEGLIGIBLE)
+        .map(f64::exp)
+        .sum();
+    max + sum.ln()
+}
+
 pub(crate) const LN_PI: f64 = 1.144_729_885_849_400_2;
 pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 

@@ -12,19 +12,24 @@ pub struct NormalGamma {
     b0: f64,
     channels: usize,
     half_step: HalfStepGammaTable,
+    /// ln(1 + 1/κ_n) by n: the predictive scale's factor, shared like `half_step`.
+    ln_kappa_ratio: Vec<f64>,
 }
 
 impl NormalGamma {
     /// Prior mean `mu0` with pseudo-count `k0`; precision Gamma(shape `a0`, rate `b0`).
     pub fn new(mu0: f64, k0: f64, a0: f64, b0: f64, channels: usize) -> Self {
-        NormalGamma {
+        let mut model = NormalGamma {
             mu0,
             k0,
             a0,
             b0,
             channels,
             half_step: HalfStepGammaTable::new(a0),
-        }
+            ln_kappa_ratio: Vec::new(),
+        };
+        model.reserve(64);
+        model
     }
 }
 
@@ -38,6 +43,10 @@ impl ObservationModel for NormalGamma {
 
     fn reserve(&mut self, len: usize) {
         self.half_step.reserve(len);
+        while self.ln_kappa_ratio.len() <= len {
+            let kappa = self.k0 + self.ln_kappa_ratio.len() as f64;
+            self.ln_kappa_ratio.push((1.0 / kappa).ln_1p());
+        }
     }
 
     fn init(&self, stats: &mut [f64]) {
@@ -65,7 +74,7 @@ impl ObservationModel for NormalGamma {
                 .map(|(p, v)| 2.0 * (p[1] + shrink * (v - p[0]) * (v - p[0]))),
         );
         let lp = d * self.half_step.get(n)
-            - 0.5 * d * (LN_PI + (1.0 / kappa).ln_1p())
+            - 0.5 * d * (LN_PI + self.ln_kappa_ratio[n])
             - 0.5 * s
             - (alpha + 0.5) * (grown - s);
         for (p, v) in pairs.chunks_exact_mut(2).zip(x.now) {

@@ -1,0 +1,476 @@
+//! The change-point engine's speed, and its peers on the same data in the same run.
+//!
+//! ```sh
+//! pip install -r nodes/benches/peers/requirements.txt     # Python peers (optional)
+//! cargo bench -p segflow-nodes --bench changepoint          # add `-- --quick`, `-- --slow`
+//! ```
+//!
+//! Peers run as separate processes on a CSV written here: `nodes/benches/peers/peers.py`
+//! (bayescd 0.4, ruptures 1.1.10) and `nodes/benches/peers/changepoint-crate` (the Rust
+//! `changepoint` crate 0.15, built here on first use into `target/peers`). A peer that cannot
+//! run is reported as not run, with the reason. `--slow` adds bayescd's offline recursion on
+//! 3000 samples (about ten minutes). Times are wall-clock medians; segflow runs on one core.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use segflow_nodes::maths::changepoint::autoregressive::Autoregressive;
+use segflow_nodes::maths::changepoint::bocpd::{Bocpd, Rule};
+use segflow_nodes::maths::changepoint::fearnhead::Fearnhead;
+use segflow_nodes::maths::changepoint::model::ObservationModel;
+use segflow_nodes::maths::changepoint::normal_gamma::NormalGamma;
+use segflow_nodes::maths::changepoint::zero_mean::ZeroMean;
+
+/// xorshift64* uniform numbers, for signals that need no data files.
+struct Rng(u64);
+
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
+/// Zero-mean noise, `channels` wide, whose per-channel scale (uniform in 0.2..3) changes at
+/// five evenly spaced points: the reference's test signal.
+fn scale_changes(n: usize, channels: usize, seed: u64) -> (Vec<f64>, Vec<usize>) {
+    let mut rng = Rng(seed);
+    let changes: Vec<usize> = (1..6).map(|k| k * n / 6).collect();
+    let mut data = Vec::with_capacity(n * channels);
+    let mut scales = vec![1.0; channels];
+    for t in 0..n {
+        if t == 0 || changes.contains(&t) {
+            scales
+                .iter_mut()
+                .for_each(|s| *s = 0.2 + 2.8 * rng.uniform());
+        }
+        for s in &scales {
+            data.push(s * rng.normal());
+        }
+    }
+    (data, changes)
+}
+
+/// Audio-like AR signal whose coefficients change every `n / 8` samples.
+fn ar_audio(n: usize, seed: u64) -> Vec<f64> {
+    let mut rng = Rng(seed);
+    let regimes = [(1.6, -0.8), (-0.9, 0.0), (0.5, 0.3), (0.0, -0.7)];
+    let (mut y1, mut y2) = (0.0, 0.0);
+    (0..n)
+        .map(|t| {
+            let (a, b) = regimes[(t * 8 / n) % regimes.len()];
+            let y = a * y1 + b * y2 + 0.1 * rng.normal();
+            (y2, y1) = (y1, y);
+            y
+        })
+        .collect()
+}
+
+fn median_time<R>(repeats: usize, mut f: impl FnMut() -> R) -> (f64, R) {
+    let mut times = Vec::new();
+    let mut last = None;
+    for _ in 0..repeats.max(1) {
+        let started = Instant::now();
+        last = Some(f());
+        times.push(started.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    (times[times.len() / 2], last.expect("ran at least once"))
+}
+
+fn bocpd_changes<M: ObservationModel>(
+    model: M,
+    data: &[f64],
+    channels: usize,
+    lambda: f64,
+    prune: Option<f64>,
+) -> (Vec<u64>, usize) {
+    let mut b = Bocpd::new(model, channels, lambda, Rule::HalfDrop, prune);
+    let mut most = 0;
+    let changes = data
+        .chunks_exact(channels)
+        .filter_map(|row| {
+            let c = b.step(row).change;
+            most = most.max(b.live_runs());
+            c
+        })
+        .collect();
+    (changes, most)
+}
+
+/// How many of `truth` have a detection within `margin` samples, and how many detections.
+fn hits(found: &[u64], truth: &[usize], margin: u64) -> String {
+    let hit = truth
+        .iter()
+        .filter(|t| found.iter().any(|f| f.abs_diff(**t as u64) <= margin))
+        .count();
+    format!(
+        "{hit}/{} true within {margin}, {} reported",
+        truth.len(),
+        found.len()
+    )
+}
+
+fn write_csv(path: &Path, data: &[f64], channels: usize) {
+    let mut s: String = (0..channels)
+        .map(|c| format!("c{c}"))
+        .collect::<Vec<_>>()
+        .join(",");
+    s.push('\n');
+    for row in data.chunks_exact(channels) {
+        s += &row
+            .iter()
+            .map(|v| v.to_string())
+            .collect::<Vec<_>>()
+            .join(",");
+        s.push('\n');
+    }
+    std::fs::write(path, s).expect("temp file written");
+}
+
+/// A peer's answer, or why it did not run.
+enum Peer {
+    Ran {
+        seconds: f64,
+        changes: Vec<u64>,
+        note: String,
+    },
+    NotRun(String),
+}
+
+fn run_peer(cmd: &mut Command) -> Peer {
+    match cmd.output() {
+        Err(e) => Peer::NotRun(format!("cannot start: {e}")),
+        Ok(out) if !out.status.success() => {
+            let err = String::from_utf8_lossy(&out.stderr);
+            Peer::NotRun(err.lines().last().unwrap_or("failed").to_owned())
+        }
+        Ok(out) => match serde_json::from_slice::<serde_json::Value>(&out.stdout) {
+            Ok(v) => Peer::Ran {
+                seconds: v["seconds"].as_f64().unwrap_or(f64::NAN),
+                changes: serde_json::from_value(v["changes"].clone()).unwrap_or_default(),
+                note: v["note"].as_str().unwrap_or("").to_owned(),
+            },
+            Err(e) => Peer::NotRun(format!("unreadable output: {e}")),
+        },
+    }
+}
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("in the workspace")
+        .to_owned()
+}
+
+fn python_peer(task: &str, data: &Path, lambda: f64) -> Peer {
+    run_peer(
+        Command::new("python3")
+            .arg(workspace().join("nodes/benches/peers/peers.py"))
+            .args([task, &data.display().to_string(), &lambda.to_string()]),
+    )
+}
+
+fn crate_peer(variant: &str, data: &Path, lambda: f64) -> Peer {
+    let root = workspace();
+    let binary = root.join("target/peers/release/changepoint-peer");
+    if !binary.exists() {
+        let built = Command::new(env!("CARGO"))
+            .args(["build", "--release", "-q", "--manifest-path"])
+            .arg(root.join("nodes/benches/peers/changepoint-crate/Cargo.toml"))
+            .env("CARGO_TARGET_DIR", root.join("target/peers"))
+            .status();
+        if !matches!(built, Ok(s) if s.success()) {
+            return Peer::NotRun("the changepoint crate peer did not build".into());
+        }
+    }
+    run_peer(Command::new(binary).args([variant, &data.display().to_string(), &lambda.to_string()]))
+}
+
+/// One table row per implementation; `ours` is the segflow time the ratio refers to.
+fn peer_row(name: &str, peer: Peer, ours: f64, truth: &[usize]) {
+    match peer {
+        Peer::Ran {
+            seconds,
+            changes,
+            note,
+        } => {
+            let found = if changes.is_empty() {
+                "(not compared)".to_owned()
+            } else {
+                hits(&changes, truth, 10)
+            };
+            println!(
+                "| {name} | {:.3} | {:.0}× | {found} | {note} |",
+                seconds,
+                seconds / ours
+            );
+        }
+        Peer::NotRun(why) => println!("| {name} | not run | | | {why} |"),
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
+    let slow = args.iter().any(|a| a == "--slow");
+    let repeats = if quick { 1 } else { 5 };
+    // `--only online|offline|audio|scaling` runs one section (for profiling).
+    let only = args
+        .iter()
+        .position(|a| a == "--only")
+        .and_then(|i| args.get(i + 1))
+        .cloned();
+    let wanted = |section: &str| only.as_deref().is_none_or(|o| o == section);
+    let dir = tempfile::tempdir().expect("temp dir");
+
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
+        })
+        .unwrap_or_default();
+    println!("## Change-point engine (issue 4)\n");
+    println!(
+        "Machine: {} cores, {cpu}. segflow: release build, one thread, median of {repeats} runs. Peers: one run each, wall time of the detection call only (data loading excluded).\n",
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    );
+
+    if wanted("online") {
+        online(repeats, dir.path());
+    }
+    if wanted("offline") {
+        offline(repeats, dir.path(), slow);
+    }
+    if wanted("audio") {
+        audio(repeats, quick);
+    }
+    if wanted("scaling") {
+        scaling(quick);
+    }
+}
+
+/// Online BOCPD, 6 × 3750 (30 s at 125 Hz), hazard 1/250.
+fn online(repeats: usize, dir: &Path) {
+    let (data, truth) = scale_changes(3750, 6, 7);
+    let csv = dir.join("online.csv");
+    write_csv(&csv, &data, 6);
+    let lambda = 250.0;
+    println!("### Online BOCPD, 6 channels × 3750 samples, λ = 250, five true changes\n");
+    println!(
+        "| implementation | seconds | peer / segflow | change points (half-drop rule where the peer reports them) | notes |"
+    );
+    println!("|---|---|---|---|---|");
+    let (zm_exact, (zm_found, zm_runs)) = median_time(repeats, || {
+        bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &data, 6, lambda, None)
+    });
+    let (zm_pruned, (zm_pruned_found, zm_pruned_runs)) = median_time(repeats, || {
+        bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &data, 6, lambda, Some(1e-10))
+    });
+    let (ng_exact, (ng_found, _)) = median_time(repeats, || {
+        bocpd_changes(
+            NormalGamma::new(0.0, 1.0, 1.0, 1.0, 6),
+            &data,
+            6,
+            lambda,
+            None,
+        )
+    });
+    let (ng_pruned, (ng_pruned_found, ng_pruned_runs)) = median_time(repeats, || {
+        bocpd_changes(
+            NormalGamma::new(0.0, 1.0, 1.0, 1.0, 6),
+            &data,
+            6,
+            lambda,
+            Some(1e-10),
+        )
+    });
+    println!(
+        "| segflow, zero-mean, exact | {zm_exact:.4} | | {} | {zm_runs} run lengths at the end |",
+        hits(&zm_found, &truth, 10)
+    );
+    println!(
+        "| segflow, zero-mean, pruned 1e-10 | {zm_pruned:.4} | | {} | at most {zm_pruned_runs} live run lengths; same change points as exact: {} |",
+        hits(&zm_pruned_found, &truth, 10),
+        zm_pruned_found == zm_found
+    );
+    println!(
+        "| segflow, Normal-Gamma, exact | {ng_exact:.4} | | {} | |",
+        hits(&ng_found, &truth, 10)
+    );
+    println!(
+        "| segflow, Normal-Gamma, pruned 1e-10 | {ng_pruned:.4} | | {} | at most {ng_pruned_runs} live run lengths; same as exact: {} |",
+        hits(&ng_pruned_found, &truth, 10),
+        ng_pruned_found == ng_found
+    );
+    peer_row(
+        "bayescd 0.4 (NumPy), product of StudentT over channels",
+        python_peer("bayescd-online", &csv, lambda),
+        ng_exact,
+        &truth,
+    );
+    peer_row(
+        "changepoint crate 0.15, Bocpd, NormalGamma(0,1,1,1)",
+        crate_peer("exact", &csv, lambda),
+        ng_exact,
+        &truth,
+    );
+    peer_row(
+        "changepoint crate 0.15, BocpdTruncated",
+        crate_peer("truncated", &csv, lambda),
+        ng_pruned,
+        &truth,
+    );
+    peer_row(
+        "ruptures 1.1.10 PELT \"normal\" (offline, penalised)",
+        python_peer("ruptures-pelt", &csv, lambda),
+        ng_exact,
+        &truth,
+    );
+    println!(
+        "| bayesian-changepoint 1.2.1 (PyTorch) | not run | | | needs torch (about 5.5 GB installed); the reference measured 7.66 s for this task on this machine |"
+    );
+    println!(
+        "\nRatios of the Normal-Gamma peers are against segflow's Normal-Gamma run of the same kind (exact or pruned).\n"
+    );
+}
+
+/// Offline Fearnhead, 1 × 3000.
+fn offline(repeats: usize, dir: &Path, slow: bool) {
+    let (data1, truth1) = scale_changes(3000, 1, 8);
+    let csv1 = dir.join("offline.csv");
+    write_csv(&csv1, &data1, 1);
+    println!("### Offline Fearnhead, 1 channel × 3000 samples, zero-mean model, p = 1/250\n");
+    println!("| implementation | seconds | peer / segflow | change points | notes |");
+    println!("|---|---|---|---|---|");
+    let exact = Fearnhead {
+        p: 1.0 / 250.0,
+        prune_nats: None,
+    };
+    let pruned = Fearnhead {
+        p: 1.0 / 250.0,
+        prune_nats: Some(20.0),
+    };
+    let (f_exact, seg) = median_time(repeats, || {
+        exact.segment(&mut [ZeroMean::new(1.0, 1.0, 1)], &[], &data1, 1)
+    });
+    let (f_pruned, seg_p) = median_time(repeats, || {
+        pruned.segment(&mut [ZeroMean::new(1.0, 1.0, 1)], &[], &data1, 1)
+    });
+    println!(
+        "| segflow, exact (MAP, evidence and change probabilities) | {f_exact:.4} | | {} | |",
+        hits(&as_u64(&seg.changes), &truth1, 10)
+    );
+    println!(
+        "| segflow, pruned 20 nats (MAP and evidence) | {f_pruned:.4} | | {} | same MAP as exact: {} |",
+        hits(&as_u64(&seg_p.changes), &truth1, 10),
+        seg_p.changes == seg.changes
+    );
+    if slow {
+        peer_row(
+            "bayescd 0.4 offline, StudentT, truncate=-40",
+            python_peer("bayescd-offline", &csv1, 250.0),
+            f_exact,
+            &truth1,
+        );
+    } else {
+        println!(
+            "| bayescd 0.4 offline, StudentT, truncate=-40 | not run | | | about 10 minutes; `-- --slow` runs it (the reference measured 603 s) |"
+        );
+    }
+    peer_row(
+        "ruptures 1.1.10 PELT \"ar\" order 2 (penalised)",
+        python_peer("ruptures-ar", &csv1, 250.0),
+        f_exact,
+        &truth1,
+    );
+    println!(
+        "| bayesian-changepoint 1.2.1 (PyTorch), exact | not run | | | needs torch; the reference measured 22.7 s for this task on this machine |"
+    );
+    println!();
+}
+
+fn ar_models() -> Vec<Autoregressive> {
+    (1..=3)
+        .map(|p| Autoregressive::new(p, 2.0, 0.2, 1.0, 1))
+        .collect()
+}
+
+fn as_u64(v: &[usize]) -> Vec<u64> {
+    v.iter().map(|c| *c as u64).collect()
+}
+
+const AUDIO: Fearnhead = Fearnhead {
+    p: 1e-5,
+    prune_nats: Some(20.0),
+};
+
+/// Pruned Fearnhead with AR(1..3) on 30 s of 4 kHz audio.
+fn audio(repeats: usize, quick: bool) {
+    let n_audio = if quick { 40_000 } else { 120_000 };
+    let audio = ar_audio(n_audio, 9);
+    let (t_audio, seg_a) = median_time(repeats.min(3), || {
+        AUDIO.segment(&mut ar_models(), &[], &audio, 1)
+    });
+    let truth_a: Vec<usize> = (1..8).map(|k| k * n_audio / 8).collect();
+    println!(
+        "### Pruned Fearnhead, AR(1), AR(2), AR(3), {n_audio} audio samples (4 kHz), p = 1e-5\n"
+    );
+    println!("| seconds | change points |");
+    println!("|---|---|");
+    println!(
+        "| {t_audio:.3} | {} |\n",
+        hits(&as_u64(&seg_a.changes), &truth_a, 40)
+    );
+}
+
+/// How the cost grows with the input length.
+fn scaling(quick: bool) {
+    let exact = Fearnhead {
+        p: 1.0 / 250.0,
+        prune_nats: None,
+    };
+    println!("### Cost against input length (seconds)\n");
+    println!(
+        "| samples | BOCPD 6 ch exact | BOCPD 6 ch pruned | Fearnhead 1 ch exact | Fearnhead AR(1..3) 1 ch pruned |"
+    );
+    println!("|---|---|---|---|---|");
+    let sizes: &[usize] = if quick {
+        &[1_000, 3_000, 10_000]
+    } else {
+        &[1_000, 3_000, 10_000, 30_000, 100_000]
+    };
+    for &n in sizes {
+        let (d6, _) = scale_changes(n, 6, 10);
+        let (d1, _) = scale_changes(n, 1, 11);
+        let a1 = ar_audio(n, 12);
+        let cell = |limit: usize, f: &mut dyn FnMut()| -> String {
+            if n > limit {
+                return "(quadratic: skipped)".into();
+            }
+            format!("{:.4}", median_time(1, f).0)
+        };
+        let b_exact = cell(30_000, &mut || {
+            bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &d6, 6, 250.0, None);
+        });
+        let b_pruned = cell(usize::MAX, &mut || {
+            bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &d6, 6, 250.0, Some(1e-10));
+        });
+        let f_ex = cell(10_000, &mut || {
+            exact.segment(&mut [ZeroMean::new(1.0, 1.0, 1)], &[], &d1, 1);
+        });
+        let f_pr = cell(usize::MAX, &mut || {
+            AUDIO.segment(&mut ar_models(), &[], &a1, 1);
+        });
+        println!("| {n} | {b_exact} | {b_pruned} | {f_ex} | {f_pr} |");
+    }
+}
