@@ -30,12 +30,13 @@ impl Autoregressive {
 
     fn per_channel(&self) -> usize {
         let p = self.order;
-        p * p + p + 2
+        p * p + p + 1
     }
 }
 
-// Statistics: [n, then per channel: M = (HᵀH + D⁻¹)⁻¹ (p×p), b = Hᵀy (p), yᵀy, ln|M|]. M is
-// kept up to date by Sherman–Morrison, so a step costs O(p²) per channel.
+// Statistics: [n, then per channel: M = (HᵀH + D⁻¹)⁻¹ (p×p), b = Hᵀy (p), yᵀy]. M is kept up
+// to date by Sherman–Morrison, so a step costs O(p²) per channel; |M| is needed only by the
+// closed-form marginal, which takes it from M.
 impl ObservationModel for Autoregressive {
     fn stats_len(&self) -> usize {
         1 + self.channels * self.per_channel()
@@ -57,7 +58,6 @@ impl ObservationModel for Autoregressive {
             for i in 0..p {
                 ch[i * p + i] = self.delta_sq;
             }
-            ch[p * p + p + 1] = p as f64 * self.delta_sq.ln();
         }
     }
 
@@ -92,7 +92,8 @@ impl ObservationModel for Autoregressive {
             // dof · scale² of the Student-t predictive.
             let w = (self.gamma + y_p_y) * (1.0 + q);
             let r = y - mean;
-            lp += c - 0.5 * (LN_PI + w.ln()) - 0.5 * (dof + 1.0) * (r * r / w).ln_1p();
+            // −½ ln(πw) − ((dof+1)/2) ln(1 + r²/w), with two logarithms.
+            lp += c - 0.5 * LN_PI + 0.5 * dof * w.ln() - 0.5 * (dof + 1.0) * (w + r * r).ln();
             for i in 0..p {
                 for j in 0..p {
                     m[i * p + j] -= mh[i] * mh[j] / (1.0 + q);
@@ -100,7 +101,6 @@ impl ObservationModel for Autoregressive {
                 b[i] += h[i] * y;
             }
             tail[0] += y * y;
-            tail[1] -= q.ln_1p();
         }
         stats[0] += 1.0;
         lp
@@ -120,12 +120,35 @@ impl ObservationModel for Autoregressive {
                 let y_p_y = tail[0] - b_m_b;
                 -n / 2.0 * LN_PI + self.nu / 2.0 * self.gamma.ln()
                     - (n + self.nu) / 2.0 * (self.gamma + y_p_y).ln()
-                    + 0.5 * (tail[1] - p as f64 * self.delta_sq.ln())
+                    + 0.5 * (ln_det(m, p) - p as f64 * self.delta_sq.ln())
                     + libm::lgamma((n + self.nu) / 2.0)
                     - libm::lgamma(self.nu / 2.0)
             })
             .sum()
     }
+}
+
+/// ln det of the symmetric positive definite `p × p` matrix `m`, by Cholesky.
+fn ln_det(m: &[f64], p: usize) -> f64 {
+    let mut l = m.to_vec();
+    let mut sum = 0.0;
+    for j in 0..p {
+        let mut d = l[j * p + j];
+        for k in 0..j {
+            d -= l[j * p + k] * l[j * p + k];
+        }
+        let d = d.max(f64::MIN_POSITIVE).sqrt();
+        sum += 2.0 * d.ln();
+        l[j * p + j] = d;
+        for i in j + 1..p {
+            let mut v = l[i * p + j];
+            for k in 0..j {
+                v -= l[i * p + k] * l[j * p + k];
+            }
+            l[i * p + j] = v / d;
+        }
+    }
+    sum
 }
 
 #[cfg(test)]

@@ -133,9 +133,15 @@ impl Fearnhead {
             context,
             lags,
         };
-        let (forward, log_evidence) = self.forward(models, &ln_w, &input, n);
+        // Exact runs keep every segment's log marginal for the backward pass when it fits.
+        let mut table = (self.prune_nats.is_none() && n * (n + 1) / 2 <= TABLE_LIMIT)
+            .then(|| Vec::with_capacity(n * (n + 1) / 2));
+        let (forward, log_evidence) = self.forward(models, &ln_w, &input, n, table.as_mut());
         let change_probability = self.prune_nats.is_none().then(|| {
-            let q = self.backward(models, &ln_w, &input, n);
+            let q = match &table {
+                Some(t) => self.backward_from_table(t, n),
+                None => self.backward(models, &ln_w, &input, n),
+            };
             (0..n)
                 .map(|s| {
                     if s == 0 {
@@ -163,6 +169,7 @@ impl Fearnhead {
         ln_w: &[f64],
         input: &Input<'_>,
         n: usize,
+        mut table: Option<&mut Vec<f64>>,
     ) -> (Forward, f64) {
         let lengths = Lengths::new(self.p);
         let q = models.len();
@@ -212,6 +219,9 @@ impl Fearnhead {
                 }
                 seg_map.push(best);
                 seg_sum.push(logsumexp((0..q).map(|j| ln_w[j] + acc[c * q + j])));
+            }
+            if let Some(t) = table.as_deref_mut() {
+                t.extend_from_slice(&seg_sum);
             }
             if s + 1 < n {
                 // A segment ends at s: the next one starts at s + 1.
@@ -264,6 +274,28 @@ impl Fearnhead {
         (fwd, log_evidence)
     }
 
+    /// [`Fearnhead::backward`] from the segment marginals the forward pass kept: column s
+    /// (segments ending at s) holds starts 0..=s, so segment (t, s) is at s(s+1)/2 + t.
+    fn backward_from_table(&self, table: &[f64], n: usize) -> Vec<f64> {
+        let lengths = Lengths::new(self.p);
+        let mut big_q = vec![0.0; n + 1];
+        let mut terms = Vec::with_capacity(n);
+        for t in (0..n).rev() {
+            terms.clear();
+            for s in t..n {
+                let seg = table[s * (s + 1) / 2 + t];
+                terms.push(if s + 1 < n {
+                    seg + big_q[s + 1] + lengths.ln_g(s + 1 - t)
+                } else {
+                    seg + lengths.ln_survive(n - t)
+                });
+            }
+            big_q[t] = logsumexp(terms.iter().copied());
+        }
+        big_q.truncate(n);
+        big_q
+    }
+
     /// Q(t) = log p(data[t..] | a segment starts at t), for t in 0..n.
     fn backward<M: ObservationModel>(
         &self,
@@ -303,6 +335,9 @@ impl Fearnhead {
         big_q
     }
 }
+
+/// Most segment marginals kept between the two exact passes (16 M, 128 MB: n ≈ 5600).
+const TABLE_LIMIT: usize = 16 << 20;
 
 fn normalised_log_weights(weights: &[f64], models: usize) -> Vec<f64> {
     if weights.len() != models {
