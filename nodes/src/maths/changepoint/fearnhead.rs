@@ -7,7 +7,7 @@
 //! same shape as BOCPD's run lengths); the change probabilities need the backward recursion
 //! Q(t) too, which is the O(n²) part that pruning skips.
 
-use super::model::{ObservationModel, Sample, logsumexp};
+use super::model::{NEGLIGIBLE, ObservationModel, Sample, logsumexp};
 
 /// The result of a segmentation.
 #[derive(Debug, Clone, PartialEq)]
@@ -189,8 +189,8 @@ impl Fearnhead {
         let mut acc: Vec<f64> = Vec::new();
         let mut stats: Vec<f64> = Vec::new();
         let mut past = vec![0.0; input.lags * input.channels];
-        let mut seg_map: Vec<(f64, usize)> = Vec::new();
-        let mut seg_sum: Vec<f64> = Vec::new();
+        // Per candidate, the best path through it so far (only kept when pruning).
+        let mut paths: Vec<f64> = Vec::new();
         let mut log_evidence = f64::NEG_INFINITY;
         for s in 0..n {
             starts.push(s);
@@ -203,95 +203,117 @@ impl Fearnhead {
                 off += k;
             }
             let sample = input.sample(&mut past, s);
-            seg_map.clear();
-            seg_sum.clear();
-            for (c, cand) in stats.chunks_exact_mut(width).enumerate() {
+            let last = s + 1 == n;
+            paths.clear();
+            // One pass over the candidates: extend each segment by sample s, then offer it
+            // to the best path (max) and to the evidence (running log-sum-exp) of "a segment
+            // ends at s", or of the whole input at the last sample.
+            let mut best = (f64::NEG_INFINITY, (0, 0));
+            let (mut a_max, mut a_sum) = (f64::NEG_INFINITY, 0.0f64);
+            for ((c, cand), &j) in stats.chunks_exact_mut(width).enumerate().zip(&starts) {
+                let accs = &mut acc[c * q..(c + 1) * q];
                 let mut off = 0;
-                let mut best = (f64::NEG_INFINITY, 0);
-                for (j, (m, k)) in models.iter().zip(&ks).enumerate() {
-                    let a = &mut acc[c * q + j];
+                let mut seg_best = (f64::NEG_INFINITY, 0);
+                for (model, ((m, k), a)) in models.iter().zip(&ks).zip(accs.iter_mut()).enumerate()
+                {
                     *a += m.predict_update(&mut cand[off..off + k], sample);
                     off += k;
-                    let v = ln_w[j] + *a;
-                    if v > best.0 {
-                        best = (v, j);
+                    let v = ln_w[model] + *a;
+                    if v > seg_best.0 {
+                        seg_best = (v, model);
                     }
                 }
-                seg_map.push(best);
-                seg_sum.push(logsumexp((0..q).map(|j| ln_w[j] + acc[c * q + j])));
+                let seg_sum = if q == 1 {
+                    seg_best.0
+                } else {
+                    logsumexp(accs.iter().zip(ln_w).map(|(a, w)| a + w))
+                };
+                if let Some(t) = table.as_deref_mut() {
+                    t.push(seg_sum);
+                }
+                let tail = if last {
+                    lengths.ln_survive(n - j)
+                } else {
+                    lengths.ln_g(s + 1 - j)
+                };
+                let path = fwd.f[j] + seg_best.0;
+                if path + tail > best.0 {
+                    best = (path + tail, (j, seg_best.1));
+                }
+                let term = fwd.alpha[j] + seg_sum + tail;
+                if term > a_max {
+                    a_sum = a_sum * (a_max - term).exp() + 1.0;
+                    a_max = term;
+                } else if term - a_max > NEGLIGIBLE {
+                    a_sum += (term - a_max).exp();
+                }
+                if self.prune_nats.is_some() {
+                    paths.push(path);
+                }
             }
-            if let Some(t) = table.as_deref_mut() {
-                t.extend_from_slice(&seg_sum);
+            let evidence = a_max + a_sum.ln();
+            if last {
+                fwd.best = best.0;
+                fwd.last = best.1;
+                log_evidence = evidence;
+                continue;
             }
-            if s + 1 < n {
-                // A segment ends at s: the next one starts at s + 1.
-                let mut best = (f64::NEG_INFINITY, (0, 0));
-                for (c, &j) in starts.iter().enumerate() {
-                    let v = fwd.f[j] + seg_map[c].0 + lengths.ln_g(s + 1 - j);
-                    if v > best.0 {
-                        best = (v, (j, seg_map[c].1));
+            // A segment ends at s: the next one starts at s + 1.
+            fwd.f[s + 1] = best.0;
+            fwd.from[s + 1] = best.1;
+            fwd.alpha[s + 1] = evidence;
+            if let Some(nats) = self.prune_nats {
+                let floor = fwd.f[s + 1] - nats;
+                let mut kept = 0;
+                for c in 0..starts.len() {
+                    if paths[c] >= floor {
+                        starts[kept] = starts[c];
+                        acc.copy_within(c * q..(c + 1) * q, kept * q);
+                        stats.copy_within(c * width..(c + 1) * width, kept * width);
+                        kept += 1;
                     }
                 }
-                fwd.f[s + 1] = best.0;
-                fwd.from[s + 1] = best.1;
-                fwd.alpha[s + 1] = logsumexp(
-                    starts
-                        .iter()
-                        .enumerate()
-                        .map(|(c, &j)| fwd.alpha[j] + seg_sum[c] + lengths.ln_g(s + 1 - j)),
-                );
-                if let Some(nats) = self.prune_nats {
-                    let floor = fwd.f[s + 1] - nats;
-                    let mut kept = 0;
-                    for c in 0..starts.len() {
-                        if fwd.f[starts[c]] + seg_map[c].0 >= floor {
-                            starts[kept] = starts[c];
-                            acc.copy_within(c * q..(c + 1) * q, kept * q);
-                            stats.copy_within(c * width..(c + 1) * width, kept * width);
-                            kept += 1;
-                        }
-                    }
-                    starts.truncate(kept);
-                    acc.truncate(kept * q);
-                    stats.truncate(kept * width);
-                }
-            } else {
-                for (c, &j) in starts.iter().enumerate() {
-                    let v = fwd.f[j] + seg_map[c].0 + lengths.ln_survive(n - j);
-                    if v > fwd.best {
-                        fwd.best = v;
-                        fwd.last = (j, seg_map[c].1);
-                    }
-                }
-                log_evidence = logsumexp(
-                    starts
-                        .iter()
-                        .enumerate()
-                        .map(|(c, &j)| fwd.alpha[j] + seg_sum[c] + lengths.ln_survive(n - j)),
-                );
+                starts.truncate(kept);
+                acc.truncate(kept * q);
+                stats.truncate(kept * width);
             }
         }
         (fwd, log_evidence)
     }
 
     /// [`Fearnhead::backward`] from the segment marginals the forward pass kept: column s
-    /// (segments ending at s) holds starts 0..=s, so segment (t, s) is at s(s+1)/2 + t.
+    /// (segments ending at s) holds starts 0..=s at s(s+1)/2 + t. Columns are taken from the
+    /// last: once column s + 1 and all after it are in, Q(s + 1) is complete, and column s adds
+    /// one term to every row's running log-sum-exp, in memory order.
     fn backward_from_table(&self, table: &[f64], n: usize) -> Vec<f64> {
         let lengths = Lengths::new(self.p);
+        // Per row t: (largest term so far, sum of e^(term − largest)).
+        let mut rows = vec![(f64::NEG_INFINITY, 0.0f64); n];
         let mut big_q = vec![0.0; n + 1];
-        let mut terms = Vec::with_capacity(n);
-        for t in (0..n).rev() {
-            terms.clear();
-            for s in t..n {
-                let seg = table[s * (s + 1) / 2 + t];
-                terms.push(if s + 1 < n {
-                    seg + big_q[s + 1] + lengths.ln_g(s + 1 - t)
+        for s in (0..n).rev() {
+            let after = if s + 1 < n {
+                let (max, sum) = rows[s + 1];
+                big_q[s + 1] = max + sum.ln();
+                big_q[s + 1]
+            } else {
+                0.0
+            };
+            let column = &table[s * (s + 1) / 2..s * (s + 1) / 2 + s + 1];
+            for (t, (seg, row)) in column.iter().zip(rows.iter_mut()).enumerate() {
+                let term = if s + 1 < n {
+                    seg + after + lengths.ln_g(s + 1 - t)
                 } else {
                     seg + lengths.ln_survive(n - t)
-                });
+                };
+                if term > row.0 {
+                    row.1 = row.1 * (row.0 - term).exp() + 1.0;
+                    row.0 = term;
+                } else if term - row.0 > NEGLIGIBLE {
+                    row.1 += (term - row.0).exp();
+                }
             }
-            big_q[t] = logsumexp(terms.iter().copied());
         }
+        big_q[0] = rows[0].0 + rows[0].1.ln();
         big_q.truncate(n);
         big_q
     }
