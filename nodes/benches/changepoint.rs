@@ -276,6 +276,9 @@ fn online(repeats: usize, dir: &Path) {
     let (zm_pruned, (zm_pruned_found, zm_pruned_runs)) = median_time(repeats, || {
         bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &data, 6, lambda, Some(1e-10))
     });
+    let (zm_pruned6, (zm_pruned6_found, zm_pruned6_runs)) = median_time(repeats, || {
+        bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &data, 6, lambda, Some(1e-6))
+    });
     let (ng_exact, (ng_found, _)) = median_time(repeats, || {
         bocpd_changes(
             NormalGamma::new(0.0, 1.0, 1.0, 1.0, 6),
@@ -302,6 +305,11 @@ fn online(repeats: usize, dir: &Path) {
         "| segflow, zero-mean, pruned 1e-10 | {zm_pruned:.4} | | {} | at most {zm_pruned_runs} live run lengths; same change points as exact: {} |",
         hits(&zm_pruned_found, &truth, 10),
         zm_pruned_found == zm_found
+    );
+    println!(
+        "| segflow, zero-mean, pruned 1e-6 | {zm_pruned6:.4} | | {} | at most {zm_pruned6_runs} live run lengths; same change points as exact: {} |",
+        hits(&zm_pruned6_found, &truth, 10),
+        zm_pruned6_found == zm_found
     );
     println!(
         "| segflow, Normal-Gamma, exact | {ng_exact:.4} | | {} | |",
@@ -425,11 +433,25 @@ fn audio(repeats: usize, quick: bool) {
     println!(
         "### Pruned Fearnhead, AR(1), AR(2), AR(3), {n_audio} audio samples (4 kHz), p = 1e-5\n"
     );
-    println!("| seconds | change points |");
-    println!("|---|---|");
+    let tight = Fearnhead {
+        prune_nats: Some(10.0),
+        ..AUDIO
+    };
+    let (t_tight, seg_t) = median_time(repeats.min(3), || {
+        tight.segment(&mut ar_models(), &[], &audio, 1)
+    });
+    println!("| pruning | seconds | change points | most live candidate starts |");
+    println!("|---|---|---|---|");
     println!(
-        "| {t_audio:.3} | {} |\n",
-        hits(&as_u64(&seg_a.changes), &truth_a, 40)
+        "| 20 nats | {t_audio:.3} | {} | {} |",
+        hits(&as_u64(&seg_a.changes), &truth_a, 40),
+        seg_a.peak_candidates
+    );
+    println!(
+        "| 10 nats | {t_tight:.3} | {}; same as 20 nats: {} | {} |\n",
+        hits(&as_u64(&seg_t.changes), &truth_a, 40),
+        seg_t.changes == seg_a.changes,
+        seg_t.peak_candidates
     );
 }
 

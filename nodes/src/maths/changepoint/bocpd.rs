@@ -1,7 +1,7 @@
 //! Bayesian online change-point detection (Adams & MacKay 2007; paper 000 eqs. 2–5, 13): the
 //! exact run-length posterior under a constant hazard 1/λ, in log space, one sample at a time.
 
-use super::model::{NEGLIGIBLE, ObservationModel, Sample, logsumexp};
+use super::model::{ObservationModel, Sample, logsumexp, logsumexp_slice};
 
 /// When a change is reported.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -47,6 +47,8 @@ pub struct Bocpd<M> {
     log_r: Vec<f64>,
     lens: Vec<usize>,
     stats: Vec<f64>,
+    /// Each run's log predictive of the current sample.
+    scratch: Vec<f64>,
     /// The last `lags` samples, most recent first.
     past: Vec<f64>,
     seen: u64,
@@ -81,6 +83,7 @@ impl<M: ObservationModel> Bocpd<M> {
             log_r: vec![0.0],
             lens: vec![0],
             stats,
+            scratch: Vec::new(),
             past: vec![0.0; lags * channels],
             seen: 0,
             prev_map: 0,
@@ -120,20 +123,14 @@ impl<M: ObservationModel> Bocpd<M> {
             now: x,
             past: &self.past,
         };
-        // One pass: each run's joint with x (into log_r), a running log-sum-exp, the MAP.
-        let (mut max, mut sum, mut map) = (f64::NEG_INFINITY, 0.0, 0);
-        for (i, stats) in self.stats.chunks_exact_mut(k).enumerate() {
-            let v = self.log_r[i] + self.model.predict_update(stats, sample);
-            self.log_r[i] = v;
-            if v > max {
-                sum = sum * (max - v).exp() + 1.0;
-                max = v;
-                map = i;
-            } else if v - max > NEGLIGIBLE {
-                sum += (v - max).exp();
-            }
+        // Each run's joint with x, then their log-sum-exp and the MAP.
+        self.scratch.resize(runs, 0.0);
+        self.model
+            .predict_update_many(&mut self.stats, sample, &mut self.scratch);
+        for (l, lp) in self.log_r.iter_mut().zip(&self.scratch) {
+            *l += lp;
         }
-        let norm = max + sum.ln();
+        let (norm, mut map) = logsumexp_slice(&self.log_r);
         self.log_evidence += norm;
         let shift = self.ln_survive - norm;
         self.log_r.iter_mut().for_each(|l| *l += shift);

@@ -195,6 +195,9 @@ impl ObservationModel for AnyModel {
     fn predict_update(&self, stats: &mut [f64], x: Sample<'_>) -> f64 {
         each!(self, m => m.predict_update(stats, x))
     }
+    fn predict_update_many(&self, stats: &mut [f64], x: Sample<'_>, out: &mut [f64]) {
+        each!(self, m => m.predict_update_many(stats, x, out))
+    }
     fn log_marginal(&self, stats: &[f64]) -> f64 {
         each!(self, m => m.log_marginal(stats))
     }

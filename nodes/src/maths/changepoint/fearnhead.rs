@@ -7,7 +7,7 @@
 //! same shape as BOCPD's run lengths); the change probabilities need the backward recursion
 //! Q(t) too, which is the O(n²) part that pruning skips.
 
-use super::model::{NEGLIGIBLE, ObservationModel, Sample, logsumexp};
+use super::model::{NEGLIGIBLE, ObservationModel, Sample, logsumexp, logsumexp_slice};
 
 /// The result of a segmentation.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,6 +22,8 @@ pub struct Segmentation {
     pub log_evidence: f64,
     /// P(a segment starts at sample s | data) for every s (0 at s = 0); `None` when pruned.
     pub change_probability: Option<Vec<f64>>,
+    /// The most candidate segment starts alive at once (the input's length when exact).
+    pub peak_candidates: usize,
 }
 
 /// The segmenter's settings.
@@ -120,6 +122,7 @@ impl Fearnhead {
                 log_map: 0.0,
                 log_evidence: 0.0,
                 change_probability: (n == 0).then(Vec::new),
+                peak_candidates: 0,
             };
         }
         let ln_w = normalised_log_weights(weights, models.len());
@@ -159,6 +162,7 @@ impl Fearnhead {
             log_map: forward.best,
             log_evidence,
             change_probability,
+            peak_candidates: forward.peak,
         }
     }
 
@@ -174,50 +178,51 @@ impl Fearnhead {
         let lengths = Lengths::new(self.p);
         let q = models.len();
         let ks: Vec<usize> = models.iter().map(|m| m.stats_len()).collect();
-        let width: usize = ks.iter().sum();
         let mut fwd = Forward {
             f: vec![f64::NEG_INFINITY; n + 1],
             alpha: vec![f64::NEG_INFINITY; n + 1],
             from: vec![(0, 0); n + 1],
             best: f64::NEG_INFINITY,
             last: (0, 0),
+            peak: 0,
         };
         fwd.f[0] = 0.0;
         fwd.alpha[0] = 0.0;
-        // Live candidates: start, per-model accumulated log marginal, per-model statistics.
+        // Live candidates: start, per-model accumulated log marginal; per model, every
+        // candidate's statistics back to back and this sample's log predictives.
         let mut starts: Vec<usize> = Vec::new();
         let mut acc: Vec<f64> = Vec::new();
-        let mut stats: Vec<f64> = Vec::new();
+        let mut stats: Vec<Vec<f64>> = vec![Vec::new(); q];
+        let mut lps: Vec<Vec<f64>> = vec![Vec::new(); q];
         let mut past = vec![0.0; input.lags * input.channels];
-        // Per candidate, the best path through it so far (only kept when pruning).
+        // Per candidate, the best path through it so far (only kept when pruning), and its
+        // term of the evidence.
         let mut paths: Vec<f64> = Vec::new();
+        let mut terms: Vec<f64> = Vec::new();
         let mut log_evidence = f64::NEG_INFINITY;
         for s in 0..n {
             starts.push(s);
+            fwd.peak = fwd.peak.max(starts.len());
             acc.extend(std::iter::repeat_n(0.0, q));
-            let base = stats.len();
-            stats.resize(base + width, 0.0);
-            let mut off = base;
-            for (m, k) in models.iter().zip(&ks) {
-                m.init(&mut stats[off..off + k]);
-                off += k;
-            }
             let sample = input.sample(&mut past, s);
+            for (((m, k), st), lp) in models.iter().zip(&ks).zip(&mut stats).zip(&mut lps) {
+                let base = st.len();
+                st.resize(base + k, 0.0);
+                m.init(&mut st[base..]);
+                lp.resize(starts.len(), 0.0);
+                m.predict_update_many(st, sample, lp);
+            }
             let last = s + 1 == n;
             paths.clear();
-            // One pass over the candidates: extend each segment by sample s, then offer it
-            // to the best path (max) and to the evidence (running log-sum-exp) of "a segment
-            // ends at s", or of the whole input at the last sample.
+            terms.clear();
+            // Every candidate segment, extended by sample s, offered to the best path and to
+            // the evidence of "a segment ends at s" (or of the whole input at the last sample).
             let mut best = (f64::NEG_INFINITY, (0, 0));
-            let (mut a_max, mut a_sum) = (f64::NEG_INFINITY, 0.0f64);
-            for ((c, cand), &j) in stats.chunks_exact_mut(width).enumerate().zip(&starts) {
+            for (c, &j) in starts.iter().enumerate() {
                 let accs = &mut acc[c * q..(c + 1) * q];
-                let mut off = 0;
                 let mut seg_best = (f64::NEG_INFINITY, 0);
-                for (model, ((m, k), a)) in models.iter().zip(&ks).zip(accs.iter_mut()).enumerate()
-                {
-                    *a += m.predict_update(&mut cand[off..off + k], sample);
-                    off += k;
+                for (model, a) in accs.iter_mut().enumerate() {
+                    *a += lps[model][c];
                     let v = ln_w[model] + *a;
                     if v > seg_best.0 {
                         seg_best = (v, model);
@@ -240,18 +245,12 @@ impl Fearnhead {
                 if path + tail > best.0 {
                     best = (path + tail, (j, seg_best.1));
                 }
-                let term = fwd.alpha[j] + seg_sum + tail;
-                if term > a_max {
-                    a_sum = a_sum * (a_max - term).exp() + 1.0;
-                    a_max = term;
-                } else if term - a_max > NEGLIGIBLE {
-                    a_sum += (term - a_max).exp();
-                }
+                terms.push(fwd.alpha[j] + seg_sum + tail);
                 if self.prune_nats.is_some() {
                     paths.push(path);
                 }
             }
-            let evidence = a_max + a_sum.ln();
+            let (evidence, _) = logsumexp_slice(&terms);
             if last {
                 fwd.best = best.0;
                 fwd.last = best.1;
@@ -269,13 +268,17 @@ impl Fearnhead {
                     if paths[c] >= floor {
                         starts[kept] = starts[c];
                         acc.copy_within(c * q..(c + 1) * q, kept * q);
-                        stats.copy_within(c * width..(c + 1) * width, kept * width);
+                        for (st, k) in stats.iter_mut().zip(&ks) {
+                            st.copy_within(c * k..(c + 1) * k, kept * k);
+                        }
                         kept += 1;
                     }
                 }
                 starts.truncate(kept);
                 acc.truncate(kept * q);
-                stats.truncate(kept * width);
+                for (st, k) in stats.iter_mut().zip(&ks) {
+                    st.truncate(kept * k);
+                }
             }
         }
         (fwd, log_evidence)
@@ -378,6 +381,7 @@ struct Forward {
     from: Vec<(usize, usize)>,
     best: f64,
     last: (usize, usize),
+    peak: usize,
 }
 
 impl Forward {

@@ -36,8 +36,34 @@ pub trait ObservationModel {
     /// algorithms always do both, and the two share most of their work.
     fn predict_update(&self, stats: &mut [f64], x: Sample<'_>) -> f64;
 
+    /// [`ObservationModel::predict_update`] of every segment in `stats` (`out.len()` of
+    /// them, back to back), the same sample for all: the hot loop of both algorithms. Models
+    /// override it to take their logarithms four at a time.
+    fn predict_update_many(&self, stats: &mut [f64], x: Sample<'_>, out: &mut [f64]) {
+        let k = self.stats_len();
+        for (segment, lp) in stats.chunks_exact_mut(k).zip(out.iter_mut()) {
+            *lp = self.predict_update(segment, x);
+        }
+    }
+
     /// log p(the whole segment so far), in closed form.
     fn log_marginal(&self, stats: &[f64]) -> f64;
+}
+
+/// Natural logarithms of positive normal numbers in place, four at a time (`wide`'s SIMD
+/// logarithm, within about an ulp of `f64::ln`). Anything else (zero, subnormal, infinite) is
+/// left to `f64::ln`, lane by lane.
+pub(crate) fn ln_in_place(values: &mut [f64]) {
+    let mut chunks = values.chunks_exact_mut(4);
+    for chunk in &mut chunks {
+        let v: [f64; 4] = [chunk[0], chunk[1], chunk[2], chunk[3]];
+        if v.iter().all(|x| x.is_normal() && *x > 0.0) {
+            chunk.copy_from_slice(&wide::f64x4::from(v).ln().to_array());
+        } else {
+            chunk.iter_mut().for_each(|x| *x = x.ln());
+        }
+    }
+    chunks.into_remainder().iter_mut().for_each(|x| *x = x.ln());
 }
 
 /// `ln Γ(a + ½) − ln Γ(a)` for `a = a0 + n/2`, n = 0, 1, 2, …: the Student-t normaliser of
@@ -72,15 +98,19 @@ impl HalfStepGammaTable {
     }
 }
 
-/// `Σ ln v` of positive numbers as one logarithm of their product, which is exact to rounding
-/// and several times cheaper; falls back to the sum when the product leaves the f64 range.
-#[inline]
-pub(crate) fn sum_ln(values: impl Iterator<Item = f64> + Clone) -> f64 {
-    let product: f64 = values.clone().product();
-    if product.is_normal() {
-        product.ln()
-    } else {
-        values.map(f64::ln).sum()
+/// `Σ ln v` of many groups of positive numbers, each as one logarithm of their product (exact
+/// to rounding and several times cheaper): `products[i]` holds the product of group `i`;
+/// `group(i)` gives its values again for the rare product outside the f64 range.
+pub(crate) fn sum_ln_many<I: Iterator<Item = f64>>(
+    products: &mut [f64],
+    group: impl Fn(usize) -> I,
+) {
+    let out_of_range: Vec<usize> = (0..products.len())
+        .filter(|i| !products[*i].is_normal())
+        .collect();
+    ln_in_place(products);
+    for i in out_of_range {
+        products[i] = group(i).map(f64::ln).sum();
     }
 }
 
@@ -88,6 +118,31 @@ pub(crate) fn sum_ln(values: impl Iterator<Item = f64> + Clone) -> f64 {
 /// below a double's resolution next to 1, so the sum is unchanged to rounding while most
 /// run lengths (almost all of them improbable) cost no exponential.
 pub(crate) const NEGLIGIBLE: f64 = -40.0;
+
+/// ln Σ e^v over a slice, and where its largest element is; the exponentials four at a time.
+pub(crate) fn logsumexp_slice(values: &[f64]) -> (f64, usize) {
+    let (mut max, mut at) = (f64::NEG_INFINITY, 0);
+    for (i, v) in values.iter().enumerate() {
+        if *v > max {
+            (max, at) = (*v, i);
+        }
+    }
+    if max == f64::NEG_INFINITY {
+        return (max, at);
+    }
+    let shift = wide::f64x4::splat(max);
+    let mut sums = wide::f64x4::ZERO;
+    let mut chunks = values.chunks_exact(4);
+    let floor = max + NEGLIGIBLE;
+    for c in &mut chunks {
+        // Whole chunks of negligible terms (most of them, in a long input) cost nothing.
+        if c.iter().any(|v| *v > floor) {
+            sums += (wide::f64x4::from([c[0], c[1], c[2], c[3]]) - shift).exp();
+        }
+    }
+    let tail: f64 = chunks.remainder().iter().map(|v| (v - max).exp()).sum();
+    (max + (sums.reduce_add() + tail).ln(), at)
+}
 
 /// ln Σ e^v.
 pub(crate) fn logsumexp(values: impl Iterator<Item = f64> + Clone) -> f64 {

@@ -1,7 +1,7 @@
 //! Normal with unknown mean and variance, Normal-Gamma(μ0, κ0, a0, b0) prior: the general
 //! default, and the model TCPDBench's bocpd uses.
 
-use super::model::{HalfStepGammaTable, LN_2PI, LN_PI, ObservationModel, Sample, sum_ln};
+use super::model::{HalfStepGammaTable, LN_2PI, LN_PI, ObservationModel, Sample, sum_ln_many};
 
 /// The model over `channels` independent channels.
 #[derive(Debug, Clone)]
@@ -60,31 +60,37 @@ impl ObservationModel for NormalGamma {
 
     #[inline]
     fn predict_update(&self, stats: &mut [f64], x: Sample<'_>) -> f64 {
-        let n = stats[0] as usize;
-        let kappa = self.k0 + n as f64;
-        let alpha = self.a0 + n as f64 / 2.0;
-        let d = self.channels as f64;
-        let s = stats[1];
-        let (head, pairs) = stats.split_at_mut(2);
-        let shrink = kappa / (2.0 * (kappa + 1.0));
-        let grown = sum_ln(
-            pairs
-                .chunks_exact(2)
-                .zip(x.now)
-                .map(|(p, v)| 2.0 * (p[1] + shrink * (v - p[0]) * (v - p[0]))),
-        );
-        let lp = d * self.half_step.get(n)
-            - 0.5 * d * (LN_PI + self.ln_kappa_ratio[n])
-            - 0.5 * s
-            - (alpha + 0.5) * (grown - s);
-        for (p, v) in pairs.chunks_exact_mut(2).zip(x.now) {
-            let r = v - p[0];
-            p[1] += shrink * r * r;
-            p[0] += r / (kappa + 1.0);
+        let mut out = [0.0];
+        self.predict_update_many(stats, x, &mut out);
+        out[0]
+    }
+
+    fn predict_update_many(&self, stats: &mut [f64], x: Sample<'_>, out: &mut [f64]) {
+        let k = self.stats_len();
+        for (st, o) in stats.chunks_exact(k).zip(out.iter_mut()) {
+            *o = grown(self.k0, st, x.now).product();
         }
-        head[0] += 1.0;
-        head[1] = grown;
-        lp
+        sum_ln_many(out, |i| grown(self.k0, &stats[i * k..(i + 1) * k], x.now));
+        let d = self.channels as f64;
+        for (st, o) in stats.chunks_exact_mut(k).zip(out.iter_mut()) {
+            let n = st[0] as usize;
+            let kappa = self.k0 + n as f64;
+            let alpha = self.a0 + n as f64 / 2.0;
+            let (s, grown) = (st[1], *o);
+            *o = d * self.half_step.get(n)
+                - 0.5 * d * (LN_PI + self.ln_kappa_ratio[n])
+                - 0.5 * s
+                - (alpha + 0.5) * (grown - s);
+            let step = 1.0 / (kappa + 1.0);
+            let shrink = 0.5 * kappa * step;
+            for (p, v) in st[2..].chunks_exact_mut(2).zip(x.now) {
+                let r = v - p[0];
+                p[1] += shrink * r * r;
+                p[0] += r * step;
+            }
+            st[0] += 1.0;
+            st[1] = grown;
+        }
     }
 
     fn log_marginal(&self, stats: &[f64]) -> f64 {
@@ -98,6 +104,16 @@ impl ObservationModel for NormalGamma {
             - n / 2.0 * LN_2PI)
             - alpha * sum_ln_b
     }
+}
+
+/// 2β' of every channel of one segment after `now`: the factors of the predictive's product.
+fn grown<'a>(k0: f64, st: &'a [f64], now: &'a [f64]) -> impl Iterator<Item = f64> + 'a {
+    let kappa = k0 + st[0];
+    let shrink = 0.5 * kappa / (kappa + 1.0);
+    st[2..]
+        .chunks_exact(2)
+        .zip(now)
+        .map(move |(p, v)| 2.0 * (p[1] + shrink * (v - p[0]) * (v - p[0])))
 }
 
 #[cfg(test)]

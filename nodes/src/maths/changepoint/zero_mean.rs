@@ -1,7 +1,7 @@
 //! Zero-mean Normal with unknown precision, Gamma(a0, b0) prior (rate b0): the Student-t
 //! predictive of paper 000 eqs. 7–11, used on the time derivative of force/torque.
 
-use super::model::{HalfStepGammaTable, LN_2PI, LN_PI, ObservationModel, Sample, sum_ln};
+use super::model::{HalfStepGammaTable, LN_2PI, LN_PI, ObservationModel, Sample, sum_ln_many};
 
 /// The model over `channels` independent channels.
 #[derive(Debug, Clone)]
@@ -42,20 +42,39 @@ impl ObservationModel for ZeroMean {
 
     #[inline]
     fn predict_update(&self, stats: &mut [f64], x: Sample<'_>) -> f64 {
-        let n = stats[0] as usize;
-        let a = self.a0 + n as f64 / 2.0;
-        let d = self.channels as f64;
-        let s = stats[1];
-        let (head, b) = stats.split_at_mut(2);
-        let grown = sum_ln(b.iter().zip(x.now).map(|(b, v)| 2.0 * b + v * v));
-        // Per channel: ln Γ(a+½) − ln Γ(a) − ½ ln(2π b) − (a+½) ln(1 + x²/2b), summed.
-        let lp = d * self.half_step.get(n) - 0.5 * d * LN_PI - 0.5 * s - (a + 0.5) * (grown - s);
-        for (b, v) in b.iter_mut().zip(x.now) {
-            *b += 0.5 * v * v;
+        let mut out = [0.0];
+        self.predict_update_many(stats, x, &mut out);
+        out[0]
+    }
+
+    fn predict_update_many(&self, stats: &mut [f64], x: Sample<'_>, out: &mut [f64]) {
+        let k = self.stats_len();
+        // Products of (2b + x²), their logarithms four at a time, then the predictives.
+        for (st, o) in stats.chunks_exact(k).zip(out.iter_mut()) {
+            *o = st[2..]
+                .iter()
+                .zip(x.now)
+                .map(|(b, v)| 2.0 * b + v * v)
+                .product();
         }
-        head[0] += 1.0;
-        head[1] = grown;
-        lp
+        sum_ln_many(out, |i| {
+            stats[i * k + 2..(i + 1) * k]
+                .iter()
+                .zip(x.now)
+                .map(|(b, v)| 2.0 * b + v * v)
+        });
+        let d = self.channels as f64;
+        for (st, o) in stats.chunks_exact_mut(k).zip(out.iter_mut()) {
+            let n = st[0] as usize;
+            let a = self.a0 + n as f64 / 2.0;
+            let (s, grown) = (st[1], *o);
+            *o = d * self.half_step.get(n) - 0.5 * d * LN_PI - 0.5 * s - (a + 0.5) * (grown - s);
+            for (b, v) in st[2..].iter_mut().zip(x.now) {
+                *b += 0.5 * v * v;
+            }
+            st[0] += 1.0;
+            st[1] = grown;
+        }
     }
 
     fn log_marginal(&self, stats: &[f64]) -> f64 {
