@@ -309,6 +309,11 @@ fn bad_detector_parameters_are_named() {
             "detector.threshold=-1",
             "out of range",
         ),
+        (
+            "graphs/changepoint/fearnhead.toml",
+            "detector.weights=[1.0, 2.0]",
+            "2 weights for 1 models",
+        ),
     ];
     for (graph, set, expected) in cases {
         let out = output(segflow().args(["check", graph, "--set", set]));

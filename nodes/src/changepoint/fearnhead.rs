@@ -59,6 +59,10 @@ pub struct Params {
     /// `threshold` (one per contact pattern), `ar1`, `ar2`, `ar3`.
     #[serde(default = "default_models")]
     pub model: Models,
+    /// Prior weight of each listed model, > 0, normalised here; a name that stands for several
+    /// models (`threshold`) shares its weight evenly. Default: equal weights.
+    #[serde(default)]
+    pub weights: Vec<f64>,
     /// Prior parameters of the models.
     #[serde(flatten)]
     pub prior: Prior,
@@ -135,6 +139,26 @@ impl NodeKind for FearnheadNode {
             }
             Models::Many(list) => list.clone(),
         };
+        if !params.weights.is_empty() && params.weights.len() != names.len() {
+            return Err(ParamError::field(
+                "weights",
+                format!(
+                    "{} weights for {} models; give one per model",
+                    params.weights.len(),
+                    names.len()
+                ),
+            ));
+        }
+        if let Some(bad) = params
+            .weights
+            .iter()
+            .find(|w| !(w.is_finite() && **w > 0.0))
+        {
+            return Err(ParamError::field(
+                "weights",
+                format!("{bad} is not a positive weight"),
+            ));
+        }
         Ok(FearnheadNode {
             id: ctx.node_id.clone(),
             params,
@@ -164,17 +188,25 @@ impl FearnheadNode {
         if self.params.standardize {
             standardize(&mut data, width);
         }
+        let mut weights = Vec::new();
         let (labels, mut models): (Vec<String>, Vec<AnyModel>) = self
             .names
             .iter()
-            .flat_map(|name| self.params.prior.models(*name, width))
+            .enumerate()
+            .flat_map(|(i, name)| {
+                let expanded = self.params.prior.models(*name, width);
+                let share =
+                    self.params.weights.get(i).copied().unwrap_or(1.0) / expanded.len() as f64;
+                weights.extend(std::iter::repeat_n(share, expanded.len()));
+                expanded
+            })
             .unzip();
         let lambda = self.params.lambda.unwrap_or(n as f64).max(1.0 + 1e-9);
         let result = Fearnhead {
             p: 1.0 / lambda,
             prune_nats: self.params.prune_nats,
         }
-        .segment(&mut models, &[], &data, width);
+        .segment(&mut models, &weights, &data, width);
         let stream = self.samples.stream.clone();
         let mut starts = vec![0];
         starts.extend(&result.changes);

@@ -452,10 +452,16 @@ mod tests {
     }
 
     /// Every segmentation of `x` and every model of each segment, by enumeration.
-    fn brute_force(x: &[f64], p: f64, models: &mut [ZeroMean]) -> (f64, f64, Vec<usize>, Vec<f64>) {
+    fn brute_force(
+        x: &[f64],
+        p: f64,
+        models: &mut [ZeroMean],
+        weights: &[f64],
+    ) -> (f64, f64, Vec<usize>, Vec<f64>) {
         use crate::maths::changepoint::model::ObservationModel as _;
         let n = x.len();
-        let ln_w = -(models.len() as f64).ln();
+        let total_w: f64 = weights.iter().sum();
+        let ln_w: Vec<f64> = weights.iter().map(|w| (w / total_w).ln()).collect();
         let segment = |models: &mut [ZeroMean], a: usize, b: usize| -> Vec<f64> {
             models
                 .iter_mut()
@@ -489,10 +495,11 @@ mod tests {
             let mut max = sum;
             for w in bounds.windows(2) {
                 let per_model = segment(models, w[0], w[1]);
-                sum += logsumexp(per_model.iter().map(|l| l + ln_w));
+                sum += logsumexp(per_model.iter().zip(&ln_w).map(|(l, w)| l + w));
                 max += per_model
                     .iter()
-                    .map(|l| l + ln_w)
+                    .zip(&ln_w)
+                    .map(|(l, w)| l + w)
                     .fold(f64::NEG_INFINITY, f64::max);
             }
             total = logsumexp([total, sum].into_iter());
@@ -514,8 +521,10 @@ mod tests {
         ];
         for n in [1, 2, 5, 12] {
             let mut models = [ZeroMean::new(1.0, 0.1, 1), ZeroMean::new(2.0, 3.0, 1)];
-            let (total, map, changes, probs) = brute_force(&x[..n], 0.25, &mut models);
-            let seg = exact(0.25).segment(&mut models, &[], &x[..n], 1);
+            // Unequal prior weights, so that they are checked too.
+            let weights = [3.0, 1.0];
+            let (total, map, changes, probs) = brute_force(&x[..n], 0.25, &mut models, &weights);
+            let seg = exact(0.25).segment(&mut models, &weights, &x[..n], 1);
             assert!(
                 (seg.log_evidence - total).abs() < 1e-9,
                 "n {n}: {} vs {total}",
