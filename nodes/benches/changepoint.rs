@@ -270,56 +270,48 @@ fn online(repeats: usize, dir: &Path) {
         "| implementation | seconds | peer / segflow | change points (half-drop rule where the peer reports them) | notes |"
     );
     println!("|---|---|---|---|---|");
-    let (zm_exact, (zm_found, zm_runs)) = median_time(repeats, || {
-        bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &data, 6, lambda, None)
-    });
-    let (zm_pruned, (zm_pruned_found, zm_pruned_runs)) = median_time(repeats, || {
-        bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &data, 6, lambda, Some(1e-10))
-    });
-    let (zm_pruned6, (zm_pruned6_found, zm_pruned6_runs)) = median_time(repeats, || {
-        bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &data, 6, lambda, Some(1e-6))
-    });
-    let (ng_exact, (ng_found, _)) = median_time(repeats, || {
-        bocpd_changes(
-            NormalGamma::new(0.0, 1.0, 1.0, 1.0, 6),
-            &data,
-            6,
-            lambda,
-            None,
-        )
-    });
-    let (ng_pruned, (ng_pruned_found, ng_pruned_runs)) = median_time(repeats, || {
-        bocpd_changes(
-            NormalGamma::new(0.0, 1.0, 1.0, 1.0, 6),
-            &data,
-            6,
-            lambda,
-            Some(1e-10),
-        )
-    });
-    println!(
-        "| segflow, zero-mean, exact | {zm_exact:.4} | | {} | {zm_runs} run lengths at the end |",
-        hits(&zm_found, &truth, 10)
-    );
-    println!(
-        "| segflow, zero-mean, pruned 1e-10 | {zm_pruned:.4} | | {} | at most {zm_pruned_runs} live run lengths; same change points as exact: {} |",
-        hits(&zm_pruned_found, &truth, 10),
-        zm_pruned_found == zm_found
-    );
-    println!(
-        "| segflow, zero-mean, pruned 1e-6 | {zm_pruned6:.4} | | {} | at most {zm_pruned6_runs} live run lengths; same change points as exact: {} |",
-        hits(&zm_pruned6_found, &truth, 10),
-        zm_pruned6_found == zm_found
-    );
-    println!(
-        "| segflow, Normal-Gamma, exact | {ng_exact:.4} | | {} | |",
-        hits(&ng_found, &truth, 10)
-    );
-    println!(
-        "| segflow, Normal-Gamma, pruned 1e-10 | {ng_pruned:.4} | | {} | at most {ng_pruned_runs} live run lengths; same as exact: {} |",
-        hits(&ng_pruned_found, &truth, 10),
-        ng_pruned_found == ng_found
-    );
+    // (label, Normal-Gamma rather than zero-mean, pruning): each run against the exact run
+    // of its model.
+    let runs: [(&str, bool, Option<f64>); 5] = [
+        ("zero-mean, exact", false, None),
+        ("zero-mean, pruned 1e-10", false, Some(1e-10)),
+        ("zero-mean, pruned 1e-6", false, Some(1e-6)),
+        ("Normal-Gamma, exact", true, None),
+        ("Normal-Gamma, pruned 1e-10", true, Some(1e-10)),
+    ];
+    let mut exact_found: [Vec<u64>; 2] = Default::default();
+    let mut times = Vec::new();
+    for (label, normal_gamma, prune) in runs {
+        let (seconds, (found, most)) = median_time(repeats, || {
+            if normal_gamma {
+                bocpd_changes(
+                    NormalGamma::new(0.0, 1.0, 1.0, 1.0, 6),
+                    &data,
+                    6,
+                    lambda,
+                    prune,
+                )
+            } else {
+                bocpd_changes(ZeroMean::new(1.0, 1.0, 6), &data, 6, lambda, prune)
+            }
+        });
+        let note = match prune {
+            None => {
+                exact_found[normal_gamma as usize] = found.clone();
+                format!("{most} run lengths at the end")
+            }
+            Some(_) => format!(
+                "at most {most} live run lengths; same change points as exact: {}",
+                found == exact_found[normal_gamma as usize]
+            ),
+        };
+        println!(
+            "| segflow, {label} | {seconds:.4} | | {} | {note} |",
+            hits(&found, &truth, 10)
+        );
+        times.push(seconds);
+    }
+    let (ng_exact, ng_pruned) = (times[3], times[4]);
     peer_row(
         "bayescd 0.4 (NumPy), product of StudentT over channels",
         python_peer("bayescd-online", &csv, lambda),

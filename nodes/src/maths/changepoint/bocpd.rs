@@ -217,9 +217,11 @@ impl<M: ObservationModel> Bocpd<M> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::maths::changepoint::known_variance::KnownVariance;
+    use crate::maths::changepoint::model::ObservationModel;
+    use crate::maths::changepoint::model::testing::segment_marginal;
     use crate::maths::changepoint::testing::fixture;
     use crate::maths::changepoint::zero_mean::ZeroMean;
-    use crate::maths::changepoint::{known_variance::KnownVariance, model::ObservationModel};
 
     fn run<M: ObservationModel>(
         model: M,
@@ -301,21 +303,8 @@ mod tests {
                     + if i >= 30 { 1.0 } else { 0.0 }
             })
             .collect();
-        let marginal = |seg: &[f64]| {
-            let m = KnownVariance::new(0.0, 2.0, 0.3, 1);
-            let mut s = vec![0.0; m.stats_len()];
-            m.init(&mut s);
-            for v in seg {
-                m.predict_update(
-                    &mut s,
-                    Sample {
-                        now: std::slice::from_ref(v),
-                        past: &[],
-                    },
-                );
-            }
-            m.log_marginal(&s)
-        };
+        let marginal =
+            |seg: &[f64]| segment_marginal(&mut KnownVariance::new(0.0, 2.0, 0.3, 1), seg);
         let (evidence, posts) = direct_posteriors(&x, 10.0, marginal);
         let mut b = Bocpd::new(
             KnownVariance::new(0.0, 2.0, 0.3, 1),

@@ -458,28 +458,14 @@ mod tests {
         models: &mut [ZeroMean],
         weights: &[f64],
     ) -> (f64, f64, Vec<usize>, Vec<f64>) {
-        use crate::maths::changepoint::model::ObservationModel as _;
+        use crate::maths::changepoint::model::testing::segment_marginal;
         let n = x.len();
         let total_w: f64 = weights.iter().sum();
         let ln_w: Vec<f64> = weights.iter().map(|w| (w / total_w).ln()).collect();
         let segment = |models: &mut [ZeroMean], a: usize, b: usize| -> Vec<f64> {
             models
                 .iter_mut()
-                .map(|m| {
-                    let mut s = vec![0.0; m.stats_len()];
-                    m.reserve(n + 1);
-                    m.init(&mut s);
-                    for v in &x[a..b] {
-                        m.predict_update(
-                            &mut s,
-                            Sample {
-                                now: std::slice::from_ref(v),
-                                past: &[],
-                            },
-                        );
-                    }
-                    m.log_marginal(&s)
-                })
+                .map(|m| segment_marginal(m, &x[a..b]))
                 .collect()
         };
         let mut total = f64::NEG_INFINITY;

@@ -50,6 +50,19 @@ pub trait ObservationModel {
     fn log_marginal(&self, stats: &[f64]) -> f64;
 }
 
+/// [`ObservationModel::predict_update`] of one segment through the model's batch method, for
+/// models whose batch method is the real implementation.
+#[inline]
+pub(crate) fn predict_one<M: ObservationModel + ?Sized>(
+    model: &M,
+    stats: &mut [f64],
+    x: Sample<'_>,
+) -> f64 {
+    let mut out = [0.0];
+    model.predict_update_many(stats, x, &mut out);
+    out[0]
+}
+
 /// Natural logarithms of positive normal numbers in place, four at a time (`wide`'s SIMD
 /// logarithm, within about an ulp of `f64::ln`). Anything else (zero, subnormal, infinite) is
 /// left to `f64::ln`, lane by lane.
@@ -168,6 +181,12 @@ pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 #[cfg(test)]
 pub(crate) mod testing {
     use super::{ObservationModel, Sample};
+
+    /// The closed-form log marginal of a one-channel segment `values` (its statistics built by
+    /// the updates, then [`ObservationModel::log_marginal`]).
+    pub(crate) fn segment_marginal<M: ObservationModel>(model: &mut M, values: &[f64]) -> f64 {
+        chain_and_marginal(model, values, 1).1
+    }
 
     /// Sum of sequential predictives over `rows` (row-major, `channels` wide), and the closed
     /// form at the end: they must agree.

@@ -1,7 +1,9 @@
 //! Normal with unknown mean and variance, Normal-Gamma(μ0, κ0, a0, b0) prior: the general
 //! default, and the model TCPDBench's bocpd uses.
 
-use super::model::{HalfStepGammaTable, LN_2PI, LN_PI, ObservationModel, Sample, sum_ln_many};
+use super::model::{
+    HalfStepGammaTable, LN_2PI, LN_PI, ObservationModel, Sample, predict_one, sum_ln_many,
+};
 
 /// The model over `channels` independent channels.
 #[derive(Debug, Clone)]
@@ -60,9 +62,7 @@ impl ObservationModel for NormalGamma {
 
     #[inline]
     fn predict_update(&self, stats: &mut [f64], x: Sample<'_>) -> f64 {
-        let mut out = [0.0];
-        self.predict_update_many(stats, x, &mut out);
-        out[0]
+        predict_one(self, stats, x)
     }
 
     fn predict_update_many(&self, stats: &mut [f64], x: Sample<'_>, out: &mut [f64]) {

@@ -1,7 +1,9 @@
 //! Zero-mean Normal with unknown precision, Gamma(a0, b0) prior (rate b0): the Student-t
 //! predictive of paper 000 eqs. 7–11, used on the time derivative of force/torque.
 
-use super::model::{HalfStepGammaTable, LN_2PI, LN_PI, ObservationModel, Sample, sum_ln_many};
+use super::model::{
+    HalfStepGammaTable, LN_2PI, LN_PI, ObservationModel, Sample, predict_one, sum_ln_many,
+};
 
 /// The model over `channels` independent channels.
 #[derive(Debug, Clone)]
@@ -42,9 +44,7 @@ impl ObservationModel for ZeroMean {
 
     #[inline]
     fn predict_update(&self, stats: &mut [f64], x: Sample<'_>) -> f64 {
-        let mut out = [0.0];
-        self.predict_update_many(stats, x, &mut out);
-        out[0]
+        predict_one(self, stats, x)
     }
 
     fn predict_update_many(&self, stats: &mut [f64], x: Sample<'_>, out: &mut [f64]) {
