@@ -171,8 +171,23 @@ fn workspace() -> PathBuf {
 }
 
 fn python_peer(task: &str, data: &Path, lambda: f64) -> Peer {
+    python_peer_with(Path::new("python3"), task, data, lambda)
+}
+
+/// The PyTorch peer, from its own environment (`nodes/benches/peers/requirements-torch.txt`).
+fn torch_peer(task: &str, data: &Path, lambda: f64) -> Peer {
+    let python = workspace().join("target/peers/torch-venv/bin/python");
+    if !python.exists() {
+        return Peer::NotRun(
+            "needs PyTorch in target/peers/torch-venv (nodes/benches/peers/requirements-torch.txt says how)".into(),
+        );
+    }
+    python_peer_with(&python, task, data, lambda)
+}
+
+fn python_peer_with(python: &Path, task: &str, data: &Path, lambda: f64) -> Peer {
     run_peer(
-        Command::new("python3")
+        Command::new(python)
             .arg(workspace().join("nodes/benches/peers/peers.py"))
             .args([task, &data.display().to_string(), &lambda.to_string()]),
     )
@@ -336,8 +351,11 @@ fn online(repeats: usize, dir: &Path) {
         ng_exact,
         &truth,
     );
-    println!(
-        "| bayesian-changepoint 1.2.1 (PyTorch) | not run | | | needs torch (about 5.5 GB installed); the reference measured 7.66 s for this task on this machine |"
+    peer_row(
+        "bayesian-changepoint 1.2.1 (PyTorch, CPU), StudentT per channel",
+        torch_peer("bcp-online", &csv, lambda),
+        ng_exact,
+        &truth,
     );
     println!(
         "\nRatios of the Normal-Gamma peers are against segflow's Normal-Gamma run of the same kind (exact or pruned).\n"
@@ -393,8 +411,11 @@ fn offline(repeats: usize, dir: &Path, slow: bool) {
         f_exact,
         &truth1,
     );
-    println!(
-        "| bayesian-changepoint 1.2.1 (PyTorch), exact | not run | | | needs torch; the reference measured 22.7 s for this task on this machine |"
+    peer_row(
+        "bayesian-changepoint 1.2.1 (PyTorch, CPU), exact, StudentT",
+        torch_peer("bcp-offline", &csv1, 250.0),
+        f_exact,
+        &truth1,
     );
     println!();
 }

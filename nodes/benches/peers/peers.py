@@ -9,6 +9,12 @@ usage: peers.py TASK DATA.csv LAMBDA
   bayescd-offline  bayescd 0.4 Fearnhead recursion (first channel), StudentT, truncate=-40
   ruptures-pelt    ruptures 1.1.10 PELT, cost "normal", min_size=10, jump=5, BIC-like penalty
   ruptures-ar      ruptures 1.1.10 PELT, cost "ar" order 2 (first channel), min_size=10, jump=5
+  bcp-online       bayesian-changepoint 1.2.1 (PyTorch, CPU) BOCPD, one univariate StudentT
+                   (alpha=0.1, beta=0.01, kappa=1, mu=0) run per channel, constant hazard 1/LAMBDA
+  bcp-offline      bayesian-changepoint 1.2.1 exact Fearnhead recursion (first channel), its
+                   StudentT (Normal-Gamma marginal), geometric prior p = 1/LAMBDA
+The two bcp tasks run in their own environment (requirements-torch.txt): the package's import
+name is the same as bayescd's.
 """
 import contextlib
 import json
@@ -77,7 +83,34 @@ def ruptures_ar(x, lam):
     return time.perf_counter() - t0, bk[:-1], "penalised AR(2) cost, not Bayesian"
 
 
-TASKS = {"bayescd-online": bayescd_online, "bayescd-offline": bayescd_offline,
+def bcp_online(x, lam):
+    import torch
+    import bayesian_changepoint_detection as bcd
+    from bayesian_changepoint_detection import online_likelihoods as ll
+
+    data = torch.tensor(x, dtype=torch.float32)
+    t0 = time.perf_counter()
+    for j in range(x.shape[1]):
+        bcd.online_changepoint_detection(data[:, j], partial(bcd.constant_hazard, lam),
+                                         ll.StudentT(alpha=0.1, beta=0.01, kappa=1, mu=0))
+    return time.perf_counter() - t0, [], f"{x.shape[1]} univariate runs, torch {torch.__version__}, {torch.get_num_threads()} threads"
+
+
+def bcp_offline(x, lam):
+    import torch
+    import bayesian_changepoint_detection as bcd
+    from bayesian_changepoint_detection import offline_likelihoods as ll
+
+    data = torch.tensor(x[:, 0], dtype=torch.float64)
+    t0 = time.perf_counter()
+    _, _, pcp = bcd.offline_changepoint_detection(data, partial(bcd.geometric_prior, p=1.0 / lam), ll.StudentT())
+    seconds = time.perf_counter() - t0
+    probs = torch.exp(pcp).sum(0)
+    return seconds, sorted(int(i) + 1 for i in torch.nonzero(probs > 0.5).flatten().tolist()), \
+        f"exact, with change-point posteriors; torch {torch.__version__}, {torch.get_num_threads()} threads"
+
+
+TASKS = {"bcp-online": bcp_online, "bcp-offline": bcp_offline,"bayescd-online": bayescd_online, "bayescd-offline": bayescd_offline,
          "ruptures-pelt": ruptures_pelt, "ruptures-ar": ruptures_ar}
 
 if __name__ == "__main__":

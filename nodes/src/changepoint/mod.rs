@@ -89,3 +89,50 @@ pub(crate) fn skipped_note(skipped: u64) -> String {
         format!("; {skipped} samples with NaN or infinite values left out")
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use segflow::message::{Body, Samples};
+    use segflow::{BuildContext, Channel, Message, MessageKind, Outputs};
+
+    fn batch(width: usize, rows: usize) -> Message {
+        let channels: Vec<Channel> = (0..width)
+            .map(|c| Channel::new(format!("c{c}"), ""))
+            .collect();
+        Message::new(
+            "s",
+            Body::Samples(Samples {
+                recv_time_ns: 0,
+                channels: channels.into(),
+                timestamps_ns: (0..rows as i64).collect(),
+                values: (0..rows * width).map(|i| (i % 7) as f64).collect(),
+            }),
+        )
+    }
+
+    #[test]
+    fn every_detector_refuses_a_stream_that_changes_its_channels() {
+        let registry = crate::registry();
+        for (kind, params) in [
+            ("changepoint.bocpd", ""),
+            ("changepoint.fearnhead", ""),
+            ("changepoint.zvc", "threshold = 1.0"),
+        ] {
+            let info = registry.get(kind).unwrap();
+            let ctx = BuildContext {
+                node_id: "det".into(),
+                graph: "g".into(),
+                inputs: vec![MessageKind::Samples],
+            };
+            let mut node = info.build(toml::from_str(params).unwrap(), &ctx).unwrap();
+            let mut out = Outputs::collecting(info.outputs);
+            node.process(0, batch(2, 10), &mut out).unwrap();
+            let err = node.process(0, batch(3, 10), &mut out).unwrap_err();
+            let text = format!("{err:#}");
+            assert!(
+                text.contains("node `det`") && text.contains("from 2 to 3 channels"),
+                "{kind}: {text}"
+            );
+        }
+    }
+}
