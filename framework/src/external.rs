@@ -304,14 +304,15 @@ fn start(id: &str, command: &[String], handoff: &str) -> Result<Child, NodeError
     Ok(child)
 }
 
-fn signal(child: &Child, sig: i32) {
+/// Asks the program to finish (SIGTERM); elsewhere than Unix the grace period ends in a kill.
+fn terminate(child: &Child) {
     #[cfg(unix)]
     // SAFETY: kill(2) on the pid of a child we have not reaped yet.
     unsafe {
-        libc::kill(child.id() as libc::pid_t, sig);
+        libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
     }
     #[cfg(not(unix))]
-    let _ = (child, sig);
+    let _ = child;
 }
 
 /// Polls until the program exits; once `stop` is raised, gives it `grace`, then SIGTERM,
@@ -330,7 +331,7 @@ fn wait(child: &mut Child, stop: &StopSignal, grace: Duration) -> Result<Ended, 
         if stop.is_requested() {
             let since = *stop_seen.get_or_insert_with(Instant::now);
             if !termed && since.elapsed() >= grace {
-                signal(child, 15);
+                terminate(child);
                 termed = true;
             }
             if since.elapsed() >= grace + Duration::from_secs(3) {
