@@ -391,7 +391,10 @@ async fn subscribe(
     let subscriber = session
         .declare_subscriber(input.key.clone())
         .callback(move |sample: Sample| {
-            let end = wire::is_end_of_stream(&sample.payload().to_bytes());
+            // The header is enough; a large payload split over several buffers is not joined.
+            let mut head = [0u8; wire::HEADER_LEN];
+            let end = std::io::Read::read_exact(&mut sample.payload().reader(), &mut head).is_ok()
+                && wire::is_end_of_stream(&head);
             filler.push(Delivery::Zenoh(sample));
             if end {
                 flag.store(true, Ordering::Release);

@@ -30,7 +30,8 @@ use crate::message::{Body, ChangePoint, Channel, ClusterLabel, Gap, Message, Sam
 /// The version this build writes and reads.
 pub const WIRE_VERSION: u8 = 1;
 const MAGIC: [u8; 2] = *b"SF";
-const HEADER_LEN: usize = 4;
+/// Bytes of magic, version and kind at the start of every message: enough to tell its kind.
+pub const HEADER_LEN: usize = 4;
 
 const KIND_SAMPLES: u8 = 1;
 const KIND_CHANGE_POINT: u8 = 2;
