@@ -268,15 +268,7 @@ fn raw(hops: usize, messages: u64, batch: u64, size: usize, interval_us: u64) ->
         }
     }
     let publisher = session.declare_publisher(key(0)).wait().expect("publishes");
-    let template = vec![7u8; size];
-    for _ in 0..messages {
-        if interval_us > 0 {
-            std::thread::sleep(Duration::from_micros(interval_us));
-        }
-        let mut payload = template.clone();
-        payload[..8].copy_from_slice(&clock().to_le_bytes());
-        publisher.put(payload).wait().expect("put");
-    }
+    publish_raw(&publisher, messages, size, interval_us);
     let seen = threads
         .into_iter()
         .map(|t| t.join().expect("joins"))
@@ -479,15 +471,7 @@ fn child(role: &str) {
                 size.parse().unwrap(),
                 interval_us.parse().unwrap(),
             );
-            let template = vec![7u8; size];
-            for _ in 0..messages {
-                if interval_us > 0 {
-                    std::thread::sleep(Duration::from_micros(interval_us));
-                }
-                let mut payload = template.clone();
-                payload[..8].copy_from_slice(&clock().to_le_bytes());
-                publisher.put(payload).wait().expect("put");
-            }
+            publish_raw(&publisher, messages, size, interval_us);
             // Stay until the subscriber has everything.
             while publisher
                 .matching_status()
@@ -499,6 +483,25 @@ fn child(role: &str) {
             }
         }
         _ => panic!("unknown child role {role}"),
+    }
+}
+
+/// Raw Zenoh's source: a fresh `size`-byte payload per message, its send time in the first 8
+/// bytes, `interval_us` apart (0: back to back).
+fn publish_raw(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    messages: u64,
+    size: usize,
+    interval_us: u64,
+) {
+    let template = vec![7u8; size];
+    for _ in 0..messages {
+        if interval_us > 0 {
+            std::thread::sleep(Duration::from_micros(interval_us));
+        }
+        let mut payload = template.clone();
+        payload[..8].copy_from_slice(&clock().to_le_bytes());
+        publisher.put(payload).wait().expect("put");
     }
 }
 

@@ -1,7 +1,7 @@
 //! Bayesian online change-point detection (Adams & MacKay 2007; paper 000 eqs. 2–5, 13): the
 //! exact run-length posterior under a constant hazard 1/λ, in log space, one sample at a time.
 
-use super::model::{ObservationModel, Sample, logsumexp, logsumexp_slice};
+use super::model::{ObservationModel, Sample, logsumexp_slice};
 
 /// When a change is reported.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -198,7 +198,7 @@ impl<M: ObservationModel> Bocpd<M> {
         self.lens.truncate(kept);
         self.stats.truncate(kept * k);
         // Renormalise so the kept mass sums to one.
-        let total = logsumexp(self.log_r.iter().copied());
+        let (total, _) = logsumexp_slice(&self.log_r);
         self.log_r.iter_mut().for_each(|l| *l -= total);
         new_map
     }

@@ -354,7 +354,7 @@ impl Fearnhead {
                     seg + lengths.ln_survive(n - t)
                 });
             }
-            big_q[t] = logsumexp(terms.iter().copied());
+            big_q[t] = logsumexp_slice(&terms).0;
         }
         big_q.truncate(n);
         big_q
