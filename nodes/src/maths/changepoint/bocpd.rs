@@ -130,7 +130,8 @@ impl<M: ObservationModel> Bocpd<M> {
         for (l, lp) in self.log_r.iter_mut().zip(&self.scratch) {
             *l += lp;
         }
-        let (norm, mut map) = logsumexp_slice(&self.log_r);
+        let (norm, max) = logsumexp_slice(&self.log_r);
+        let mut map = self.log_r.iter().position(|l| *l == max).unwrap_or(0);
         self.log_evidence += norm;
         let shift = self.ln_survive - norm;
         self.log_r.iter_mut().for_each(|l| *l += shift);

@@ -201,4 +201,13 @@ impl ObservationModel for AnyModel {
     fn log_marginal(&self, stats: &[f64]) -> f64 {
         each!(self, m => m.log_marginal(stats))
     }
+    fn additive_len(&self) -> usize {
+        each!(self, m => m.additive_len())
+    }
+    fn additive(&self, x: Sample<'_>, out: &mut [f64]) {
+        each!(self, m => m.additive(x, out))
+    }
+    fn marginals_ending_at(&self, sums: &[f64], s: usize, out: &mut [f64]) {
+        each!(self, m => m.marginals_ending_at(sums, s, out))
+    }
 }

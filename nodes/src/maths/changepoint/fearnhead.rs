@@ -5,9 +5,13 @@
 //!
 //! The MAP and the evidence come from one forward sweep over candidate segment starts (the
 //! same shape as BOCPD's run lengths); the change probabilities need the backward recursion
-//! Q(t) too, which is the O(n²) part that pruning skips.
+//! Q(t) too, which is the O(n²) part that pruning skips. An exact run touches all n²/2
+//! segments twice, so its cost is per segment: a closed form from running sums where every
+//! model has one (zero-mean, threshold), the marginals kept from the forward pass for the
+//! backward one while they fit (16 M of them, n ≈ 5600), and vectorised log-sum-exps that skip
+//! negligible terms.
 
-use super::model::{NEGLIGIBLE, ObservationModel, Sample, logsumexp, logsumexp_slice};
+use super::model::{ObservationModel, Sample, logsumexp, logsumexp_slice};
 
 /// The result of a segmentation.
 #[derive(Debug, Clone, PartialEq)]
@@ -82,12 +86,6 @@ impl Lengths {
     fn ln_g(&self, len: usize) -> f64 {
         self.ln_p + (len as f64 - 1.0) * self.ln_q
     }
-
-    /// ln(1 − G): a last segment of `len` samples has no change in its `len − 1` gaps.
-    #[inline]
-    fn ln_survive(&self, len: usize) -> f64 {
-        (len as f64 - 1.0) * self.ln_q
-    }
 }
 
 impl Fearnhead {
@@ -114,6 +112,20 @@ impl Fearnhead {
         channels: usize,
         context: usize,
     ) -> Segmentation {
+        self.run(models, weights, data, channels, context, TABLE_LIMIT)
+    }
+
+    /// [`Fearnhead::segment_with_context`] keeping at most `table_limit` segment marginals
+    /// between the passes.
+    fn run<M: ObservationModel>(
+        &self,
+        models: &mut [M],
+        weights: &[f64],
+        data: &[f64],
+        channels: usize,
+        context: usize,
+        table_limit: usize,
+    ) -> Segmentation {
         let n = (data.len() / channels.max(1)).saturating_sub(context);
         if n == 0 || models.is_empty() {
             return Segmentation {
@@ -136,13 +148,29 @@ impl Fearnhead {
             context,
             lags,
         };
-        // Exact runs keep every segment's log marginal for the backward pass when it fits.
-        let mut table = (self.prune_nats.is_none() && n * (n + 1) / 2 <= TABLE_LIMIT)
-            .then(|| Vec::with_capacity(n * (n + 1) / 2));
-        let (forward, log_evidence) = self.forward(models, &ln_w, &input, n, table.as_mut());
-        let change_probability = self.prune_nats.is_none().then(|| {
-            let q = match &table {
-                Some(t) => self.backward_from_table(t, n),
+        let exact = self.prune_nats.is_none();
+        // Exact runs over models with additive statistics take every segment's marginal in
+        // closed form from running sums. Exact runs keep every segment's log marginal for the
+        // backward pass when it fits (reading it back is cheaper than the closed forms again).
+        let sums: Option<Vec<Vec<f64>>> = (exact && models.iter().all(|m| m.additive_len() > 0))
+            .then(|| models.iter().map(|m| running_sums(m, &input, n)).collect());
+        let mut table = (exact && n * (n + 1) / 2 <= table_limit).then(|| Table::new(n));
+        let (forward, log_evidence) =
+            self.forward(models, &ln_w, &input, n, sums.as_deref(), table.as_mut());
+        let change_probability = exact.then(|| {
+            let columns = match (&table, &sums) {
+                (Some(table), _) => Some(Columns::Kept(table)),
+                (None, Some(sums)) => Some(Columns::FromSums {
+                    models,
+                    sums,
+                    ln_w: &ln_w,
+                    acc: vec![Vec::new(); models.len()],
+                    weighed: Weighed::default(),
+                }),
+                (None, None) => None,
+            };
+            let q = match columns {
+                Some(columns) => self.backward_by_columns(columns, &forward.alpha, log_evidence, n),
                 None => self.backward(models, &ln_w, &input, n),
             };
             (0..n)
@@ -173,7 +201,8 @@ impl Fearnhead {
         ln_w: &[f64],
         input: &Input<'_>,
         n: usize,
-        mut table: Option<&mut Vec<f64>>,
+        sums: Option<&[Vec<f64>]>,
+        mut table: Option<&mut Table>,
     ) -> (Forward, f64) {
         let lengths = Lengths::new(self.p);
         let q = models.len();
@@ -188,140 +217,132 @@ impl Fearnhead {
         };
         fwd.f[0] = 0.0;
         fwd.alpha[0] = 0.0;
-        // Live candidates: start, per-model accumulated log marginal; per model, every
-        // candidate's statistics back to back and this sample's log predictives.
+        // Live candidate starts; per model, every candidate's statistics back to back, this
+        // sample's log predictives and the log marginal so far (one slice each, so the hot
+        // loops run over plain slices).
         let mut starts: Vec<usize> = Vec::new();
-        let mut acc: Vec<f64> = Vec::new();
         let mut stats: Vec<Vec<f64>> = vec![Vec::new(); q];
         let mut lps: Vec<Vec<f64>> = vec![Vec::new(); q];
+        let mut acc: Vec<Vec<f64>> = vec![Vec::new(); q];
+        let mut weighed = Weighed::default();
         let mut past = vec![0.0; input.lags * input.channels];
-        // Per candidate, the best path through it so far (only kept when pruning), and its
-        // term of the evidence.
-        let mut paths: Vec<f64> = Vec::new();
         let mut terms: Vec<f64> = Vec::new();
+        let mut keep: Vec<bool> = Vec::new();
+        let mut born = Born::default();
         let mut log_evidence = f64::NEG_INFINITY;
         for s in 0..n {
             starts.push(s);
+            born.push(&fwd, s, lengths.ln_q);
             fwd.peak = fwd.peak.max(starts.len());
-            acc.extend(std::iter::repeat_n(0.0, q));
-            let sample = input.sample(&mut past, s);
-            for (((m, k), st), lp) in models.iter().zip(&ks).zip(&mut stats).zip(&mut lps) {
-                let base = st.len();
-                st.resize(base + k, 0.0);
-                m.init(&mut st[base..]);
-                lp.resize(starts.len(), 0.0);
-                m.predict_update_many(st, sample, lp);
+            if let Some(sums) = sums {
+                marginals_from_sums(models, sums, s, &mut acc);
+            } else {
+                let sample = input.sample(&mut past, s);
+                for (m, model) in models.iter().enumerate() {
+                    let base = stats[m].len();
+                    stats[m].resize(base + ks[m], 0.0);
+                    model.init(&mut stats[m][base..]);
+                    lps[m].resize(starts.len(), 0.0);
+                    model.predict_update_many(&mut stats[m], sample, &mut lps[m]);
+                    acc[m].push(0.0);
+                    acc[m].iter_mut().zip(&lps[m]).for_each(|(a, lp)| *a += lp);
+                }
             }
-            let last = s + 1 == n;
-            paths.clear();
-            terms.clear();
+            let (best, sum, model) = weighed.weigh(&acc, ln_w);
+            if let Some(t) = table.as_deref_mut() {
+                t.push_column(sum);
+            }
             // Every candidate segment, extended by sample s, offered to the best path and to
             // the evidence of "a segment ends at s" (or of the whole input at the last sample).
-            let mut best = (f64::NEG_INFINITY, (0, 0));
-            for (c, &j) in starts.iter().enumerate() {
-                let accs = &mut acc[c * q..(c + 1) * q];
-                let mut seg_best = (f64::NEG_INFINITY, 0);
-                for (model, a) in accs.iter_mut().enumerate() {
-                    *a += lps[model][c];
-                    let v = ln_w[model] + *a;
-                    if v > seg_best.0 {
-                        seg_best = (v, model);
-                    }
-                }
-                let seg_sum = if q == 1 {
-                    seg_best.0
-                } else {
-                    logsumexp(accs.iter().zip(ln_w).map(|(a, w)| a + w))
-                };
-                if let Some(t) = table.as_deref_mut() {
-                    t.push(seg_sum);
-                }
-                let tail = if last {
-                    lengths.ln_survive(n - j)
-                } else {
-                    lengths.ln_g(s + 1 - j)
-                };
-                let path = fwd.f[j] + seg_best.0;
-                if path + tail > best.0 {
-                    best = (path + tail, (j, seg_best.1));
-                }
-                terms.push(fwd.alpha[j] + seg_sum + tail);
-                if self.prune_nats.is_some() {
-                    paths.push(path);
+            // Its length prior is ln g(s + 1 − j) = ln p + (s − j) ln q, or ln(1 − G) without
+            // the ln p for a last segment.
+            let last = s + 1 == n;
+            let head = if last { 0.0 } else { lengths.ln_p } + s as f64 * lengths.ln_q;
+            terms.clear();
+            terms.extend(born.alpha.iter().zip(sum).map(|(a, sum)| a + sum + head));
+            let (mut best_path, mut at) = (f64::NEG_INFINITY, 0);
+            for (c, (f, b)) in born.f.iter().zip(best).enumerate() {
+                let path = f + b + head;
+                if path > best_path {
+                    (best_path, at) = (path, c);
                 }
             }
             let (evidence, _) = logsumexp_slice(&terms);
+            let from = (starts[at], model.map_or(0, |m| m[at]));
             if last {
-                fwd.best = best.0;
-                fwd.last = best.1;
+                fwd.best = best_path;
+                fwd.last = from;
                 log_evidence = evidence;
                 continue;
             }
             // A segment ends at s: the next one starts at s + 1.
-            fwd.f[s + 1] = best.0;
-            fwd.from[s + 1] = best.1;
+            fwd.f[s + 1] = best_path;
+            fwd.from[s + 1] = from;
             fwd.alpha[s + 1] = evidence;
             if let Some(nats) = self.prune_nats {
-                let floor = fwd.f[s + 1] - nats;
+                let floor = best_path - nats;
+                keep.clear();
+                keep.extend(starts.iter().zip(best).map(|(&j, b)| fwd.f[j] + b >= floor));
                 let mut kept = 0;
-                for c in 0..starts.len() {
-                    if paths[c] >= floor {
+                for (c, keep) in keep.iter().enumerate() {
+                    if *keep {
                         starts[kept] = starts[c];
-                        acc.copy_within(c * q..(c + 1) * q, kept * q);
-                        for (st, k) in stats.iter_mut().zip(&ks) {
-                            st.copy_within(c * k..(c + 1) * k, kept * k);
+                        born.f[kept] = born.f[c];
+                        born.alpha[kept] = born.alpha[c];
+                        for m in 0..q {
+                            acc[m][kept] = acc[m][c];
+                            let k = ks[m];
+                            stats[m].copy_within(c * k..(c + 1) * k, kept * k);
                         }
                         kept += 1;
                     }
                 }
                 starts.truncate(kept);
-                acc.truncate(kept * q);
-                for (st, k) in stats.iter_mut().zip(&ks) {
-                    st.truncate(kept * k);
+                born.f.truncate(kept);
+                born.alpha.truncate(kept);
+                for m in 0..q {
+                    acc[m].truncate(kept);
+                    stats[m].truncate(kept * ks[m]);
                 }
             }
         }
         (fwd, log_evidence)
     }
 
-    /// [`Fearnhead::backward`] from the segment marginals the forward pass kept: column s
-    /// (segments ending at s) holds starts 0..=s at s(s+1)/2 + t. Columns are taken from the
-    /// last: once column s + 1 and all after it are in, Q(s + 1) is complete, and column s adds
-    /// one term to every row's running log-sum-exp, in memory order.
-    fn backward_from_table(&self, table: &[f64], n: usize) -> Vec<f64> {
+    /// [`Fearnhead::backward`] a column of segment marginals at a time, from the last: once columns s + 1.. are in, Q(s + 1) is complete, and column s
+    /// adds a term to every row t <= s. A term of row t is at most its bound log p(data) −
+    /// alpha(t) (their difference is the log posterior of "segments start at t and at s + 1"),
+    /// so each row sums relative to its bound: a column is one vectorised pass with no running
+    /// maximum.
+    fn backward_by_columns<M: ObservationModel>(
+        &self,
+        mut columns: Columns<'_, M>,
+        alpha: &[f64],
+        log_evidence: f64,
+        n: usize,
+    ) -> Vec<f64> {
         let lengths = Lengths::new(self.p);
-        // Per row t: (largest term so far, sum of e^(term − largest)).
-        let mut rows = vec![(f64::NEG_INFINITY, 0.0f64); n];
+        let bound = |t: usize| log_evidence - alpha[t];
+        // term − bound(t) = seg(t, s) + after(s) − shift(t), with ln g(s + 1 − t) split in two.
+        let shift: Vec<f64> = (0..n).map(|t| bound(t) + t as f64 * lengths.ln_q).collect();
+        let mut sums = vec![0.0f64; n];
+        // Q(n) stands in for the end of the data: a last segment's length prior 1 − G is g / p.
         let mut big_q = vec![0.0; n + 1];
+        big_q[n] = -lengths.ln_p;
         for s in (0..n).rev() {
-            let after = if s + 1 < n {
-                let (max, sum) = rows[s + 1];
-                big_q[s + 1] = max + sum.ln();
-                big_q[s + 1]
-            } else {
-                0.0
-            };
-            let column = &table[s * (s + 1) / 2..s * (s + 1) / 2 + s + 1];
-            for (t, (seg, row)) in column.iter().zip(rows.iter_mut()).enumerate() {
-                let term = if s + 1 < n {
-                    seg + after + lengths.ln_g(s + 1 - t)
-                } else {
-                    seg + lengths.ln_survive(n - t)
-                };
-                if term > row.0 {
-                    row.1 = row.1 * (row.0 - term).exp() + 1.0;
-                    row.0 = term;
-                } else if term - row.0 > NEGLIGIBLE {
-                    row.1 += (term - row.0).exp();
-                }
+            if s + 1 < n {
+                big_q[s + 1] = sums[s + 1].ln() + bound(s + 1);
             }
+            let after = big_q[s + 1] + lengths.ln_p + s as f64 * lengths.ln_q;
+            add_exp(&mut sums[..=s], columns.column(s), &shift[..=s], after);
         }
-        big_q[0] = rows[0].0 + rows[0].1.ln();
+        big_q[0] = sums[0].ln() + bound(0);
         big_q.truncate(n);
         big_q
     }
 
-    /// Q(t) = log p(data[t..] | a segment starts at t), for t in 0..n.
+    /// Q(t) = log p(data[t..] | a segment starts at t), for t in 0..n, each segment's
+    /// marginal computed again (the forward pass could not keep them all).
     fn backward<M: ObservationModel>(
         &self,
         models: &[M],
@@ -330,29 +351,14 @@ impl Fearnhead {
         n: usize,
     ) -> Vec<f64> {
         let lengths = Lengths::new(self.p);
-        let q = models.len();
+        let ln_g: Vec<f64> = (1..=n).map(|len| lengths.ln_g(len)).collect();
         let mut big_q = vec![0.0; n + 1];
-        let mut stats: Vec<Vec<f64>> = models.iter().map(|m| vec![0.0; m.stats_len()]).collect();
-        let mut acc = vec![0.0; q];
-        let mut past = vec![0.0; input.lags * input.channels];
+        big_q[n] = -lengths.ln_p;
         let mut terms = Vec::with_capacity(n);
         for t in (0..n).rev() {
-            for (m, st) in models.iter().zip(stats.iter_mut()) {
-                m.init(st);
-            }
-            acc.fill(0.0);
-            terms.clear();
-            for s in t..n {
-                let sample = input.sample(&mut past, s);
-                for (j, (m, st)) in models.iter().zip(stats.iter_mut()).enumerate() {
-                    acc[j] += m.predict_update(st, sample);
-                }
-                let seg = logsumexp((0..q).map(|j| ln_w[j] + acc[j]));
-                terms.push(if s + 1 < n {
-                    seg + big_q[s + 1] + lengths.ln_g(s + 1 - t)
-                } else {
-                    seg + lengths.ln_survive(n - t)
-                });
+            weighted_marginals(models, ln_w, input, t, n, &mut terms);
+            for ((term, after), g) in terms.iter_mut().zip(&big_q[t + 1..]).zip(&ln_g) {
+                *term += after + g;
             }
             big_q[t] = logsumexp_slice(&terms).0;
         }
@@ -360,6 +366,231 @@ impl Fearnhead {
         big_q
     }
 }
+
+/// Row i: the model's additive numbers summed over the first i segmented samples.
+fn running_sums<M: ObservationModel>(model: &M, input: &Input<'_>, n: usize) -> Vec<f64> {
+    let k = model.additive_len();
+    let mut sums = vec![0.0; (n + 1) * k];
+    let mut past = vec![0.0; input.lags * input.channels];
+    for i in 0..n {
+        let (done, next) = sums.split_at_mut((i + 1) * k);
+        model.additive(input.sample(&mut past, i), &mut next[..k]);
+        for (v, before) in next[..k].iter_mut().zip(&done[i * k..]) {
+            *v += before;
+        }
+    }
+    sums
+}
+
+/// The weighted log marginal of data[start..=s] under the models, for s = start..n, into
+/// `out`.
+fn weighted_marginals<M: ObservationModel>(
+    models: &[M],
+    ln_w: &[f64],
+    input: &Input<'_>,
+    start: usize,
+    n: usize,
+    out: &mut Vec<f64>,
+) {
+    let mut stats: Vec<Vec<f64>> = models.iter().map(|m| vec![0.0; m.stats_len()]).collect();
+    for (m, st) in models.iter().zip(stats.iter_mut()) {
+        m.init(st);
+    }
+    let mut acc = vec![0.0; models.len()];
+    let mut past = vec![0.0; input.lags * input.channels];
+    out.clear();
+    for s in start..n {
+        let sample = input.sample(&mut past, s);
+        for ((m, st), a) in models.iter().zip(stats.iter_mut()).zip(acc.iter_mut()) {
+            *a += m.predict_update(st, sample);
+        }
+        out.push(logsumexp(acc.iter().zip(ln_w).map(|(a, w)| a + w)));
+    }
+}
+
+/// Per live candidate, what the paths into its start bring: f and alpha at the start j, less
+/// j ln q so that a segment's length prior ln p + (s − j) ln q adds the same to every
+/// candidate (one vectorised sum per sample, no per-candidate length).
+#[derive(Default)]
+struct Born {
+    f: Vec<f64>,
+    alpha: Vec<f64>,
+}
+
+impl Born {
+    fn push(&mut self, fwd: &Forward, j: usize, ln_q: f64) {
+        let shift = j as f64 * ln_q;
+        self.f.push(fwd.f[j] - shift);
+        self.alpha.push(fwd.alpha[j] - shift);
+    }
+}
+
+/// Per candidate segment, its log marginal under the models weighed by their prior weights:
+/// the best model's term and which model that is (for the MAP), and the sum (for the
+/// evidence).
+#[derive(Default)]
+struct Weighed {
+    best: Vec<f64>,
+    model: Vec<usize>,
+    sum: Vec<f64>,
+}
+
+impl Weighed {
+    /// `acc[m][c]`: candidate c's log marginal under model m. Returns the best, the sum and
+    /// which model is best (`None`: there is only one).
+    fn weigh<'a>(
+        &'a mut self,
+        acc: &'a [Vec<f64>],
+        ln_w: &[f64],
+    ) -> (&'a [f64], &'a [f64], Option<&'a [usize]>) {
+        if acc.len() == 1 {
+            // One model's weighted marginal is its marginal (its weight is 1).
+            return (&acc[0], &acc[0], None);
+        }
+        self.best.clear();
+        self.best.extend(acc[0].iter().map(|a| a + ln_w[0]));
+        self.model.clear();
+        self.model.resize(self.best.len(), 0);
+        self.sum.clear();
+        self.sum.extend_from_slice(&self.best);
+        for (m, (acc_m, w)) in acc.iter().zip(ln_w).enumerate().skip(1) {
+            for (c, a) in acc_m.iter().enumerate() {
+                let v = a + w;
+                if v > self.best[c] {
+                    self.best[c] = v;
+                    self.model[c] = m;
+                }
+                let (hi, lo) = if v > self.sum[c] {
+                    (v, self.sum[c])
+                } else {
+                    (self.sum[c], v)
+                };
+                self.sum[c] = hi + (lo - hi).exp().ln_1p();
+            }
+        }
+        (&self.best, &self.sum, Some(&self.model))
+    }
+}
+
+/// Every model's log marginal of every segment ending at `s` (by start) into `acc`.
+fn marginals_from_sums<M: ObservationModel>(
+    models: &[M],
+    sums: &[Vec<f64>],
+    s: usize,
+    acc: &mut [Vec<f64>],
+) {
+    for ((model, acc), sums) in models.iter().zip(acc).zip(sums) {
+        acc.resize(s + 1, 0.0);
+        model.marginals_ending_at(sums, s, acc);
+    }
+}
+
+/// Where the backward pass finds column s: the weighted log marginal of every segment
+/// ending at s, by start.
+enum Columns<'a, M> {
+    /// Kept by the forward pass.
+    Kept(&'a Table),
+    /// Computed again from the running sums, for inputs whose table would not fit.
+    FromSums {
+        models: &'a [M],
+        sums: &'a [Vec<f64>],
+        ln_w: &'a [f64],
+        acc: Vec<Vec<f64>>,
+        weighed: Weighed,
+    },
+}
+
+impl<M: ObservationModel> Columns<'_, M> {
+    fn column(&mut self, s: usize) -> &[f64] {
+        match self {
+            Columns::Kept(table) => table.column(s),
+            Columns::FromSums {
+                models,
+                sums,
+                ln_w,
+                acc,
+                weighed,
+            } => {
+                marginals_from_sums(models, sums, s, acc);
+                weighed.weigh(acc, ln_w).1
+            }
+        }
+    }
+}
+
+/// Every segment's weighted log marginal, kept by the forward pass for the backward one, in
+/// columns by end: column s holds the segments data[t..=s] for t = 0..=s.
+struct Table {
+    values: Vec<f64>,
+}
+
+impl Table {
+    fn new(n: usize) -> Self {
+        let values = Vec::with_capacity(n * (n + 1) / 2);
+        advise_huge_pages(&values);
+        Table { values }
+    }
+
+    fn push_column(&mut self, column: &[f64]) {
+        self.values.extend_from_slice(column);
+    }
+
+    fn column(&self, s: usize) -> &[f64] {
+        &self.values[s * (s + 1) / 2..][..s + 1]
+    }
+}
+
+/// Asks Linux to back a large buffer with 2 MB pages: a table of tens of megabytes otherwise
+/// costs one page fault per 4 kB, a sixth of an exact run's time.
+fn advise_huge_pages(buffer: &Vec<f64>) {
+    #[cfg(target_os = "linux")]
+    {
+        const PAGE: usize = 4096;
+        let start = buffer.as_ptr() as usize;
+        let end = start + buffer.capacity() * size_of::<f64>();
+        let (from, to) = (start.next_multiple_of(PAGE), end / PAGE * PAGE);
+        if to > from {
+            // SAFETY: advice on pages of an allocation this process owns; it changes how they
+            // are backed, never their contents, and a refusal changes nothing.
+            unsafe {
+                libc::madvise(from as *mut libc::c_void, to - from, libc::MADV_HUGEPAGE);
+            }
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = buffer;
+}
+
+/// `sums[t] += e^(column[t] + after − shift[t])`, four at a time; chunks whose every term is
+/// below [`DROPPED`] cost no exponential.
+fn add_exp(sums: &mut [f64], column: &[f64], shift: &[f64], after: f64) {
+    let after4 = wide::f64x4::splat(after);
+    let dropped = wide::f64x4::splat(DROPPED);
+    let mut sums4 = sums.chunks_exact_mut(4);
+    let mut column4 = column.chunks_exact(4);
+    let mut shift4 = shift.chunks_exact(4);
+    for ((sum, col), sh) in (&mut sums4).zip(&mut column4).zip(&mut shift4) {
+        let v = wide::f64x4::from([col[0], col[1], col[2], col[3]])
+            - wide::f64x4::from([sh[0], sh[1], sh[2], sh[3]])
+            + after4;
+        if v.simd_gt(dropped).any() {
+            let total = wide::f64x4::from([sum[0], sum[1], sum[2], sum[3]]) + v.exp();
+            sum.copy_from_slice(&total.to_array());
+        }
+    }
+    let rest = sums4.into_remainder();
+    for ((sum, col), sh) in rest
+        .iter_mut()
+        .zip(column4.remainder())
+        .zip(shift4.remainder())
+    {
+        *sum += (col - sh + after).exp();
+    }
+}
+
+/// Backward terms whose joint posterior probability is below e^DROPPED are left out: every
+/// change probability then moves by less than n² e^−50 (2e−15 at n = 3000).
+const DROPPED: f64 = -50.0;
 
 /// Most segment marginals kept between the two exact passes (16 M, 128 MB: n ≈ 5600).
 const TABLE_LIMIT: usize = 16 << 20;
@@ -560,5 +791,83 @@ mod tests {
                 full.changes
             );
         }
+    }
+
+    /// A model without its running sums: the exact pass then updates sample by sample.
+    struct Sequential<M>(M);
+
+    impl<M: ObservationModel> ObservationModel for Sequential<M> {
+        fn stats_len(&self) -> usize {
+            self.0.stats_len()
+        }
+        fn reserve(&mut self, len: usize) {
+            self.0.reserve(len)
+        }
+        fn init(&self, stats: &mut [f64]) {
+            self.0.init(stats)
+        }
+        fn predict_update(&self, stats: &mut [f64], x: Sample<'_>) -> f64 {
+            self.0.predict_update(stats, x)
+        }
+        fn predict_update_many(&self, stats: &mut [f64], x: Sample<'_>, out: &mut [f64]) {
+            self.0.predict_update_many(stats, x, out)
+        }
+        fn log_marginal(&self, stats: &[f64]) -> f64 {
+            self.0.log_marginal(stats)
+        }
+    }
+
+    fn assert_same(a: &Segmentation, b: &Segmentation) {
+        assert_eq!(a.changes, b.changes);
+        assert_eq!(a.models, b.models);
+        assert!((a.log_map - b.log_map).abs() < 1e-9);
+        assert!((a.log_evidence - b.log_evidence).abs() < 1e-9);
+        let (pa, pb) = (a.change_probability.as_ref(), b.change_probability.as_ref());
+        for (x, y) in pa.unwrap().iter().zip(pb.unwrap()) {
+            assert!((x - y).abs() < 1e-9, "{x} vs {y}");
+        }
+    }
+
+    #[test]
+    fn without_the_table_the_backward_pass_computes_the_same() {
+        use crate::maths::changepoint::testing::piecewise;
+        let x = piecewise(&[(120, 1.0), (80, 3.0), (100, 0.5)], 1, 3);
+        let f = exact(1.0 / 100.0);
+        // Running sums (zero-mean) and sample-by-sample updates (AR) for the columns.
+        let zero_mean = || [ZeroMean::new(1.0, 1.0, 1), ZeroMean::new(2.0, 4.0, 1)];
+        let with = f.segment(&mut zero_mean(), &[1.0, 3.0], &x, 1);
+        let without = f.run(&mut zero_mean(), &[1.0, 3.0], &x, 1, 0, 0);
+        assert_same(&with, &without);
+        let ar = || [1, 2].map(|p| Autoregressive::new(p, 2.0, 0.2, 1.0, 1));
+        let with = f.segment(&mut ar(), &[], &x, 1);
+        let without = f.run(&mut ar(), &[], &x, 1, 0, 0);
+        assert_same(&with, &without);
+        assert!(with.change_probability.unwrap().iter().any(|p| *p > 0.5));
+    }
+
+    #[test]
+    fn running_sums_give_what_the_updates_give() {
+        use crate::maths::changepoint::testing::piecewise;
+        use crate::maths::changepoint::threshold::Threshold;
+        let x = piecewise(&[(150, 1.0), (100, 4.0), (200, 0.5)], 2, 5);
+        let f = exact(1.0 / 100.0);
+        let zero_mean = || [ZeroMean::new(1.0, 1.0, 2), ZeroMean::new(3.0, 8.0, 2)];
+        let by_sums = f.segment(&mut zero_mean(), &[2.0, 1.0], &x, 2);
+        let by_updates = f.segment(&mut zero_mean().map(Sequential), &[2.0, 1.0], &x, 2);
+        assert_same(&by_sums, &by_updates);
+        assert!(!by_sums.changes.is_empty());
+        // Contact patterns of two hands, one channel each: left touches from sample 100 to
+        // 300, right from 200 to 400, with a few samples on the wrong side of γ.
+        let touch: Vec<f64> = (0..450)
+            .flat_map(|i| {
+                let near = |on: bool| if on != (i % 37 == 0) { 5.0 } else { 0.2 };
+                [near((100..300).contains(&i)), near((200..400).contains(&i))]
+            })
+            .collect();
+        let patterns = || Threshold::all(1.5, 0.2, 2, 2).into_iter().map(|(_, m)| m);
+        let by_sums = f.segment(&mut patterns().collect::<Vec<_>>(), &[], &touch, 2);
+        let mut updates: Vec<_> = patterns().map(Sequential).collect();
+        assert_same(&by_sums, &f.segment(&mut updates, &[], &touch, 2));
+        assert_eq!(by_sums.changes, [100, 200, 300, 400]);
     }
 }

@@ -4,6 +4,8 @@
 //! marginal likelihood of the segment so far. Multivariate data is a product over independent
 //! channels (paper 000 eq. 12).
 
+use wide::f64x4;
+
 /// One sample as a model sees it: every channel now, and the `lags` samples before it.
 #[derive(Debug, Clone, Copy)]
 pub struct Sample<'a> {
@@ -48,6 +50,27 @@ pub trait ObservationModel {
 
     /// log p(the whole segment so far), in closed form.
     fn log_marginal(&self, stats: &[f64]) -> f64;
+
+    /// How many numbers a sample adds to running sums from which any segment's marginal
+    /// follows in closed form, with no pass over the segment; 0 (the default) for models
+    /// without such sums (AR lags) or whose closed form from sums loses precision (a mean
+    /// and a variance from Σx and Σx² cancel). The exact offline pass uses the sums when
+    /// every model has them: one closed form per segment instead of one update per sample.
+    fn additive_len(&self) -> usize {
+        0
+    }
+
+    /// This sample's `additive_len` numbers. Only called when `additive_len` is not 0.
+    fn additive(&self, x: Sample<'_>, out: &mut [f64]) {
+        let _ = (x, out);
+    }
+
+    /// log p(data[t..=s]) into `out[t]` for every t in 0..=s, from `sums`, whose row i
+    /// (`additive_len` wide) sums the numbers of data[..i]. Only called when `additive_len`
+    /// is not 0, after `reserve(s + 1)`.
+    fn marginals_ending_at(&self, sums: &[f64], s: usize, out: &mut [f64]) {
+        let _ = (sums, s, out);
+    }
 }
 
 /// [`ObservationModel::predict_update`] of one segment through the model's batch method, for
@@ -67,11 +90,12 @@ pub(crate) fn predict_one<M: ObservationModel + ?Sized>(
 /// logarithm, within about an ulp of `f64::ln`). Anything else (zero, subnormal, infinite) is
 /// left to `f64::ln`, lane by lane.
 pub(crate) fn ln_in_place(values: &mut [f64]) {
+    let (low, high) = (f64x4::splat(f64::MIN_POSITIVE), f64x4::splat(f64::INFINITY));
     let mut chunks = values.chunks_exact_mut(4);
     for chunk in &mut chunks {
-        let v: [f64; 4] = [chunk[0], chunk[1], chunk[2], chunk[3]];
-        if v.iter().all(|x| x.is_normal() && *x > 0.0) {
-            chunk.copy_from_slice(&wide::f64x4::from(v).ln().to_array());
+        let v = f64x4::from([chunk[0], chunk[1], chunk[2], chunk[3]]);
+        if (v.simd_ge(low) & v.simd_lt(high)).all() {
+            chunk.copy_from_slice(&v.ln().to_array());
         } else {
             chunk.iter_mut().for_each(|x| *x = x.ln());
         }
@@ -113,17 +137,18 @@ impl HalfStepGammaTable {
 
 /// `Σ ln v` of many groups of positive numbers, each as one logarithm of their product (exact
 /// to rounding and several times cheaper): `products[i]` holds the product of group `i`;
-/// `group(i)` gives its values again for the rare product outside the f64 range.
+/// `group(i)` gives its values again for the rare product outside the normal f64 range.
 pub(crate) fn sum_ln_many<I: Iterator<Item = f64>>(
     products: &mut [f64],
     group: impl Fn(usize) -> I,
 ) {
-    let out_of_range: Vec<usize> = (0..products.len())
-        .filter(|i| !products[*i].is_normal())
-        .collect();
     ln_in_place(products);
-    for i in out_of_range {
-        products[i] = group(i).map(f64::ln).sum();
+    let lowest = f64::MIN_POSITIVE.ln();
+    for (i, p) in products.iter_mut().enumerate() {
+        // Overflowed (+∞), underflowed (−∞) or subnormal (precision lost).
+        if !(*p >= lowest && *p < f64::INFINITY) {
+            *p = group(i).map(f64::ln).sum();
+        }
     }
 }
 
@@ -132,29 +157,38 @@ pub(crate) fn sum_ln_many<I: Iterator<Item = f64>>(
 /// run lengths (almost all of them improbable) cost no exponential.
 pub(crate) const NEGLIGIBLE: f64 = -40.0;
 
-/// ln Σ e^v over a slice, and where its largest element is; the exponentials four at a time.
-pub(crate) fn logsumexp_slice(values: &[f64]) -> (f64, usize) {
-    let (mut max, mut at) = (f64::NEG_INFINITY, 0);
-    for (i, v) in values.iter().enumerate() {
-        if *v > max {
-            (max, at) = (*v, i);
-        }
-    }
-    if max == f64::NEG_INFINITY {
-        return (max, at);
-    }
-    let shift = wide::f64x4::splat(max);
-    let mut sums = wide::f64x4::ZERO;
+/// The largest of `values` (−∞ when empty), four at a time.
+pub(crate) fn max_of(values: &[f64]) -> f64 {
     let mut chunks = values.chunks_exact(4);
-    let floor = max + NEGLIGIBLE;
+    let mut max = f64x4::splat(f64::NEG_INFINITY);
     for c in &mut chunks {
+        max = max.fast_max(f64x4::from([c[0], c[1], c[2], c[3]]));
+    }
+    let lanes = max.to_array().into_iter();
+    lanes
+        .chain(chunks.remainder().iter().copied())
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// ln Σ e^v over a slice, and its largest element; the exponentials four at a time.
+pub(crate) fn logsumexp_slice(values: &[f64]) -> (f64, f64) {
+    let max = max_of(values);
+    if max == f64::NEG_INFINITY {
+        return (max, max);
+    }
+    let shift = f64x4::splat(max);
+    let mut sums = f64x4::ZERO;
+    let mut chunks = values.chunks_exact(4);
+    let floor = f64x4::splat(max + NEGLIGIBLE);
+    for c in &mut chunks {
+        let v = f64x4::from([c[0], c[1], c[2], c[3]]);
         // Whole chunks of negligible terms (most of them, in a long input) cost nothing.
-        if c.iter().any(|v| *v > floor) {
-            sums += (wide::f64x4::from([c[0], c[1], c[2], c[3]]) - shift).exp();
+        if v.simd_gt(floor).any() {
+            sums += (v - shift).exp();
         }
     }
     let tail: f64 = chunks.remainder().iter().map(|v| (v - max).exp()).sum();
-    (max + (sums.reduce_add() + tail).ln(), at)
+    (max + (sums.reduce_add() + tail).ln(), max)
 }
 
 /// ln Σ e^v.

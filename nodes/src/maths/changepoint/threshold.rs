@@ -72,18 +72,40 @@ impl ObservationModel for Threshold {
 
     #[inline]
     fn predict_update(&self, stats: &mut [f64], x: Sample<'_>) -> f64 {
-        let misfits = self
-            .contact
-            .iter()
-            .zip(x.now.chunks(self.per_hand))
-            .filter(|(contact, hand)| hand.iter().any(|v| *v > self.gamma) != **contact)
-            .count() as f64;
+        let misfits = self.misfits(x);
         stats[0] += misfits;
         misfits * self.ln_p_o
     }
 
     fn log_marginal(&self, stats: &[f64]) -> f64 {
         stats[0] * self.ln_p_o
+    }
+
+    // Counts add up exactly.
+    fn additive_len(&self) -> usize {
+        1
+    }
+
+    fn additive(&self, x: Sample<'_>, out: &mut [f64]) {
+        out[0] = self.misfits(x);
+    }
+
+    fn marginals_ending_at(&self, sums: &[f64], s: usize, out: &mut [f64]) {
+        let end = sums[s + 1];
+        for (o, start) in out[..=s].iter_mut().zip(sums) {
+            *o = (end - start) * self.ln_p_o;
+        }
+    }
+}
+
+impl Threshold {
+    /// Hands of sample `x` on the wrong side of γ for this pattern.
+    fn misfits(&self, x: Sample<'_>) -> f64 {
+        self.contact
+            .iter()
+            .zip(x.now.chunks(self.per_hand))
+            .filter(|(contact, hand)| hand.iter().any(|v| *v > self.gamma) != **contact)
+            .count() as f64
     }
 }
 

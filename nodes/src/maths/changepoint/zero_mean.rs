@@ -12,6 +12,9 @@ pub struct ZeroMean {
     b0: f64,
     channels: usize,
     half_step: HalfStepGammaTable,
+    /// By segment length n: the part of the log marginal that depends on n alone, and the
+    /// posterior shape a0 + n/2.
+    by_length: Vec<(f64, f64)>,
 }
 
 impl ZeroMean {
@@ -22,7 +25,55 @@ impl ZeroMean {
             b0,
             channels,
             half_step: HalfStepGammaTable::new(a0),
+            by_length: Vec::new(),
         }
+    }
+
+    /// [`ObservationModel::predict_update_many`] with `D` channels (0: as many as the model
+    /// has).
+    fn predict_update_runs<const D: usize>(
+        &self,
+        stats: &mut [f64],
+        x: Sample<'_>,
+        out: &mut [f64],
+    ) {
+        let d = if D == 0 { self.channels } else { D };
+        let k = 2 + d;
+        let x = &x.now[..d];
+        // Products of (2b + x²), their logarithms four at a time, then the predictives.
+        for (st, o) in stats.chunks_exact(k).zip(out.iter_mut()) {
+            *o = st[2..k]
+                .iter()
+                .zip(x)
+                .map(|(b, v)| 2.0 * b + v * v)
+                .product();
+        }
+        sum_ln_many(out, |i| {
+            stats[i * k + 2..(i + 1) * k]
+                .iter()
+                .zip(x)
+                .map(|(b, v)| 2.0 * b + v * v)
+        });
+        let df = d as f64;
+        let constant = -0.5 * df * LN_PI;
+        for (st, o) in stats.chunks_exact_mut(k).zip(out.iter_mut()) {
+            let n = st[0];
+            let a = self.a0 + 0.5 * n;
+            let (s, grown) = (st[1], *o);
+            *o = df * self.half_step.get(n as usize) + constant - 0.5 * s - (a + 0.5) * (grown - s);
+            for (b, v) in st[2..k].iter_mut().zip(x) {
+                *b += 0.5 * v * v;
+            }
+            st[0] += 1.0;
+            st[1] = grown;
+        }
+    }
+
+    /// The log marginal of a segment of `n` samples, less a_n Σ_d ln b_d.
+    fn length_term(&self, n: f64) -> f64 {
+        let an = self.a0 + n / 2.0;
+        self.channels as f64
+            * (self.a0 * self.b0.ln() - libm::lgamma(self.a0) + libm::lgamma(an) - n / 2.0 * LN_2PI)
     }
 }
 
@@ -34,6 +85,49 @@ impl ObservationModel for ZeroMean {
 
     fn reserve(&mut self, len: usize) {
         self.half_step.reserve(len);
+        while self.by_length.len() <= len {
+            let n = self.by_length.len() as f64;
+            self.by_length
+                .push((self.length_term(n), self.a0 + n / 2.0));
+        }
+    }
+
+    // Σx² per channel: sums of positive numbers, so the differences lose little.
+    fn additive_len(&self) -> usize {
+        self.channels
+    }
+
+    fn additive(&self, x: Sample<'_>, out: &mut [f64]) {
+        for (o, v) in out.iter_mut().zip(x.now) {
+            *o = v * v;
+        }
+    }
+
+    fn marginals_ending_at(&self, sums: &[f64], s: usize, out: &mut [f64]) {
+        let d = self.channels;
+        let end = &sums[(s + 1) * d..(s + 2) * d];
+        let out = &mut out[..=s];
+        let b = |e: &f64, start: &f64| self.b0 + 0.5 * (e - start);
+        // Π_d b_d of each segment, their logarithms four at a time.
+        if d == 1 {
+            for (o, start) in out.iter_mut().zip(sums) {
+                *o = b(&end[0], start);
+            }
+        } else {
+            for (o, start) in out.iter_mut().zip(sums.chunks_exact(d)) {
+                *o = end.iter().zip(start).map(|(e, st)| b(e, st)).product();
+            }
+        }
+        sum_ln_many(out, |t| {
+            end.iter()
+                .zip(&sums[t * d..(t + 1) * d])
+                .map(|(e, st)| b(e, st))
+        });
+        // Lengths s + 1 down to 1.
+        let lengths = self.by_length[1..=s + 1].iter().rev();
+        for (o, (term, shape)) in out.iter_mut().zip(lengths) {
+            *o = term - shape * *o;
+        }
     }
 
     fn init(&self, stats: &mut [f64]) {
@@ -48,32 +142,13 @@ impl ObservationModel for ZeroMean {
     }
 
     fn predict_update_many(&self, stats: &mut [f64], x: Sample<'_>, out: &mut [f64]) {
-        let k = self.stats_len();
-        // Products of (2b + x²), their logarithms four at a time, then the predictives.
-        for (st, o) in stats.chunks_exact(k).zip(out.iter_mut()) {
-            *o = st[2..]
-                .iter()
-                .zip(x.now)
-                .map(|(b, v)| 2.0 * b + v * v)
-                .product();
-        }
-        sum_ln_many(out, |i| {
-            stats[i * k + 2..(i + 1) * k]
-                .iter()
-                .zip(x.now)
-                .map(|(b, v)| 2.0 * b + v * v)
-        });
-        let d = self.channels as f64;
-        for (st, o) in stats.chunks_exact_mut(k).zip(out.iter_mut()) {
-            let n = st[0] as usize;
-            let a = self.a0 + n as f64 / 2.0;
-            let (s, grown) = (st[1], *o);
-            *o = d * self.half_step.get(n) - 0.5 * d * LN_PI - 0.5 * s - (a + 0.5) * (grown - s);
-            for (b, v) in st[2..].iter_mut().zip(x.now) {
-                *b += 0.5 * v * v;
-            }
-            st[0] += 1.0;
-            st[1] = grown;
+        // The common channel counts as constants, so that the per-run loops unroll.
+        match self.channels {
+            1 => self.predict_update_runs::<1>(stats, x, out),
+            2 => self.predict_update_runs::<2>(stats, x, out),
+            3 => self.predict_update_runs::<3>(stats, x, out),
+            6 => self.predict_update_runs::<6>(stats, x, out),
+            _ => self.predict_update_runs::<0>(stats, x, out),
         }
     }
 
@@ -81,9 +156,7 @@ impl ObservationModel for ZeroMean {
         let n = stats[0];
         let d = self.channels as f64;
         let sum_ln_b = stats[1] - d * std::f64::consts::LN_2;
-        let an = self.a0 + n / 2.0;
-        d * (self.a0 * self.b0.ln() - libm::lgamma(self.a0) + libm::lgamma(an) - n / 2.0 * LN_2PI)
-            - an * sum_ln_b
+        self.length_term(n) - (self.a0 + n / 2.0) * sum_ln_b
     }
 }
 
