@@ -4,14 +4,16 @@
 //! the posterior probability of a change before each sample.
 //!
 //! The MAP and the evidence come from one forward sweep over candidate segment starts (the
-//! same shape as BOCPD's run lengths); the change probabilities need the backward recursion
-//! Q(t) too, which is the O(n²) part that pruning skips. An exact run touches all n²/2
-//! segments twice, so its cost is per segment: a closed form from running sums where every
-//! model has one (zero-mean, threshold), the marginals kept from the forward pass for the
-//! backward one while they fit (16 M of them, n ≈ 5600), and vectorised log-sum-exps that skip
-//! negligible terms.
+//! same shape as BOCPD's run lengths); the change probabilities need a backward pass too,
+//! which is the O(n²) part that pruning skips. An exact run touches all n²/2 segments, so its
+//! cost is per segment: a closed form from running sums where every model has one (zero-mean,
+//! threshold), vectorised log-sum-exps that skip negligible terms, and a backward pass over
+//! the forward pass's normalised shares (one multiply-add per segment that is not negligible)
+//! instead of the log-space recursion for Q(t).
 
-use super::model::{ObservationModel, Sample, logsumexp, logsumexp_slice};
+use super::model::{
+    NEGLIGIBLE, ObservationModel, Sample, logsumexp, logsumexp_slice, max_of, normalise_exp,
+};
 
 /// The result of a segmentation.
 #[derive(Debug, Clone, PartialEq)]
@@ -115,7 +117,7 @@ impl Fearnhead {
         self.run(models, weights, data, channels, context, TABLE_LIMIT)
     }
 
-    /// [`Fearnhead::segment_with_context`] keeping at most `table_limit` segment marginals
+    /// [`Fearnhead::segment_with_context`] keeping at most `table_limit` shares
     /// between the passes.
     fn run<M: ObservationModel>(
         &self,
@@ -150,38 +152,44 @@ impl Fearnhead {
         };
         let exact = self.prune_nats.is_none();
         // Exact runs over models with additive statistics take every segment's marginal in
-        // closed form from running sums. Exact runs keep every segment's log marginal for the
-        // backward pass when it fits (reading it back is cheaper than the closed forms again).
+        // closed form from running sums. Exact runs keep the shares the backward pass needs
+        // while they fit (reading them back is cheaper than computing them again).
         let sums: Option<Vec<Vec<f64>>> = (exact && models.iter().all(|m| m.additive_len() > 0))
             .then(|| models.iter().map(|m| running_sums(m, &input, n)).collect());
-        let mut table = (exact && n * (n + 1) / 2 <= table_limit).then(|| Table::new(n));
+        let mut table = exact.then(|| Table::new(n, table_limit));
         let (forward, log_evidence) =
             self.forward(models, &ln_w, &input, n, sums.as_deref(), table.as_mut());
+        let table = table.filter(|t| !t.full);
         let change_probability = exact.then(|| {
+            let lengths = Lengths::new(self.p);
             let columns = match (&table, &sums) {
                 (Some(table), _) => Some(Columns::Kept(table)),
                 (None, Some(sums)) => Some(Columns::FromSums {
                     models,
                     sums,
                     ln_w: &ln_w,
+                    alpha: (0..n)
+                        .map(|t| forward.alpha[t] - t as f64 * lengths.ln_q)
+                        .collect(),
+                    lengths,
                     acc: vec![Vec::new(); models.len()],
                     weighed: Weighed::default(),
+                    shares: Vec::new(),
                 }),
                 (None, None) => None,
             };
-            let q = match columns {
-                Some(columns) => self.backward_by_columns(columns, &forward.alpha, log_evidence, n),
-                None => self.backward(models, &ln_w, &input, n),
+            let mut p = match columns {
+                Some(columns) => probabilities_by_columns(columns, n),
+                None => {
+                    let q = self.backward(models, &ln_w, &input, n);
+                    (0..n)
+                        .map(|s| (forward.alpha[s] + q[s] - q[0]).exp())
+                        .collect()
+                }
             };
-            (0..n)
-                .map(|s| {
-                    if s == 0 {
-                        0.0
-                    } else {
-                        (forward.alpha[s] + q[s] - q[0]).exp()
-                    }
-                })
-                .collect()
+            // No change before the first sample, by convention.
+            p[0] = 0.0;
+            p
         });
         let (changes, seg_models) = forward.trace();
         Segmentation {
@@ -228,6 +236,7 @@ impl Fearnhead {
         let mut past = vec![0.0; input.lags * input.channels];
         let mut terms: Vec<f64> = Vec::new();
         let mut keep: Vec<bool> = Vec::new();
+        let mut paths: Vec<f64> = Vec::new();
         let mut born = Born::default();
         let mut log_evidence = f64::NEG_INFINITY;
         for s in 0..n {
@@ -249,9 +258,6 @@ impl Fearnhead {
                 }
             }
             let (best, sum, model) = weighed.weigh(&acc, ln_w);
-            if let Some(t) = table.as_deref_mut() {
-                t.push_column(sum);
-            }
             // Every candidate segment, extended by sample s, offered to the best path and to
             // the evidence of "a segment ends at s" (or of the whole input at the last sample).
             // Its length prior is ln g(s + 1 − j) = ln p + (s − j) ln q, or ln(1 − G) without
@@ -260,14 +266,21 @@ impl Fearnhead {
             let head = if last { 0.0 } else { lengths.ln_p } + s as f64 * lengths.ln_q;
             terms.clear();
             terms.extend(born.alpha.iter().zip(sum).map(|(a, sum)| a + sum + head));
-            let (mut best_path, mut at) = (f64::NEG_INFINITY, 0);
-            for (c, (f, b)) in born.f.iter().zip(best).enumerate() {
-                let path = f + b + head;
-                if path > best_path {
-                    (best_path, at) = (path, c);
-                }
+            paths.clear();
+            paths.extend(born.f.iter().zip(best).map(|(f, b)| f + b));
+            let top = max_of(&paths);
+            let at = paths.iter().position(|p| *p == top).unwrap_or(0);
+            let best_path = top + head;
+            // The terms become each candidate's share of the evidence.
+            let evidence = normalise_exp(&mut terms);
+            if let Some(t) = table.as_deref_mut() {
+                // Exact: candidate c starts at c. Only the band of starts between the first
+                // and the last share that is not negligible is kept.
+                let floor = NEGLIGIBLE.exp();
+                let lo = terms.iter().position(|w| *w > floor).unwrap_or(0);
+                let hi = terms.iter().rposition(|w| *w > floor).map_or(lo, |i| i + 1);
+                t.push_column(lo, &terms[lo..hi]);
             }
-            let (evidence, _) = logsumexp_slice(&terms);
             let from = (starts[at], model.map_or(0, |m| m[at]));
             if last {
                 fwd.best = best_path;
@@ -307,38 +320,6 @@ impl Fearnhead {
             }
         }
         (fwd, log_evidence)
-    }
-
-    /// [`Fearnhead::backward`] a column of segment marginals at a time, from the last: once columns s + 1.. are in, Q(s + 1) is complete, and column s
-    /// adds a term to every row t <= s. A term of row t is at most its bound log p(data) −
-    /// alpha(t) (their difference is the log posterior of "segments start at t and at s + 1"),
-    /// so each row sums relative to its bound: a column is one vectorised pass with no running
-    /// maximum.
-    fn backward_by_columns<M: ObservationModel>(
-        &self,
-        mut columns: Columns<'_, M>,
-        alpha: &[f64],
-        log_evidence: f64,
-        n: usize,
-    ) -> Vec<f64> {
-        let lengths = Lengths::new(self.p);
-        let bound = |t: usize| log_evidence - alpha[t];
-        // term − bound(t) = seg(t, s) + after(s) − shift(t), with ln g(s + 1 − t) split in two.
-        let shift: Vec<f64> = (0..n).map(|t| bound(t) + t as f64 * lengths.ln_q).collect();
-        let mut sums = vec![0.0f64; n];
-        // Q(n) stands in for the end of the data: a last segment's length prior 1 − G is g / p.
-        let mut big_q = vec![0.0; n + 1];
-        big_q[n] = -lengths.ln_p;
-        for s in (0..n).rev() {
-            if s + 1 < n {
-                big_q[s + 1] = sums[s + 1].ln() + bound(s + 1);
-            }
-            let after = big_q[s + 1] + lengths.ln_p + s as f64 * lengths.ln_q;
-            add_exp(&mut sums[..=s], columns.column(s), &shift[..=s], after);
-        }
-        big_q[0] = sums[0].ln() + bound(0);
-        big_q.truncate(n);
-        big_q
     }
 
     /// Q(t) = log p(data[t..] | a segment starts at t), for t in 0..n, each segment's
@@ -485,8 +466,33 @@ fn marginals_from_sums<M: ObservationModel>(
     }
 }
 
-/// Where the backward pass finds column s: the weighted log marginal of every segment
-/// ending at s, by start.
+/// P(a segment starts at t | data) for every t, from the shares a column at a time, the last
+/// first. The segment data[t..=s] is in the partition with probability
+/// P(a segment starts at s + 1 | data) × share(t, s): the share, the forward pass's
+/// P(the segment ending at s started at t | data[..=s], one ends at s), does not depend on
+/// the data after s once a segment starts at s + 1. So once columns s + 1.. are in, P(s + 1)
+/// is complete, and column s adds P(s + 1) × share to every start t <= s: no logarithms,
+/// no exponentials.
+fn probabilities_by_columns<M: ObservationModel>(
+    mut columns: Columns<'_, M>,
+    n: usize,
+) -> Vec<f64> {
+    // P(n) = 1: the data ends there.
+    let mut p = vec![0.0; n + 1];
+    p[n] = 1.0;
+    for s in (0..n).rev() {
+        let next = p[s + 1];
+        let (lo, shares) = columns.column(s);
+        for (p, share) in p[lo..lo + shares.len()].iter_mut().zip(shares) {
+            *p += next * share;
+        }
+    }
+    p.truncate(n);
+    p
+}
+
+/// Where the backward pass finds column s: the share of every start t <= s in the evidence
+/// that a segment ends at s.
 enum Columns<'a, M> {
     /// Kept by the forward pass.
     Kept(&'a Table),
@@ -495,53 +501,88 @@ enum Columns<'a, M> {
         models: &'a [M],
         sums: &'a [Vec<f64>],
         ln_w: &'a [f64],
+        /// alpha(t) − t ln q, as [`Born`] holds it.
+        alpha: Vec<f64>,
+        lengths: Lengths,
         acc: Vec<Vec<f64>>,
         weighed: Weighed,
+        shares: Vec<f64>,
     },
 }
 
 impl<M: ObservationModel> Columns<'_, M> {
-    fn column(&mut self, s: usize) -> &[f64] {
+    /// Column s from start `lo` on (the starts before it, and any after the slice, are
+    /// negligible).
+    fn column(&mut self, s: usize) -> (usize, &[f64]) {
         match self {
             Columns::Kept(table) => table.column(s),
             Columns::FromSums {
                 models,
                 sums,
                 ln_w,
+                alpha,
+                lengths,
                 acc,
                 weighed,
+                shares,
             } => {
                 marginals_from_sums(models, sums, s, acc);
-                weighed.weigh(acc, ln_w).1
+                let sum = weighed.weigh(acc, ln_w).1;
+                let last = s + 1 == alpha.len();
+                let head = if last { 0.0 } else { lengths.ln_p } + s as f64 * lengths.ln_q;
+                shares.clear();
+                shares.extend(alpha.iter().zip(sum).map(|(a, sum)| a + sum + head));
+                normalise_exp(shares);
+                (0, shares)
             }
         }
     }
 }
 
-/// Every segment's weighted log marginal, kept by the forward pass for the backward one, in
-/// columns by end: column s holds the segments data[t..=s] for t = 0..=s.
+/// The shares the backward pass needs, kept by the forward pass: per column s (the segments
+/// ending at s), the band of starts whose shares are not negligible. Its size depends on the
+/// data: far below n²/2 when the changes are clear, n²/2 for an input without any.
 struct Table {
     values: Vec<f64>,
+    /// Per column: where its band starts in `values`, and its first start.
+    columns: Vec<(usize, usize)>,
+    limit: usize,
+    /// More than `limit` values were offered: the backward pass cannot use the table.
+    full: bool,
 }
 
 impl Table {
-    fn new(n: usize) -> Self {
-        let values = Vec::with_capacity(n * (n + 1) / 2);
+    fn new(n: usize, limit: usize) -> Self {
+        // Address space only: pages are touched (and zeroed) as the bands fill them.
+        let values = Vec::with_capacity((n * (n + 1) / 2).min(limit));
         advise_huge_pages(&values);
-        Table { values }
+        Table {
+            values,
+            columns: Vec::with_capacity(n),
+            limit,
+            full: false,
+        }
     }
 
-    fn push_column(&mut self, column: &[f64]) {
-        self.values.extend_from_slice(column);
+    fn push_column(&mut self, lo: usize, band: &[f64]) {
+        if self.full || self.values.len() + band.len() > self.limit {
+            self.full = true;
+            self.values = Vec::new();
+            return;
+        }
+        self.columns.push((self.values.len(), lo));
+        self.values.extend_from_slice(band);
     }
 
-    fn column(&self, s: usize) -> &[f64] {
-        &self.values[s * (s + 1) / 2..][..s + 1]
+    fn column(&self, s: usize) -> (usize, &[f64]) {
+        let (at, lo) = self.columns[s];
+        let end = self.columns.get(s + 1).map_or(self.values.len(), |c| c.0);
+        (lo, &self.values[at..end])
     }
 }
 
 /// Asks Linux to back a large buffer with 2 MB pages: a table of tens of megabytes otherwise
-/// costs one page fault per 4 kB, a sixth of an exact run's time.
+/// costs one page fault per 4 kB, as much as a sixth of an exact run's time.
 fn advise_huge_pages(buffer: &Vec<f64>) {
     #[cfg(target_os = "linux")]
     {
@@ -561,38 +602,8 @@ fn advise_huge_pages(buffer: &Vec<f64>) {
     let _ = buffer;
 }
 
-/// `sums[t] += e^(column[t] + after − shift[t])`, four at a time; chunks whose every term is
-/// below [`DROPPED`] cost no exponential.
-fn add_exp(sums: &mut [f64], column: &[f64], shift: &[f64], after: f64) {
-    let after4 = wide::f64x4::splat(after);
-    let dropped = wide::f64x4::splat(DROPPED);
-    let mut sums4 = sums.chunks_exact_mut(4);
-    let mut column4 = column.chunks_exact(4);
-    let mut shift4 = shift.chunks_exact(4);
-    for ((sum, col), sh) in (&mut sums4).zip(&mut column4).zip(&mut shift4) {
-        let v = wide::f64x4::from([col[0], col[1], col[2], col[3]])
-            - wide::f64x4::from([sh[0], sh[1], sh[2], sh[3]])
-            + after4;
-        if v.simd_gt(dropped).any() {
-            let total = wide::f64x4::from([sum[0], sum[1], sum[2], sum[3]]) + v.exp();
-            sum.copy_from_slice(&total.to_array());
-        }
-    }
-    let rest = sums4.into_remainder();
-    for ((sum, col), sh) in rest
-        .iter_mut()
-        .zip(column4.remainder())
-        .zip(shift4.remainder())
-    {
-        *sum += (col - sh + after).exp();
-    }
-}
-
-/// Backward terms whose joint posterior probability is below e^DROPPED are left out: every
-/// change probability then moves by less than n² e^−50 (2e−15 at n = 3000).
-const DROPPED: f64 = -50.0;
-
-/// Most segment marginals kept between the two exact passes (16 M, 128 MB: n ≈ 5600).
+/// Most shares kept between the two exact passes (16 M, 128 MB): every segment of an input up
+/// to n ≈ 5600, the bands of non-negligible ones of much longer inputs.
 const TABLE_LIMIT: usize = 16 << 20;
 
 fn normalised_log_weights(weights: &[f64], models: usize) -> Vec<f64> {

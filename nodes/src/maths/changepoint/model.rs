@@ -170,25 +170,57 @@ pub(crate) fn max_of(values: &[f64]) -> f64 {
         .fold(f64::NEG_INFINITY, f64::max)
 }
 
+/// e^(v − max) of a chunk, or `None` when all four are below `floor` (negligible).
+#[inline(always)]
+fn shifted_exp(chunk: &[f64], max: f64x4, floor: f64x4) -> Option<f64x4> {
+    let v = f64x4::from([chunk[0], chunk[1], chunk[2], chunk[3]]);
+    // Whole chunks of negligible terms (most of them, in a long input) cost nothing.
+    v.simd_gt(floor).any().then(|| (v - max).exp())
+}
+
 /// ln Σ e^v over a slice, and its largest element; the exponentials four at a time.
 pub(crate) fn logsumexp_slice(values: &[f64]) -> (f64, f64) {
     let max = max_of(values);
     if max == f64::NEG_INFINITY {
         return (max, max);
     }
-    let shift = f64x4::splat(max);
+    let (shift, floor) = (f64x4::splat(max), f64x4::splat(max + NEGLIGIBLE));
     let mut sums = f64x4::ZERO;
     let mut chunks = values.chunks_exact(4);
-    let floor = f64x4::splat(max + NEGLIGIBLE);
     for c in &mut chunks {
-        let v = f64x4::from([c[0], c[1], c[2], c[3]]);
-        // Whole chunks of negligible terms (most of them, in a long input) cost nothing.
-        if v.simd_gt(floor).any() {
-            sums += (v - shift).exp();
+        if let Some(e) = shifted_exp(c, shift, floor) {
+            sums += e;
         }
     }
     let tail: f64 = chunks.remainder().iter().map(|v| (v - max).exp()).sum();
     (max + (sums.reduce_add() + tail).ln(), max)
+}
+
+/// ln Σ e^v over a slice, leaving each element's share e^(v − ln Σ) in its place (0 for
+/// the negligible ones).
+pub(crate) fn normalise_exp(values: &mut [f64]) -> f64 {
+    let max = max_of(values);
+    if max == f64::NEG_INFINITY {
+        values.fill(0.0);
+        return max;
+    }
+    let (shift, floor) = (f64x4::splat(max), f64x4::splat(max + NEGLIGIBLE));
+    let mut sums = f64x4::ZERO;
+    let mut chunks = values.chunks_exact_mut(4);
+    for c in &mut chunks {
+        let e = shifted_exp(c, shift, floor).unwrap_or(f64x4::ZERO);
+        sums += e;
+        c.copy_from_slice(&e.to_array());
+    }
+    let mut tail = 0.0;
+    for v in chunks.into_remainder() {
+        *v = (*v - max).exp();
+        tail += *v;
+    }
+    let total = sums.reduce_add() + tail;
+    let share = 1.0 / total;
+    values.iter_mut().for_each(|v| *v *= share);
+    max + total.ln()
 }
 
 /// ln Σ e^v.
