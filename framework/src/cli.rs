@@ -358,9 +358,38 @@ pub struct Cli {
 
 /// `main` for a program that brings its own registry.
 pub fn main(registry: Registry) -> ExitCode {
-    let cli = Cli::parse();
-    init_logging(cli.global.verbose);
-    match execute(cli.command, &registry) {
+    main_with(registry, Vec::new())
+}
+
+/// A command a program adds to the framework's (`segflow stats` over a dataset): its clap
+/// definition, and what runs it with the parsed arguments.
+pub struct Tool {
+    /// The subcommand and its arguments.
+    pub command: clap::Command,
+    /// Runs it.
+    pub run: fn(&clap::ArgMatches) -> Result<(), CliError>,
+}
+
+/// [`main`] with extra commands, listed in `--help` with the framework's.
+pub fn main_with(registry: Registry, tools: Vec<Tool>) -> ExitCode {
+    use clap::{CommandFactory, FromArgMatches};
+    let command = tools
+        .iter()
+        .fold(Cli::command(), |c, tool| c.subcommand(tool.command.clone()));
+    let matches = command.get_matches();
+    init_logging(matches.get_count("verbose"));
+    let tool = matches.subcommand().and_then(|(name, args)| {
+        let tool = tools.iter().find(|t| t.command.get_name() == name)?;
+        Some((tool, args))
+    });
+    let result = match tool {
+        Some((tool, args)) => (tool.run)(args),
+        None => match Cli::from_arg_matches(&matches) {
+            Ok(cli) => execute(cli.command, &registry),
+            Err(e) => e.exit(),
+        },
+    };
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => report_error(&e),
     }

@@ -1,11 +1,18 @@
 //! The built-in segflow node kinds. Each kind is one file, a thin adapter from messages to the
 //! plain maths in [`maths`].
 
+pub mod audio;
+mod batch;
 pub mod changepoint;
+pub mod commands;
+pub mod dataset;
+pub mod features;
+pub mod mask;
 pub mod maths;
 pub mod replay;
 pub mod signal;
 pub mod sinks;
+pub mod stream;
 pub mod tcpd;
 
 use segflow::Registry;
@@ -15,6 +22,14 @@ pub fn registry() -> Registry {
     let mut r = Registry::new();
     r.register::<replay::csv::ReplayCsv>()
         .register::<signal::lowpass::LowPassNode>()
+        .register::<signal::derivative::DerivativeNode>()
+        .register::<signal::normalize::NormalizeNode>()
+        .register::<audio::normalize::AudioNormalizeNode>()
+        .register::<features::dft::DftNode>()
+        .register::<stream::select::SelectNode>()
+        .register::<stream::merge::MergeNode>()
+        .register::<stream::align::AlignNode>()
+        .register::<mask::inactive::MaskInactiveNode>()
         .register::<changepoint::bocpd::BocpdNode>()
         .register::<changepoint::fearnhead::FearnheadNode>()
         .register::<changepoint::zvc::ZvcNode>()

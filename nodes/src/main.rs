@@ -3,5 +3,8 @@
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    segflow::cli::main(segflow_nodes::registry())
+    segflow::cli::main_with(
+        segflow_nodes::registry(),
+        vec![segflow_nodes::commands::stats()],
+    )
 }

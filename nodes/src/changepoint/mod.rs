@@ -7,6 +7,8 @@ pub mod zvc;
 use segflow::message::{Body, ChangePoint, Samples};
 use segflow::{Message, NodeError};
 
+pub(crate) use crate::batch::check_width;
+
 /// The samples of a stream kept for offline work. Samples with a non-finite value are left
 /// out and counted (a model cannot score them); indices still count them, so reported change
 /// points point into the stream as it was sent.
@@ -46,25 +48,6 @@ impl Recorded {
 
     pub fn len(&self) -> usize {
         self.timestamps_ns.len()
-    }
-}
-
-/// The channel count of the first batch, checked against every later one.
-pub(crate) fn check_width(
-    known: &mut Option<usize>,
-    node: &str,
-    width: usize,
-) -> Result<(), NodeError> {
-    match *known {
-        None if width == 0 => anyhow::bail!("node `{node}`: a sample batch with no channels"),
-        None => {
-            *known = Some(width);
-            Ok(())
-        }
-        Some(w) if w != width => anyhow::bail!(
-            "node `{node}`: the stream changed from {w} to {width} channels; a detector needs a fixed set"
-        ),
-        Some(_) => Ok(()),
     }
 }
 

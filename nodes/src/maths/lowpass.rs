@@ -49,9 +49,9 @@ impl LowPass {
         self.tau_s
     }
 
-    /// Filters one sample of every channel in place. A NaN input gives NaN and leaves that
-    /// channel's state as it was; a timestamp not after the previous one leaves every state
-    /// unchanged (no time has passed).
+    /// Filters one sample of every channel in place. A NaN or infinite input passes through
+    /// and leaves that channel's state as it was; a timestamp not after the previous one
+    /// leaves every state unchanged (no time has passed).
     pub fn step(&mut self, t_ns: i64, values: &mut [f64]) {
         let Some(last) = self.last_t_ns else {
             self.last_t_ns = Some(t_ns);
@@ -63,7 +63,7 @@ impl LowPass {
                 })
                 .collect();
             for (v, s) in values.iter_mut().zip(&self.state) {
-                if !v.is_nan() {
+                if v.is_finite() {
                     *v = *s;
                 }
             }
@@ -82,11 +82,11 @@ impl LowPass {
             self.state.resize(values.len(), 0.0);
         }
         for (v, s) in values.iter_mut().zip(self.state.iter_mut()) {
-            if v.is_nan() {
+            if !v.is_finite() {
                 continue;
             }
-            // A channel whose first samples were NaN starts at its first real value.
-            if s.is_nan() {
+            // A channel whose first samples were not finite starts at its first real value.
+            if !s.is_finite() {
                 *s = *v;
             }
             *s += alpha * (*v - *s);
@@ -126,6 +126,48 @@ mod tests {
             );
             t += if k % 3 == 0 { 8_000_000 } else { 3_000_000 };
         }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn the_filter_is_linear(
+            x in proptest::collection::vec(-1e3..1e3f64, 30),
+            y in proptest::collection::vec(-1e3..1e3f64, 30),
+            steps in proptest::collection::vec(1_000_000..20_000_000i64, 30),
+            a in -10.0..10.0f64,
+            b in -10.0..10.0f64,
+        ) {
+            let times: Vec<i64> = steps.iter().scan(0, |t, s| { *t += s; Some(*t) }).collect();
+            let filtered = |v: &[f64]| {
+                let mut f = LowPass::new(5.0, Initial::FirstSample);
+                let mut v = v.to_vec();
+                f.run(&times, &mut v, 1);
+                v
+            };
+            let mix: Vec<f64> = x.iter().zip(&y).map(|(x, y)| a * x + b * y).collect();
+            let (fx, fy) = (filtered(&x), filtered(&y));
+            for (k, got) in filtered(&mix).iter().enumerate() {
+                let want = a * fx[k] + b * fy[k];
+                proptest::prop_assert!((got - want).abs() < 1e-9 * (1.0 + want.abs()));
+            }
+        }
+    }
+
+    #[test]
+    fn infinities_pass_through_and_hold_the_state() {
+        let mut f = LowPass::new(1.0, Initial::FirstSample);
+        let mut v = [f64::INFINITY];
+        f.step(0, &mut v);
+        assert_eq!(v[0], f64::INFINITY);
+        let mut v = [3.0];
+        f.step(10_000_000, &mut v);
+        assert_eq!(v[0], 3.0, "starts at the first finite value");
+        let mut v = [f64::NEG_INFINITY];
+        f.step(20_000_000, &mut v);
+        assert_eq!(v[0], f64::NEG_INFINITY);
+        let mut v = [3.0];
+        f.step(30_000_000, &mut v);
+        assert_eq!(v[0], 3.0, "the state was held");
     }
 
     #[test]

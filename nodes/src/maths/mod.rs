@@ -1,6 +1,10 @@
 //! The maths behind the nodes, free of any runtime type so tests and benchmarks call it
 //! directly.
 
+pub mod align;
 pub mod changepoint;
+pub mod decimate;
+pub mod derivative;
+pub mod dft;
 pub mod lowpass;
 pub mod tcpd;

@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use segflow::message::{now_ns, seconds_to_ns};
+use segflow::message::now_ns;
+
+use crate::dataset::StreamCsv;
 use segflow::{
     BuildContext, Channel, Flow, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
     ParamError, Samples,
@@ -57,9 +59,8 @@ fn default_batch() -> usize {
 pub struct ReplayCsv {
     params: Params,
     stream: String,
-    reader: Option<csv::Reader<std::fs::File>>,
+    reader: Option<StreamCsv>,
     channels: std::sync::Arc<[Channel]>,
-    record: csv::StringRecord,
     /// Wall-clock instant of the first sample, for `recorded` pace.
     clock: Option<(Instant, i64)>,
     pending: Option<Samples>,
@@ -95,7 +96,6 @@ impl NodeKind for ReplayCsv {
             stream,
             reader: None,
             channels: Vec::new().into(),
-            record: csv::StringRecord::new(),
             clock: None,
             pending: None,
             rows: 0,
@@ -110,57 +110,7 @@ impl ReplayCsv {
         let mut timestamps_ns = Vec::with_capacity(self.params.batch);
         let mut values = Vec::with_capacity(self.params.batch * width);
         let reader = self.reader.as_mut().expect("started");
-        let path = &self.params.path;
-        let location = |record: &csv::StringRecord| {
-            let line = record.position().map(|p| p.line()).unwrap_or(0);
-            format!("{} line {line}", path.display())
-        };
-        while timestamps_ns.len() < self.params.batch {
-            let more = reader
-                .read_record(&mut self.record)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-            if !more {
-                break;
-            }
-            if self.record.len() != width + 1 {
-                anyhow::bail!(
-                    "{}: expected {} fields (t and {width} channels), found {}",
-                    location(&self.record),
-                    width + 1,
-                    self.record.len()
-                );
-            }
-            let t: f64 = self.record[0]
-                .trim()
-                .parse()
-                .ok()
-                .filter(|t: &f64| t.is_finite())
-                .ok_or_else(|| {
-                    anyhow::anyhow!(
-                        "{}: column `t`: expected a time in seconds, found `{}`",
-                        location(&self.record),
-                        &self.record[0]
-                    )
-                })?;
-            timestamps_ns.push(seconds_to_ns(t));
-            for (j, field) in self.record.iter().skip(1).enumerate() {
-                let field = field.trim();
-                // An empty cell is a missing value.
-                let v = if field.is_empty() {
-                    f64::NAN
-                } else {
-                    field.parse().map_err(|_| {
-                        anyhow::anyhow!(
-                            "{}: column `{}`: expected a number, found `{field}`",
-                            location(&self.record),
-                            self.channels[j]
-                        )
-                    })?
-                };
-                values.push(v);
-            }
-        }
-        if timestamps_ns.is_empty() {
+        if reader.read(self.params.batch, &mut timestamps_ns, &mut values)? == 0 {
             return Ok(None);
         }
         Ok(Some(Samples {
@@ -174,28 +124,8 @@ impl ReplayCsv {
 
 impl Node for ReplayCsv {
     fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
-        let path = &self.params.path;
-        let mut reader = csv::ReaderBuilder::new()
-            .has_headers(true)
-            .flexible(true)
-            .from_path(path)
-            .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", path.display()))?;
-        let headers = reader
-            .headers()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let first = headers.get(0).map(str::trim).unwrap_or("");
-        if first != "t" && first != "t[s]" {
-            anyhow::bail!(
-                "{} line 1: the first column must be `t` (time in seconds), found `{first}`",
-                path.display()
-            );
-        }
-        self.channels = headers
-            .iter()
-            .skip(1)
-            .map(Channel::from_column_header)
-            .collect::<Vec<_>>()
-            .into();
+        let reader = StreamCsv::open(&self.params.path)?;
+        self.channels = reader.channels().into();
         self.reader = Some(reader);
         Ok(())
     }

@@ -1,3 +1,5 @@
 //! Signal-processing nodes.
 
+pub mod derivative;
 pub mod lowpass;
+pub mod normalize;

@@ -60,6 +60,18 @@ pub fn pattern_name(contact: &[bool]) -> String {
         .collect()
 }
 
+/// The contact flags of a pattern name of `hands` hands ([`pattern_name`] read back), or
+/// `None` when `name` is not one.
+pub fn parse_pattern(name: &str, hands: usize) -> Option<Vec<bool>> {
+    (0..1usize << hands)
+        .map(|bits| {
+            (0..hands)
+                .map(|h| bits >> h & 1 == 1)
+                .collect::<Vec<bool>>()
+        })
+        .find(|contact| pattern_name(contact) == name)
+}
+
 // Statistics: [number of (sample, hand) pairs that do not fit].
 impl ObservationModel for Threshold {
     fn stats_len(&self) -> usize {
@@ -122,6 +134,11 @@ mod tests {
         let models = Threshold::all(40.0, p_o, 2, 2);
         let names: Vec<&str> = models.iter().map(|(n, _)| n.as_str()).collect();
         assert_eq!(names, ["lr", "Lr", "lR", "LR"]);
+        for (name, m) in &models {
+            assert_eq!(parse_pattern(name, 2).as_deref(), Some(m.contact()));
+        }
+        assert_eq!(parse_pattern("h1H2H3", 3), Some(vec![false, true, true]));
+        assert_eq!(parse_pattern("ar2", 2), None);
         let expected = [2.0 + 3.0, 2.0 + 3.0, 2.0 + 1.0, 2.0 + 1.0];
         for ((_, mut m), misfits) in models.into_iter().zip(expected) {
             let (chain, closed) = chain_and_marginal(&mut m, &rows, 2);

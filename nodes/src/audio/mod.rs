@@ -1,0 +1,3 @@
+//! Audio nodes.
+
+pub mod normalize;

@@ -1,0 +1,269 @@
+//! `audio.normalize`: the audio preprocessing of paper 001 §3.1. Samples above an artefact
+//! threshold are dropped (each run of them reported as a gap), the rest subsampled by an
+//! integer factor behind an anti-aliasing filter, and scaled so that the amplitudes span
+//! ±`rho`.
+//!
+//! The paper says only "normalized to a given variance range with respect to the amplitudes
+//! of individual samples" with a range parameter ρ in {6, 8, 10, 12}; our reading is a linear
+//! scaling that maps the peak amplitude (after artefact removal) to ρ, per channel. With
+//! `full_scale` the peak is taken as known (the recorder's range) and the node streams;
+//! without it the node measures the peak and emits at end-of-stream.
+
+use std::sync::Arc;
+
+use segflow::message::{Body, Gap, now_ns};
+use segflow::{
+    BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
+    Outputs, ParamError,
+};
+
+use crate::batch::{Rows, check_width};
+use crate::maths::decimate::{Decimator, antialias_taps};
+
+/// Parameters of `audio.normalize`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    /// The amplitude range after scaling, > 0: the peak maps to ±rho (paper 001: 6 to 12,
+    /// chosen 12); default 12.
+    #[serde(default = "default_rho")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub rho: f64,
+    /// Keep every `factor`-th sample, 1 to 64, behind a low-pass at the new Nyquist
+    /// frequency; default 1 (no subsampling).
+    #[serde(default = "one")]
+    #[schemars(range(min = 1, max = 64))]
+    pub factor: usize,
+    /// Anti-aliasing filter taps on each side of the kept sample; default 8 · factor (no
+    /// filter when factor is 1).
+    #[serde(default)]
+    #[schemars(range(min = 1, max = 4096))]
+    pub filter_half_length: Option<usize>,
+    /// Samples whose amplitude exceeds this (input units) are recording artefacts: dropped,
+    /// counted and reported as gaps; default none.
+    #[serde(default)]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub artefact_threshold: Option<f64>,
+    /// The input's known peak amplitude (e.g. 1.0 for float WAV): scale by rho / full_scale
+    /// and stream; default: measure the peak over the whole stream and emit at its end.
+    #[serde(default)]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub full_scale: Option<f64>,
+}
+
+fn default_rho() -> f64 {
+    12.0
+}
+
+fn one() -> usize {
+    1
+}
+
+/// What leaves the node, in order (kept until the scale is known when it is measured).
+enum Item {
+    Rows(Vec<(i64, Vec<f64>)>),
+    Gap(Gap),
+}
+
+/// The `audio.normalize` node.
+pub struct AudioNormalizeNode {
+    id: String,
+    params: Params,
+    decimator: Decimator,
+    width: Option<usize>,
+    channels: Option<Arc<[Channel]>>,
+    stream: String,
+    /// The run of artefact samples being dropped: first and last time.
+    artefacts: Option<(i64, i64)>,
+    dropped: u64,
+    non_finite: u64,
+    seen: u64,
+    /// Measured scaling: everything kept for the end, and the peak per channel.
+    held: Vec<Item>,
+    peak: Vec<f64>,
+    rows: Rows,
+}
+
+const OUT: usize = 0;
+
+impl NodeKind for AudioNormalizeNode {
+    type Params = Params;
+    const KIND: &'static str = "audio.normalize";
+    const SUMMARY: &'static str = "Paper 001's audio preprocessing: artefacts dropped and reported, anti-aliased subsampling, amplitudes scaled to ±rho.";
+    const INPUTS: &'static [InputPort] = &[InputPort::new(
+        "input",
+        &[MessageKind::Samples],
+        "audio samples",
+    )];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+        name: "out",
+        kind: MessageKind::Samples,
+        doc: "the preprocessed audio, every factor-th kept sample with its own time; a gap for each run of dropped artefacts",
+    }];
+
+    fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
+        for (name, v) in [
+            ("rho", Some(params.rho)),
+            ("artefact_threshold", params.artefact_threshold),
+            ("full_scale", params.full_scale),
+        ] {
+            if v.is_some_and(|v| !v.is_finite()) {
+                return Err(ParamError::field(name, "must be a finite amplitude"));
+            }
+        }
+        // Without subsampling there is nothing to anti-alias.
+        let half = match params.factor {
+            1 => 0,
+            f => params.filter_half_length.unwrap_or(8 * f),
+        };
+        Ok(AudioNormalizeNode {
+            id: ctx.node_id.clone(),
+            decimator: Decimator::new(params.factor, antialias_taps(params.factor, half)),
+            params,
+            width: None,
+            channels: None,
+            stream: String::new(),
+            artefacts: None,
+            dropped: 0,
+            non_finite: 0,
+            seen: 0,
+            held: Vec::new(),
+            peak: Vec::new(),
+            rows: Rows::default(),
+        })
+    }
+}
+
+impl AudioNormalizeNode {
+    /// Closes the current run of dropped artefacts: a gap from its first to its last sample.
+    fn close_artefacts(&mut self) {
+        if let Some((from_ns, to_ns)) = self.artefacts.take() {
+            let reason = format!(
+                "audio artefacts dropped (amplitude above {})",
+                self.params.artefact_threshold.unwrap_or(f64::INFINITY)
+            );
+            self.held.push(Item::Gap(Gap {
+                from_ns,
+                to_ns,
+                reason,
+            }));
+        }
+    }
+
+    /// Keeps decimated rows in order with the gaps.
+    fn keep(&mut self, rows: Vec<(i64, Vec<f64>)>) {
+        for (_, row) in &rows {
+            self.peak.resize(row.len(), 0.0);
+            for (p, v) in self.peak.iter_mut().zip(row) {
+                *p = p.max(v.abs());
+            }
+        }
+        if !rows.is_empty() {
+            self.held.push(Item::Rows(rows));
+        }
+    }
+
+    /// With a known full scale, nothing waits for the end.
+    fn send_if_streaming(&mut self, out: &mut Outputs) {
+        if let Some(full_scale) = self.params.full_scale {
+            let scale = vec![self.params.rho / full_scale; self.width.unwrap_or(0)];
+            self.send_held(out, &scale);
+        }
+    }
+
+    /// Sends what is held, scaled by `scale` per channel.
+    fn send_held(&mut self, out: &mut Outputs, scale: &[f64]) {
+        let Some(channels) = self.channels.clone() else {
+            return;
+        };
+        for item in std::mem::take(&mut self.held) {
+            match item {
+                Item::Rows(rows) => {
+                    for (t, mut row) in rows {
+                        row.iter_mut().zip(scale).for_each(|(v, s)| *v *= s);
+                        self.rows.push(t, &row);
+                    }
+                    self.rows.send(out, OUT, &self.stream, &channels, now_ns());
+                }
+                Item::Gap(gap) => out.send(OUT, Message::new(self.stream.clone(), Body::Gap(gap))),
+            }
+        }
+    }
+}
+
+impl Node for AudioNormalizeNode {
+    fn process(&mut self, _input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+        let Body::Samples(s) = &msg.body else {
+            if let Body::Gap(gap) = msg.body {
+                let mut rows = Vec::new();
+                self.decimator.flush(&mut |t, v| rows.push((t, v.to_vec())));
+                self.keep(rows);
+                self.close_artefacts();
+                self.held.push(Item::Gap(gap));
+                self.send_if_streaming(out);
+            }
+            return Ok(());
+        };
+        check_width(&mut self.width, &self.id, s.channels.len())?;
+        if self.channels.is_none() {
+            self.channels = Some(s.channels.clone());
+            self.stream = msg.stream.clone();
+        }
+        let threshold = self.params.artefact_threshold.unwrap_or(f64::INFINITY);
+        let mut rows = Vec::new();
+        for (t, row) in s.rows() {
+            self.seen += 1;
+            let finite = row.iter().all(|v| v.is_finite());
+            if !finite || row.iter().any(|v| v.abs() > threshold) {
+                if finite {
+                    self.dropped += 1;
+                } else {
+                    self.non_finite += 1;
+                }
+                match &mut self.artefacts {
+                    Some(run) => run.1 = t,
+                    None => {
+                        // No filter window spans the hole: what came before goes out first.
+                        self.decimator.flush(&mut |t, v| rows.push((t, v.to_vec())));
+                        self.keep(std::mem::take(&mut rows));
+                        self.artefacts = Some((t, t));
+                    }
+                }
+                continue;
+            }
+            self.close_artefacts();
+            self.decimator
+                .push(t, row, &mut |t, v| rows.push((t, v.to_vec())));
+        }
+        self.keep(rows);
+        self.send_if_streaming(out);
+        Ok(())
+    }
+
+    fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        let mut rows = Vec::new();
+        self.decimator.flush(&mut |t, v| rows.push((t, v.to_vec())));
+        self.keep(rows);
+        self.close_artefacts();
+        let width = self.width.unwrap_or(0);
+        let scale: Vec<f64> = match self.params.full_scale {
+            Some(full_scale) => vec![self.params.rho / full_scale; width],
+            // A silent channel (peak 0) is left as it is.
+            None => (0..width)
+                .map(|c| match self.peak.get(c) {
+                    Some(p) if *p > 0.0 => self.params.rho / p,
+                    _ => 1.0,
+                })
+                .collect(),
+        };
+        self.send_held(out, &scale);
+        Ok(())
+    }
+
+    fn summary(&self) -> Option<String> {
+        Some(format!(
+            "{} samples in, {} out; {} artefacts dropped, {} NaN or infinite samples dropped",
+            self.seen, self.rows.sent, self.dropped, self.non_finite
+        ))
+    }
+}

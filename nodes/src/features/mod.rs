@@ -1,0 +1,3 @@
+//! Feature nodes.
+
+pub mod dft;

@@ -1,0 +1,3 @@
+//! Nodes that overwrite parts of a stream.
+
+pub mod inactive;

@@ -1,0 +1,523 @@
+//! The signal, audio, feature, stream and mask nodes, called directly through the registry as
+//! the runtime calls them: what they compute, their policy for NaN, gaps and disorder, and an
+//! error that names the node for each kind of bad input.
+
+use segflow::message::{Body, Gap, Segment};
+use segflow::{BuildContext, Channel, Message, MessageKind, Node, Outputs, Samples};
+
+/// A node of `kind` built from TOML `params`, with its wired inputs' kinds.
+struct Harness {
+    node: Box<dyn Node>,
+    out: Outputs,
+}
+
+impl Harness {
+    fn new(kind: &str, params: &str, inputs: &[MessageKind]) -> Self {
+        Self::try_new(kind, params, inputs).unwrap_or_else(|e| panic!("{kind}: {e}"))
+    }
+
+    fn try_new(kind: &str, params: &str, inputs: &[MessageKind]) -> Result<Self, String> {
+        let registry = segflow_nodes::registry();
+        let info = registry.get(kind).expect("registered");
+        let ctx = BuildContext {
+            node_id: "n".into(),
+            graph: "g".into(),
+            inputs: inputs.to_vec(),
+        };
+        let mut node = info
+            .build(toml::from_str(params).unwrap(), &ctx)
+            .map_err(|e| format!("{}: {}", e.field.unwrap_or_default(), e.message))?;
+        let mut out = Outputs::collecting(info.outputs);
+        node.start(&mut out).map_err(|e| format!("{e:#}"))?;
+        Ok(Harness { node, out })
+    }
+
+    fn send(&mut self, input: usize, msg: Message) -> Result<(), String> {
+        self.node
+            .process(input, msg, &mut self.out)
+            .map_err(|e| format!("{e:#}"))
+    }
+
+    /// Finishes and returns everything sent on port 0.
+    fn finish(mut self) -> Vec<Message> {
+        self.node.finish(&mut self.out).unwrap();
+        assert!(self.out.take_error().is_none());
+        self.out.take(0)
+    }
+
+    fn summary(&self) -> String {
+        self.node.summary().unwrap_or_default()
+    }
+}
+
+fn batch(stream: &str, names: &[&str], times_ns: &[i64], values: &[f64]) -> Message {
+    let channels: Vec<Channel> = names
+        .iter()
+        .map(|n| Channel::from_column_header(n))
+        .collect();
+    Message::new(
+        stream,
+        Body::Samples(Samples {
+            recv_time_ns: 0,
+            channels: channels.into(),
+            timestamps_ns: times_ns.to_vec(),
+            values: values.to_vec(),
+        }),
+    )
+}
+
+/// All samples sent, as (time, row) pairs, and the channels of the last batch.
+fn rows(messages: &[Message]) -> (Vec<(i64, Vec<f64>)>, Vec<Channel>) {
+    let mut all = Vec::new();
+    let mut channels = Vec::new();
+    for m in messages {
+        if let Body::Samples(s) = &m.body {
+            channels = s.channels.to_vec();
+            all.extend(s.rows().map(|(t, r)| (t, r.to_vec())));
+        }
+    }
+    (all, channels)
+}
+
+const SAMPLES: &[MessageKind] = &[MessageKind::Samples];
+
+fn ms(t: i64) -> i64 {
+    t * 1_000_000
+}
+
+#[test]
+fn derivative_of_a_ramp_on_uneven_times_in_units_per_second() {
+    for method in ["backward", "central", "savitzky_golay"] {
+        let mut h = Harness::new(
+            "signal.derivative",
+            &format!("method = \"{method}\""),
+            SAMPLES,
+        );
+        let times: Vec<i64> = [0, 8, 15, 24, 32, 41, 48, 57, 64, 72].map(ms).to_vec();
+        let values: Vec<f64> = times.iter().map(|t| 2.0 * *t as f64 * 1e-9 + 1.0).collect();
+        h.send(0, batch("ft", &["fx[N]"], &times[..6], &values[..6]))
+            .unwrap();
+        h.send(0, batch("ft", &["fx[N]"], &times[6..], &values[6..]))
+            .unwrap();
+        let (out, channels) = rows(&h.finish());
+        assert_eq!(channels, [Channel::new("fx", "N/s")], "{method}");
+        assert_eq!(
+            out.iter().map(|r| r.0).collect::<Vec<_>>(),
+            times,
+            "{method}: every sample out"
+        );
+        assert!(
+            out.iter().all(|(_, r)| (r[0] - 2.0).abs() < 1e-9),
+            "{method}: {out:?}"
+        );
+    }
+}
+
+#[test]
+fn derivative_gaps_end_a_run_and_disorder_is_counted() {
+    let mut h = Harness::new("signal.derivative", "max_gap_s = 0.05", SAMPLES);
+    // 10 ms apart, then 5 ms out of order, then a gap message, then a jump of 1 s.
+    let times = [0, 10, 20, 15].map(ms);
+    h.send(0, batch("x", &["a"], &times, &[0.0, 1.0, 2.0, 9.0]))
+        .unwrap();
+    let gap = Message::new(
+        "x",
+        Body::Gap(Gap {
+            from_ns: ms(20),
+            to_ns: ms(30),
+            reason: "test".into(),
+        }),
+    );
+    h.send(0, gap).unwrap();
+    h.send(
+        0,
+        batch(
+            "x",
+            &["a"],
+            &[ms(30), ms(40), ms(1040), ms(1050)],
+            &[5.0, 5.5, 0.0, 1.0],
+        ),
+    )
+    .unwrap();
+    let summary = h.summary();
+    let messages = h.finish();
+    let (out, _) = rows(&messages);
+    let slopes: Vec<f64> = out.iter().map(|r| r.1[0]).collect();
+    assert_eq!(
+        slopes,
+        [100.0, 100.0, 100.0, 50.0, 50.0, 100.0, 100.0],
+        "{out:?}"
+    );
+    assert!(
+        messages.iter().any(|m| matches!(m.body, Body::Gap(_))),
+        "the gap goes on"
+    );
+    assert!(summary.contains("1 samples dropped"), "{summary}");
+}
+
+#[test]
+fn normalize_divides_by_given_or_dataset_deviations() {
+    let mut h = Harness::new(
+        "signal.normalize",
+        "std = [2.0, 0.5]\nmean = [1.0, 0.0]",
+        SAMPLES,
+    );
+    h.send(
+        0,
+        batch("ft", &["fx", "fy"], &[0, 1], &[5.0, 1.0, f64::NAN, -2.0]),
+    )
+    .unwrap();
+    let (out, _) = rows(&h.finish());
+    assert_eq!(out[0].1, [2.0, 2.0]);
+    assert!(out[1].1[0].is_nan() && out[1].1[1] == -4.0, "NaN stays NaN");
+
+    let dir = tempfile::tempdir().unwrap();
+    let stats = dir.path().join("stats.toml");
+    std::fs::write(
+        &stats,
+        "dataset = \"d\"\ntrials = [\"a\"]\n[streams.ft.fx]\nunit = \"N\"\ncount = 4\nmean = 1.0\nstd = 4.0\nnon_finite = 0\n",
+    )
+    .unwrap();
+    let params = format!("stats = {:?}\ncenter = true", stats.display().to_string());
+    let mut h = Harness::new("signal.normalize", &params, SAMPLES);
+    h.send(0, batch("ft", &["fx[N]"], &[0], &[9.0])).unwrap();
+    assert_eq!(rows(&h.finish()).0[0].1, [2.0]);
+}
+
+#[test]
+fn normalize_names_what_is_wrong() {
+    let err = |params: &str| {
+        Harness::try_new("signal.normalize", params, SAMPLES)
+            .err()
+            .unwrap()
+    };
+    assert!(err("").contains("give `std = [...]`"));
+    assert!(err("std = [1.0]\nstats = \"x.toml\"").contains("not both"));
+    assert!(
+        err("std = [1.0, 0.0]")
+            .starts_with("std: every standard deviation must be a positive number, found 0")
+    );
+    assert!(err("std = [1.0]\nmean = [1.0, 2.0]").starts_with("mean:"));
+    let missing = err("stats = \"/nonexistent/stats.toml\"");
+    assert!(
+        missing.contains("cannot read the statistics file /nonexistent/stats.toml"),
+        "{missing}"
+    );
+
+    let mut h = Harness::new("signal.normalize", "std = [1.0, 2.0]", SAMPLES);
+    let e = h
+        .send(0, batch("ft", &["fx", "fy", "fz"], &[0], &[1.0, 2.0, 3.0]))
+        .unwrap_err();
+    assert!(
+        e.contains("node `n`") && e.contains("`std` has 2 values") && e.contains("fx, fy, fz"),
+        "{e}"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let stats = dir.path().join("s.toml");
+    std::fs::write(
+        &stats,
+        "dataset = \"d\"\ntrials = []\n[streams.ft.fx]\nunit = \"\"\ncount = 1\nmean = 0.0\nstd = 0.0\nnon_finite = 0\n",
+    )
+    .unwrap();
+    let params = format!("stats = {:?}", stats.display().to_string());
+    let mut h = Harness::new("signal.normalize", &params, SAMPLES);
+    let e = h.send(0, batch("ft", &["fy"], &[0], &[1.0])).unwrap_err();
+    assert!(
+        e.contains("no channel `fy`") && e.contains("it has: fx"),
+        "{e}"
+    );
+    let mut h = Harness::new("signal.normalize", &params, SAMPLES);
+    let e = h.send(0, batch("ft", &["fx"], &[0], &[1.0])).unwrap_err();
+    assert!(e.contains("standard deviation 0"), "{e}");
+    let mut h = Harness::new("signal.normalize", &params, SAMPLES);
+    let e = h.send(0, batch("pose", &["fx"], &[0], &[1.0])).unwrap_err();
+    assert!(e.contains("no stream `pose`"), "{e}");
+}
+
+#[test]
+fn audio_normalize_drops_and_reports_artefacts_then_scales_to_rho() {
+    let params = "rho = 6.0\nfactor = 2\nartefact_threshold = 0.9";
+    let mut h = Harness::new("audio.normalize", params, SAMPLES);
+    let n = 400;
+    let times: Vec<i64> = (0..n).map(|i| i * 250_000).collect();
+    let mut values: Vec<f64> = (0..n).map(|i| 0.5 * (i as f64 * 0.05).sin()).collect();
+    for i in [100, 101, 102] {
+        values[i as usize] = 5.0;
+    }
+    values[300] = f64::NAN;
+    h.send(0, batch("audio", &["mic"], &times, &values))
+        .unwrap();
+    let summary = h.summary();
+    let messages = h.finish();
+    let gaps: Vec<&Gap> = messages
+        .iter()
+        .filter_map(|m| {
+            if let Body::Gap(g) = &m.body {
+                Some(g)
+            } else {
+                None
+            }
+        })
+        .collect();
+    assert_eq!(gaps.len(), 2, "one gap per run of dropped samples");
+    assert_eq!((gaps[0].from_ns, gaps[0].to_ns), (times[100], times[102]));
+    assert!(summary.contains("3 artefacts dropped, 1 NaN"), "{summary}");
+    let (out, _) = rows(&messages);
+    let peak = out.iter().map(|r| r.1[0].abs()).fold(0.0, f64::max);
+    assert!((peak - 6.0).abs() < 1e-12, "peak {peak}");
+    // About half the 396 kept samples, each at its own input time.
+    assert!((195..=200).contains(&out.len()), "{}", out.len());
+    assert!(out.iter().all(|(t, _)| times.contains(t)));
+    // Gaps and samples in time order.
+    let mut last = i64::MIN;
+    for m in &messages {
+        let t = match &m.body {
+            Body::Samples(s) => s.timestamps_ns[0],
+            Body::Gap(g) => g.from_ns,
+            _ => continue,
+        };
+        assert!(t > last, "out of order at {t}");
+        last = t;
+    }
+}
+
+#[test]
+fn audio_normalize_streams_with_a_known_full_scale() {
+    let mut h = Harness::new("audio.normalize", "rho = 10.0\nfull_scale = 2.0", SAMPLES);
+    h.send(0, batch("audio", &["mic"], &[0, 1, 2], &[1.0, -0.5, 0.25]))
+        .unwrap();
+    // Sent before the end of the stream.
+    let (sent, _) = rows(&h.out.take(0));
+    assert_eq!(
+        sent.iter().map(|r| r.1[0]).collect::<Vec<_>>(),
+        [5.0, -2.5, 1.25]
+    );
+}
+
+#[test]
+fn dft_windows_and_their_channels() {
+    let mut h = Harness::new(
+        "features.dft",
+        "window = 8\nhop = 4\ncoefficients = 3\ntaper = \"rectangular\"",
+        SAMPLES,
+    );
+    let times: Vec<i64> = (0..20).map(ms).collect();
+    let values: Vec<f64> = (0..20)
+        .map(|i| if i == 13 { f64::NAN } else { 1.0 })
+        .collect();
+    h.send(0, batch("audio", &["mic[Pa]"], &times, &values))
+        .unwrap();
+    let (out, channels) = rows(&h.finish());
+    assert_eq!(
+        channels,
+        [
+            Channel::new("mic_f0", "Pa"),
+            Channel::new("mic_f1", "Pa"),
+            Channel::new("mic_f2", "Pa")
+        ]
+    );
+    // Windows end at samples 7, 11, 15, 19; each is stamped with its middle sample.
+    assert_eq!(
+        out.iter().map(|r| r.0).collect::<Vec<_>>(),
+        [4, 8, 12, 16].map(ms)
+    );
+    // A constant: all in DC (8 · 1), nothing above it.
+    assert!((out[0].1[0] - 8.0).abs() < 1e-12 && out[0].1[1..].iter().all(|v| v.abs() < 1e-12));
+    assert!(
+        out[2].1.iter().all(|v| v.is_nan()),
+        "a window holding a NaN is NaN"
+    );
+    let e = Harness::try_new("features.dft", "window = 8\ncoefficients = 6", SAMPLES)
+        .err()
+        .unwrap();
+    assert!(
+        e.starts_with("coefficients: a window of 8 samples has 5"),
+        "{e}"
+    );
+}
+
+#[test]
+fn select_picks_renames_and_names_a_missing_channel() {
+    let mut h = Harness::new(
+        "stream.select",
+        "channels = [\"fz\", \"fx\"]\nrename = { fz = \"force_z\" }\nstream = \"f\"",
+        SAMPLES,
+    );
+    h.send(
+        0,
+        batch("ft", &["fx[N]", "fy[N]", "fz[N]"], &[0], &[1.0, 2.0, 3.0]),
+    )
+    .unwrap();
+    let messages = h.finish();
+    let (out, channels) = rows(&messages);
+    assert_eq!(
+        channels,
+        [Channel::new("force_z", "N"), Channel::new("fx", "N")]
+    );
+    assert_eq!(out[0].1, [3.0, 1.0]);
+    assert_eq!(messages[0].stream, "f");
+    let mut h = Harness::new("stream.select", "channels = [\"fzz\"]", SAMPLES);
+    let e = h
+        .send(0, batch("ft", &["fx", "fz"], &[0], &[1.0, 2.0]))
+        .unwrap_err();
+    assert!(
+        e.contains("node `n`")
+            && e.contains("no channel `fzz` (did you mean `fz`?)")
+            && e.contains("fx, fz"),
+        "{e}"
+    );
+}
+
+#[test]
+fn merge_joins_matching_samples_and_refuses_a_shared_name() {
+    let two = &[MessageKind::Samples, MessageKind::Samples];
+    let mut h = Harness::new("stream.merge", "stream = \"both\"", two);
+    h.send(
+        0,
+        batch("left", &["l"], &[0, 10, 20, 30], &[1.0, 2.0, 3.0, 4.0]),
+    )
+    .unwrap();
+    h.send(
+        1,
+        batch("right", &["r"], &[10, 20, 40], &[20.0, 30.0, 50.0]),
+    )
+    .unwrap();
+    let summary_before = h.summary();
+    let messages = h.finish();
+    let (out, channels) = rows(&messages);
+    assert_eq!(channels, [Channel::new("l", ""), Channel::new("r", "")]);
+    assert_eq!(out, [(10, vec![2.0, 20.0]), (20, vec![3.0, 30.0])]);
+    assert!(summary_before.contains("2 samples"), "{summary_before}");
+    let mut h = Harness::new("stream.merge", "", two);
+    h.send(0, batch("a", &["x"], &[0], &[1.0])).unwrap();
+    let e = h.send(1, batch("b", &["x"], &[0], &[1.0])).unwrap_err();
+    assert!(
+        e.contains("channel `x` comes from more than one input") && e.contains("rename"),
+        "{e}"
+    );
+}
+
+#[test]
+fn align_puts_two_rates_on_one_grid() {
+    let two = &[MessageKind::Samples, MessageKind::Samples];
+    let mut h = Harness::new("stream.align", "rate_hz = 50.0", two);
+    let force: Vec<i64> = (0..25).map(|k| k * 8_000_000).collect();
+    let glove: Vec<i64> = (0..20).map(|k| 5_000_000 + k * 10_000_000).collect();
+    let ramp = |t: &i64| *t as f64 * 1e-6;
+    h.send(
+        0,
+        batch(
+            "ft",
+            &["fz[N]"],
+            &force,
+            &force.iter().map(ramp).collect::<Vec<_>>(),
+        ),
+    )
+    .unwrap();
+    h.send(
+        1,
+        batch(
+            "glove",
+            &["g1"],
+            &glove,
+            &glove.iter().map(ramp).collect::<Vec<_>>(),
+        ),
+    )
+    .unwrap();
+    let (out, channels) = rows(&h.finish());
+    assert_eq!(channels, [Channel::new("fz", "N"), Channel::new("g1", "")]);
+    // From 5 ms (the later start) every 20 ms to 192 ms (the earlier end).
+    assert_eq!(
+        out.iter().map(|r| r.0).collect::<Vec<_>>(),
+        (0..10)
+            .map(|k| 5_000_000 + k * 20_000_000)
+            .collect::<Vec<_>>()
+    );
+    for (t, r) in &out {
+        let want = *t as f64 * 1e-6;
+        assert!(
+            (r[0] - want).abs() < 1e-9 && (r[1] - want).abs() < 1e-9,
+            "{t}: {r:?}"
+        );
+    }
+}
+
+fn segment(label: &str, start: i64, end: i64) -> Message {
+    Message::new(
+        "touch",
+        Body::Segment(Segment {
+            start_ns: start,
+            end_ns: end,
+            start_index: 0,
+            end_index: 0,
+            label: label.into(),
+        }),
+    )
+}
+
+#[test]
+fn mask_sets_an_idle_hands_channels_once_the_segments_are_known() {
+    let inputs = &[MessageKind::Samples, MessageKind::Segments];
+    let mut h = Harness::new(
+        "mask.inactive",
+        "hands = [[\"gl\"], [\"gr\"]]\nvalue = -1.0",
+        inputs,
+    );
+    let times: Vec<i64> = (0..6).collect();
+    let values: Vec<f64> = (0..12).map(|i| i as f64).collect();
+    h.send(0, batch("glove", &["gl", "gr"], &times, &values))
+        .unwrap();
+    assert!(rows(&h.out.take(0)).0.is_empty(), "waits for the segments");
+    h.send(1, segment("lR", 0, 1)).unwrap();
+    h.send(1, segment("LR/ar2", 2, 3)).unwrap();
+    h.send(1, segment("Lr", 4, 4)).unwrap();
+    let (out, _) = rows(&h.finish());
+    let got: Vec<Vec<f64>> = out.into_iter().map(|r| r.1).collect();
+    assert_eq!(
+        got,
+        [
+            [-1.0, 1.0],
+            [-1.0, 3.0],
+            [4.0, 5.0],
+            [6.0, 7.0],
+            [8.0, -1.0],
+            [10.0, 11.0]
+        ],
+        "the last sample lies after every segment: unchanged"
+    );
+    let mut h = Harness::new("mask.inactive", "hands = [[\"gl\"], [\"gr\"]]", inputs);
+    let e = h.send(1, segment("ar2", 0, 1)).unwrap_err();
+    assert!(
+        e.contains("`ar2` is not a contact pattern of 2 hands"),
+        "{e}"
+    );
+    let mut h = Harness::new("mask.inactive", "hands = [[\"gl\"], [\"gx\"]]", inputs);
+    let e = h
+        .send(0, batch("glove", &["gl", "gr"], &[0], &[1.0, 2.0]))
+        .unwrap_err();
+    assert!(e.contains("no channel `gx`"), "{e}");
+}
+
+#[test]
+fn every_streaming_node_refuses_a_stream_that_changes_its_channels() {
+    for (kind, params) in [
+        ("signal.derivative", ""),
+        ("signal.normalize", "std = [1.0, 1.0]"),
+        ("audio.normalize", ""),
+        ("features.dft", "window = 4\ncoefficients = 2"),
+        ("stream.merge", ""),
+        ("stream.align", "rate_hz = 10.0"),
+    ] {
+        let mut h = Harness::new(kind, params, SAMPLES);
+        h.send(0, batch("s", &["a", "b"], &[0, 1], &[1.0, 2.0, 3.0, 4.0]))
+            .unwrap();
+        let e = h
+            .send(0, batch("s", &["a", "b", "c"], &[2], &[1.0, 2.0, 3.0]))
+            .unwrap_err();
+        assert!(
+            e.contains("node `n`") && e.contains("from 2 to 3 channels"),
+            "{kind}: {e}"
+        );
+    }
+}
