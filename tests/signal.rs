@@ -1,6 +1,11 @@
 //! The signal, audio, feature, stream and mask nodes, called directly through the registry as
 //! the runtime calls them: what they compute, their policy for NaN, gaps and disorder, and an
-//! error that names the node for each kind of bad input.
+//! error that names the node for each kind of bad input. Then `segflow stats` and the
+//! preprocessing graphs from the CLI.
+
+mod support;
+
+use std::process::Command;
 
 use segflow::message::{Body, Gap, Segment};
 use segflow::{BuildContext, Channel, Message, MessageKind, Node, Outputs, Samples};
@@ -248,6 +253,9 @@ fn audio_normalize_drops_and_reports_artefacts_then_scales_to_rho() {
     values[300] = f64::NAN;
     h.send(0, batch("audio", &["mic"], &times, &values))
         .unwrap();
+    // A sample from the past is dropped and counted.
+    h.send(0, batch("audio", &["mic"], &[times[10]], &[0.1]))
+        .unwrap();
     let summary = h.summary();
     let messages = h.finish();
     let gaps: Vec<&Gap> = messages
@@ -262,7 +270,10 @@ fn audio_normalize_drops_and_reports_artefacts_then_scales_to_rho() {
         .collect();
     assert_eq!(gaps.len(), 2, "one gap per run of dropped samples");
     assert_eq!((gaps[0].from_ns, gaps[0].to_ns), (times[100], times[102]));
-    assert!(summary.contains("3 artefacts dropped, 1 NaN"), "{summary}");
+    assert!(
+        summary.contains("3 artefacts dropped, 1 NaN") && summary.contains("1 out of order"),
+        "{summary}"
+    );
     let (out, _) = rows(&messages);
     let peak = out.iter().map(|r| r.1[0].abs()).fold(0.0, f64::max);
     assert!((peak - 6.0).abs() < 1e-12, "peak {peak}");
@@ -328,6 +339,23 @@ fn dft_windows_and_their_channels() {
         out[2].1.iter().all(|v| v.is_nan()),
         "a window holding a NaN is NaN"
     );
+    // A pause longer than max_gap_s (default 0.1 s) starts the windows afresh.
+    let mut h = Harness::new(
+        "features.dft",
+        "window = 4\nhop = 4\ncoefficients = 1",
+        SAMPLES,
+    );
+    let times = [0, 1, 2, 500, 501, 502, 503].map(ms);
+    h.send(0, batch("a", &["x"], &times, &[1.0; 7])).unwrap();
+    h.send(0, batch("a", &["x"], &[ms(400)], &[1.0])).unwrap();
+    let summary = h.summary();
+    let (out, _) = rows(&h.finish());
+    assert_eq!(
+        out.iter().map(|r| r.0).collect::<Vec<_>>(),
+        [ms(502)],
+        "one window, after the pause"
+    );
+    assert!(summary.contains("1 samples dropped"), "{summary}");
     let e = Harness::try_new("features.dft", "window = 8\ncoefficients = 6", SAMPLES)
         .err()
         .unwrap();
@@ -520,4 +548,109 @@ fn every_streaming_node_refuses_a_stream_that_changes_its_channels() {
             "{kind}: {e}"
         );
     }
+}
+
+fn segflow() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
+    c.current_dir(support::workspace()).env_remove("RUST_LOG");
+    c
+}
+
+#[test]
+fn stats_over_a_dataset_then_the_force_chain_divides_by_them() {
+    let dir = tempfile::tempdir().unwrap();
+    // Two trials of ramps: fx = 2t and 4t (t in s, 125 Hz for 2 s), fz = −t.
+    for (trial, slope) in [("trial01", 2.0), ("trial02", 4.0)] {
+        let folder = dir.path().join(trial);
+        std::fs::create_dir_all(&folder).unwrap();
+        let mut csv = String::from("t,fx[N],fz[N]\n");
+        for k in 0..250 {
+            let t = k as f64 * 0.008;
+            csv += &format!("{t},{},{}\n", slope * t, -t);
+        }
+        std::fs::write(folder.join("ft.csv"), csv).unwrap();
+    }
+    let result = support::output(
+        segflow()
+            .arg("stats")
+            .arg(dir.path())
+            .args(["--streams", "ft"]),
+    );
+    let (stdout, stderr) = support::text(&result);
+    assert!(result.status.success(), "{stderr}");
+    assert!(stdout.contains("2 trials, ft (2 channels)"), "{stdout}");
+    let stats_path = dir.path().join("stats.toml");
+    let stats = segflow_nodes::dataset::DatasetStats::load(&stats_path).unwrap();
+    let fx = &stats.streams["ft"]["fx"];
+    // fx over both trials: 2t and 4t, t uniform on [0, 2): mean 3 · 0.996, count 500.
+    assert_eq!(fx.count, 500);
+    let ts: Vec<f64> = (0..250).map(|k| k as f64 * 0.008).collect();
+    let all: Vec<f64> = ts
+        .iter()
+        .map(|t| 2.0 * t)
+        .chain(ts.iter().map(|t| 4.0 * t))
+        .collect();
+    let mean = all.iter().sum::<f64>() / 500.0;
+    let std = (all.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 500.0).sqrt();
+    assert!((fx.mean - mean).abs() < 1e-9 && (fx.std - std).abs() < 1e-9);
+
+    let out = dir.path().join("d.csv");
+    let result = support::output(
+        segflow()
+            .args(["run", "graphs/preprocess/force.toml", "--set"])
+            .arg(format!(
+                "source.path={}",
+                dir.path().join("trial02/ft.csv").display()
+            ))
+            .arg("--set")
+            .arg(format!("normalize.stats={}", stats_path.display()))
+            .arg("--set")
+            .arg(format!("sink.path={}", out.display())),
+    );
+    assert!(result.status.success(), "{}", support::text(&result).1);
+    let text = std::fs::read_to_string(&out).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("t,fx[1/s],fz[1/s]"));
+    let last: Vec<f64> = lines
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    // Long after the 8 Hz low-pass settled: the ramp's slope over the standard deviation.
+    assert!((last[1] - 4.0 / fx.std).abs() < 1e-6, "{last:?}");
+    let fz = &stats.streams["ft"]["fz"];
+    assert!((last[2] + 1.0 / fz.std).abs() < 1e-6, "{last:?}");
+
+    let result = support::output(
+        segflow()
+            .arg("stats")
+            .arg(dir.path())
+            .args(["--streams", "ft,pose"]),
+    );
+    let (_, stderr) = support::text(&result);
+    assert!(!result.status.success());
+    assert!(stderr.contains("has no pose.csv"), "{stderr}");
+}
+
+#[test]
+fn the_audio_chain_reports_its_artefacts() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("dft.csv");
+    let result = support::output(
+        segflow()
+            .args(["run", "graphs/preprocess/audio.toml", "--set"])
+            .arg(format!("sink.path={}", out.display())),
+    );
+    let (stdout, stderr) = support::text(&result);
+    assert!(result.status.success(), "{stderr}");
+    let all = stdout + &stderr;
+    assert!(
+        all.contains("8000 samples in, 2000 out; 2 artefacts dropped"),
+        "{all}"
+    );
+    let text = std::fs::read_to_string(&out).unwrap();
+    let header = text.lines().next().unwrap();
+    assert_eq!(header.split(',').count(), 11, "{header}");
+    assert!(text.lines().count() > 5);
 }

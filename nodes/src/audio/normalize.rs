@@ -14,10 +14,10 @@ use std::sync::Arc;
 use segflow::message::{Body, Gap, now_ns};
 use segflow::{
     BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError,
+    Outputs, ParamError, Samples,
 };
 
-use crate::batch::{Rows, check_width};
+use crate::batch::check_width;
 use crate::maths::decimate::{Decimator, antialias_taps};
 
 /// Parameters of `audio.normalize`.
@@ -61,8 +61,22 @@ fn one() -> usize {
 
 /// What leaves the node, in order (kept until the scale is known when it is measured).
 enum Item {
-    Rows(Vec<(i64, Vec<f64>)>),
+    Rows(Decimated),
     Gap(Gap),
+}
+
+/// Decimated samples, row-major.
+#[derive(Default)]
+struct Decimated {
+    times: Vec<i64>,
+    values: Vec<f64>,
+}
+
+impl Decimated {
+    fn push(&mut self, t: i64, row: &[f64]) {
+        self.times.push(t);
+        self.values.extend_from_slice(row);
+    }
 }
 
 /// The `audio.normalize` node.
@@ -77,11 +91,15 @@ pub struct AudioNormalizeNode {
     artefacts: Option<(i64, i64)>,
     dropped: u64,
     non_finite: u64,
+    last_t: Option<i64>,
+    out_of_order: u64,
     seen: u64,
     /// Measured scaling: everything kept for the end, and the peak per channel.
     held: Vec<Item>,
+    /// Decimated since the last item.
+    current: Decimated,
     peak: Vec<f64>,
-    rows: Rows,
+    sent: u64,
 }
 
 const OUT: usize = 0;
@@ -126,10 +144,13 @@ impl NodeKind for AudioNormalizeNode {
             artefacts: None,
             dropped: 0,
             non_finite: 0,
+            last_t: None,
+            out_of_order: 0,
             seen: 0,
             held: Vec::new(),
             peak: Vec::new(),
-            rows: Rows::default(),
+            current: Decimated::default(),
+            sent: 0,
         })
     }
 }
@@ -150,17 +171,26 @@ impl AudioNormalizeNode {
         }
     }
 
-    /// Keeps decimated rows in order with the gaps.
-    fn keep(&mut self, rows: Vec<(i64, Vec<f64>)>) {
-        for (_, row) in &rows {
-            self.peak.resize(row.len(), 0.0);
+    /// Closes the current run of decimated samples: it goes out before what follows.
+    fn keep(&mut self) {
+        let rows = std::mem::take(&mut self.current);
+        let w = self.width.unwrap_or(1).max(1);
+        self.peak.resize(w, 0.0);
+        for row in rows.values.chunks_exact(w) {
             for (p, v) in self.peak.iter_mut().zip(row) {
                 *p = p.max(v.abs());
             }
         }
-        if !rows.is_empty() {
+        if !rows.times.is_empty() {
             self.held.push(Item::Rows(rows));
         }
+    }
+
+    /// The decimator's pending samples, and the end of the current run.
+    fn flush_run(&mut self) {
+        let current = &mut self.current;
+        self.decimator.flush(&mut |t, v| current.push(t, v));
+        self.keep();
     }
 
     /// With a known full scale, nothing waits for the end.
@@ -176,14 +206,21 @@ impl AudioNormalizeNode {
         let Some(channels) = self.channels.clone() else {
             return;
         };
+        let w = channels.len().max(1);
         for item in std::mem::take(&mut self.held) {
             match item {
-                Item::Rows(rows) => {
-                    for (t, mut row) in rows {
+                Item::Rows(mut rows) => {
+                    for row in rows.values.chunks_exact_mut(w) {
                         row.iter_mut().zip(scale).for_each(|(v, s)| *v *= s);
-                        self.rows.push(t, &row);
                     }
-                    self.rows.send(out, OUT, &self.stream, &channels, now_ns());
+                    self.sent += rows.times.len() as u64;
+                    let samples = Samples {
+                        recv_time_ns: now_ns(),
+                        channels: channels.clone(),
+                        timestamps_ns: rows.times,
+                        values: rows.values,
+                    };
+                    out.send_samples(OUT, &self.stream, samples);
                 }
                 Item::Gap(gap) => out.send(OUT, Message::new(self.stream.clone(), Body::Gap(gap))),
             }
@@ -195,9 +232,7 @@ impl Node for AudioNormalizeNode {
     fn process(&mut self, _input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
         let Body::Samples(s) = &msg.body else {
             if let Body::Gap(gap) = msg.body {
-                let mut rows = Vec::new();
-                self.decimator.flush(&mut |t, v| rows.push((t, v.to_vec())));
-                self.keep(rows);
+                self.flush_run();
                 self.close_artefacts();
                 self.held.push(Item::Gap(gap));
                 self.send_if_streaming(out);
@@ -210,9 +245,13 @@ impl Node for AudioNormalizeNode {
             self.stream = msg.stream.clone();
         }
         let threshold = self.params.artefact_threshold.unwrap_or(f64::INFINITY);
-        let mut rows = Vec::new();
         for (t, row) in s.rows() {
             self.seen += 1;
+            if self.last_t.is_some_and(|last| t <= last) {
+                self.out_of_order += 1;
+                continue;
+            }
+            self.last_t = Some(t);
             let finite = row.iter().all(|v| v.is_finite());
             if !finite || row.iter().any(|v| v.abs() > threshold) {
                 if finite {
@@ -224,26 +263,23 @@ impl Node for AudioNormalizeNode {
                     Some(run) => run.1 = t,
                     None => {
                         // No filter window spans the hole: what came before goes out first.
-                        self.decimator.flush(&mut |t, v| rows.push((t, v.to_vec())));
-                        self.keep(std::mem::take(&mut rows));
+                        self.flush_run();
                         self.artefacts = Some((t, t));
                     }
                 }
                 continue;
             }
             self.close_artefacts();
-            self.decimator
-                .push(t, row, &mut |t, v| rows.push((t, v.to_vec())));
+            let current = &mut self.current;
+            self.decimator.push(t, row, &mut |t, v| current.push(t, v));
         }
-        self.keep(rows);
+        self.keep();
         self.send_if_streaming(out);
         Ok(())
     }
 
     fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
-        let mut rows = Vec::new();
-        self.decimator.flush(&mut |t, v| rows.push((t, v.to_vec())));
-        self.keep(rows);
+        self.flush_run();
         self.close_artefacts();
         let width = self.width.unwrap_or(0);
         let scale: Vec<f64> = match self.params.full_scale {
@@ -262,8 +298,8 @@ impl Node for AudioNormalizeNode {
 
     fn summary(&self) -> Option<String> {
         Some(format!(
-            "{} samples in, {} out; {} artefacts dropped, {} NaN or infinite samples dropped",
-            self.seen, self.rows.sent, self.dropped, self.non_finite
+            "{} samples in, {} out; {} artefacts dropped, {} NaN or infinite samples dropped, {} out of order dropped",
+            self.seen, self.sent, self.dropped, self.non_finite, self.out_of_order
         ))
     }
 }

@@ -32,6 +32,15 @@ pub struct Params {
     /// Taper applied to each window: `hann` (default), `hamming`, `blackman`, `rectangular`.
     #[serde(default)]
     pub taper: Taper,
+    /// A longer pause between samples, in seconds, starts the windows afresh (as a gap
+    /// message does): no window spans it; default 0.1.
+    #[serde(default = "default_max_gap")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub max_gap_s: f64,
+}
+
+fn default_max_gap() -> f64 {
+    0.1
 }
 
 fn default_window() -> usize {
@@ -51,6 +60,7 @@ pub struct DftNode {
     channels: Option<Arc<[Channel]>>,
     stream: String,
     last_t: Option<i64>,
+    max_gap_ns: i64,
     dropped: u64,
     rows: Rows,
 }
@@ -73,6 +83,12 @@ impl NodeKind for DftNode {
     }];
 
     fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
+        if !params.max_gap_s.is_finite() {
+            return Err(ParamError::field(
+                "max_gap_s",
+                "must be a finite duration in seconds",
+            ));
+        }
         if params.coefficients > params.window / 2 + 1 {
             return Err(ParamError::field(
                 "coefficients",
@@ -92,6 +108,7 @@ impl NodeKind for DftNode {
             channels: None,
             stream: String::new(),
             last_t: None,
+            max_gap_ns: (params.max_gap_s * 1e9) as i64,
             dropped: 0,
             rows: Rows::default(),
         })
@@ -122,6 +139,9 @@ impl Node for DftNode {
                     if self.last_t.is_some_and(|last| t <= last) {
                         self.dropped += 1;
                         continue;
+                    }
+                    if self.last_t.is_some_and(|last| t - last > self.max_gap_ns) {
+                        self.dft.restart();
                     }
                     self.last_t = Some(t);
                     self.dft.push(t, row, &mut |t, m| rows.push(t, m));

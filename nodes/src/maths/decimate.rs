@@ -125,7 +125,7 @@ impl Decimator {
         self.out.clear();
         self.out.resize(w, 0.0);
         if w == 1 {
-            self.out[0] = self.taps.iter().zip(window).map(|(t, v)| t * v).sum();
+            self.out[0] = dot(&self.taps, window);
         } else {
             for (tap, row) in self.taps.iter().zip(window.chunks_exact(w)) {
                 for (o, v) in self.out.iter_mut().zip(row) {
@@ -136,6 +136,22 @@ impl Decimator {
         emit(self.times[self.start + self.half()], &self.out);
         self.next += self.factor;
     }
+}
+
+/// Σ a_i b_i over the shorter length, in four independent sums so that the products pipeline
+/// (and vectorise) instead of waiting on one running total.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut sums = [0.0; 4];
+    for (x, y) in a.chunks_exact(4).zip(b.chunks_exact(4)) {
+        for k in 0..4 {
+            sums[k] += x[k] * y[k];
+        }
+    }
+    let tail = n - n % 4;
+    let rest: f64 = a[tail..].iter().zip(&b[tail..]).map(|(x, y)| x * y).sum();
+    (sums[0] + sums[1]) + (sums[2] + sums[3]) + rest
 }
 
 #[cfg(test)]

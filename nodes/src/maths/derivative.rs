@@ -157,10 +157,12 @@ impl Derivative {
             return;
         };
         for c in 0..self.width {
-            let slope = (left..=right)
-                .zip(&weights)
-                .map(|(k, w)| w * self.values[(k - self.first) * self.width + c])
-                .sum();
+            let values = (left..=right).map(|k| self.values[(k - self.first) * self.width + c]);
+            let slope = if values.clone().all(f64::is_finite) {
+                values.zip(&weights).map(|(v, w)| w * v).sum()
+            } else {
+                f64::NAN
+            };
             self.out.push(slope);
         }
     }
@@ -286,7 +288,11 @@ mod tests {
         let mut out = Vec::new();
         let mut emit = |t: i64, v: &[f64]| out.push((t, v.to_vec()));
         for (t, x) in [(0, 0.0), (10, 1.0), (5, 9.0), (10, 9.0), (20, 2.0)] {
-            d.push(t * 1_000_000, &[x, f64::NAN], &mut emit);
+            d.push(
+                t * 1_000_000,
+                &[x, if t == 10 { f64::INFINITY } else { f64::NAN }],
+                &mut emit,
+            );
         }
         // A 1 s gap: the next run starts afresh, its first sample alone until the second.
         d.push(1_020_000_000, &[100.0, 1.0], &mut emit);

@@ -1,7 +1,6 @@
 //! Sliding-window DFT magnitudes (paper 001 §5: the ten lowest-frequency coefficients of the
 //! audio replace the audio for clustering), one real FFT per window and channel (`realfft`).
 
-use std::collections::VecDeque;
 use std::f64::consts::PI;
 use std::sync::Arc;
 
@@ -60,8 +59,11 @@ pub struct SlidingDft {
     taper: Vec<f64>,
     fft: Arc<dyn RealToComplex<f64>>,
     width: usize,
-    times: VecDeque<i64>,
-    values: VecDeque<f64>,
+    /// Samples from `start` on; the window is the last `len`. Consumed samples are dropped in
+    /// blocks, not one by one.
+    times: Vec<i64>,
+    values: Vec<f64>,
+    start: usize,
     /// Samples to take before the next window is due.
     until_next: usize,
     input: Vec<f64>,
@@ -87,8 +89,9 @@ impl SlidingDft {
             scratch: fft.make_scratch_vec(),
             fft,
             width: 0,
-            times: VecDeque::new(),
-            values: VecDeque::new(),
+            times: Vec::new(),
+            values: Vec::new(),
+            start: 0,
             until_next: len,
             out: Vec::new(),
         }
@@ -98,29 +101,35 @@ impl SlidingDft {
     /// middle sample and the magnitudes channel by channel (`keep` each).
     pub fn push(&mut self, t_ns: i64, x: &[f64], emit: &mut impl FnMut(i64, &[f64])) {
         self.width = x.len();
-        self.times.push_back(t_ns);
-        self.values.extend(x);
-        if self.times.len() > self.len {
-            self.times.pop_front();
-            self.values.drain(..self.width);
+        self.times.push(t_ns);
+        self.values.extend_from_slice(x);
+        if self.times.len() - self.start > self.len {
+            self.start += 1;
+        }
+        if self.start >= 4096 {
+            self.times.drain(..self.start);
+            self.values.drain(..self.start * self.width);
+            self.start = 0;
         }
         self.until_next -= 1;
         if self.until_next > 0 {
             return;
         }
         self.until_next = self.hop;
-        self.out.clear();
+        let mut out = std::mem::take(&mut self.out);
+        out.clear();
         let mut channel = std::mem::take(&mut self.channel);
         for c in 0..self.width {
+            let window = &self.values[self.start * self.width..];
             channel.clear();
-            channel.extend(self.values.iter().skip(c).step_by(self.width));
+            channel.extend(window.iter().skip(c).step_by(self.width));
             let keep = self.keep;
             let spectrum = self.transform(&channel);
-            let magnitudes: Vec<f64> = spectrum[..keep].iter().map(|z| z.norm()).collect();
-            self.out.extend(magnitudes);
+            out.extend(spectrum[..keep].iter().map(|z| z.norm()));
         }
         self.channel = channel;
-        emit(self.times[self.len / 2], &self.out);
+        emit(self.times[self.start + self.len / 2], &out);
+        self.out = out;
     }
 
     /// The DFT of one tapered window of `len` samples (all `len / 2 + 1` coefficients).
@@ -139,6 +148,7 @@ impl SlidingDft {
     pub fn restart(&mut self) {
         self.times.clear();
         self.values.clear();
+        self.start = 0;
         self.until_next = self.len;
     }
 }

@@ -3,11 +3,12 @@
 //! that `segflow stats` writes.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use segflow::message::Body;
 use segflow::{
-    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError, Samples,
+    BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
+    Outputs, ParamError, Samples,
 };
 
 use crate::batch::check_width;
@@ -52,8 +53,9 @@ pub struct NormalizeNode {
     id: String,
     source: Source,
     width: Option<usize>,
-    /// Per channel: (mean, std), fixed at the first batch.
+    /// Per channel: (mean, std), fixed at the first batch; the channels without units.
     scale: Vec<(f64, f64)>,
+    channels: Option<Arc<[Channel]>>,
 }
 
 const OUT: usize = 0;
@@ -127,6 +129,7 @@ impl NodeKind for NormalizeNode {
             source,
             width: None,
             scale: Vec::new(),
+            channels: None,
         })
     }
 }
@@ -199,12 +202,17 @@ impl Node for NormalizeNode {
         if let Body::Samples(s) = &mut msg.body {
             if self.width.is_none() {
                 self.scale = self.scale_for(&msg.stream, s)?;
+                let unitless = s.channels.iter().map(|c| Channel::new(c.name.clone(), ""));
+                self.channels = Some(unitless.collect());
             }
             check_width(&mut self.width, &self.id, s.channels.len())?;
             for row in s.values.chunks_exact_mut(self.scale.len()) {
                 for (v, (mean, std)) in row.iter_mut().zip(&self.scale) {
                     *v = (*v - mean) / std;
                 }
+            }
+            if let Some(channels) = &self.channels {
+                s.channels = channels.clone();
             }
         }
         out.send(OUT, msg);
