@@ -253,9 +253,21 @@ fn audio_normalize_drops_and_reports_artefacts_then_scales_to_rho() {
     values[300] = f64::NAN;
     h.send(0, batch("audio", &["mic"], &times, &values))
         .unwrap();
-    // A sample from the past is dropped and counted.
-    h.send(0, batch("audio", &["mic"], &[times[10]], &[0.1]))
-        .unwrap();
+    // Samples from the past are dropped and counted, in a later batch or inside one.
+    let (late, back) = (
+        times[n as usize - 1] + 250_000,
+        times[n as usize - 1] + 100_000,
+    );
+    h.send(
+        0,
+        batch(
+            "audio",
+            &["mic"],
+            &[times[10], late, back],
+            &[0.1, 0.1, 0.1],
+        ),
+    )
+    .unwrap();
     let summary = h.summary();
     let messages = h.finish();
     let gaps: Vec<&Gap> = messages
@@ -271,7 +283,7 @@ fn audio_normalize_drops_and_reports_artefacts_then_scales_to_rho() {
     assert_eq!(gaps.len(), 2, "one gap per run of dropped samples");
     assert_eq!((gaps[0].from_ns, gaps[0].to_ns), (times[100], times[102]));
     assert!(
-        summary.contains("3 artefacts dropped, 1 NaN") && summary.contains("1 out of order"),
+        summary.contains("3 artefacts dropped, 1 NaN") && summary.contains("2 out of order"),
         "{summary}"
     );
     let (out, _) = rows(&messages);

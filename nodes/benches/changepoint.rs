@@ -22,21 +22,9 @@ use segflow_nodes::maths::changepoint::model::ObservationModel;
 use segflow_nodes::maths::changepoint::normal_gamma::NormalGamma;
 use segflow_nodes::maths::changepoint::zero_mean::ZeroMean;
 
-/// xorshift64* uniform numbers, for signals that need no data files.
-struct Rng(u64);
+mod common;
 
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-}
+use common::Rng;
 
 /// Zero-mean noise, `channels` wide, whose per-channel scale (uniform in 0.2..3) changes at
 /// five evenly spaced points: the reference's test signal.

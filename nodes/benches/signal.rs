@@ -14,17 +14,9 @@ use segflow::message::Body;
 use segflow::{BuildContext, Channel, Message, MessageKind, Node, Outputs, Samples};
 use segflow_nodes::maths::dft::{SlidingDft, Taper};
 
-/// xorshift64* uniform numbers.
-struct Rng(u64);
+mod common;
 
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-}
+use common::Rng;
 
 /// A node of the registry, built as the runtime builds it.
 fn node(kind: &str, params: &str) -> (Box<dyn Node>, Outputs) {

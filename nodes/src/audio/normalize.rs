@@ -186,6 +186,12 @@ impl AudioNormalizeNode {
         }
     }
 
+    fn filter_block(&mut self, times: &[i64], values: &[f64]) {
+        let current = &mut self.current;
+        self.decimator
+            .push_block(times, values, &mut |t, v| current.push(t, v));
+    }
+
     /// The decimator's pending samples, and the end of the current run.
     fn flush_run(&mut self) {
         let current = &mut self.current;
@@ -245,34 +251,47 @@ impl Node for AudioNormalizeNode {
             self.stream = msg.stream.clone();
         }
         let threshold = self.params.artefact_threshold.unwrap_or(f64::INFINITY);
-        for (t, row) in s.rows() {
-            self.seen += 1;
-            if self.last_t.is_some_and(|last| t <= last) {
+        let w = s.channels.len();
+        // Runs of good samples go to the filter a block at a time.
+        let mut run_start = None;
+        self.seen += s.len() as u64;
+        let mut last_t = self.last_t;
+        for (i, (t, row)) in s.rows().enumerate() {
+            let in_order = last_t.is_none_or(|last| t > last);
+            if in_order && row.iter().all(|v| v.is_finite() && v.abs() <= threshold) {
+                last_t = Some(t);
+                if run_start.is_none() {
+                    self.close_artefacts();
+                    run_start = Some(i);
+                }
+                continue;
+            }
+            if let Some(start) = run_start.take() {
+                self.filter_block(&s.timestamps_ns[start..i], &s.values[start * w..i * w]);
+            }
+            if !in_order {
                 self.out_of_order += 1;
                 continue;
             }
-            self.last_t = Some(t);
-            let finite = row.iter().all(|v| v.is_finite());
-            if !finite || row.iter().any(|v| v.abs() > threshold) {
-                if finite {
-                    self.dropped += 1;
-                } else {
-                    self.non_finite += 1;
-                }
-                match &mut self.artefacts {
-                    Some(run) => run.1 = t,
-                    None => {
-                        // No filter window spans the hole: what came before goes out first.
-                        self.flush_run();
-                        self.artefacts = Some((t, t));
-                    }
-                }
-                continue;
+            last_t = Some(t);
+            if row.iter().all(|v| v.is_finite()) {
+                self.dropped += 1;
+            } else {
+                self.non_finite += 1;
             }
-            self.close_artefacts();
-            let current = &mut self.current;
-            self.decimator.push(t, row, &mut |t, v| current.push(t, v));
+            match &mut self.artefacts {
+                Some(run) => run.1 = t,
+                None => {
+                    // No filter window spans the hole: what came before goes out first.
+                    self.flush_run();
+                    self.artefacts = Some((t, t));
+                }
+            }
         }
+        if let Some(start) = run_start {
+            self.filter_block(&s.timestamps_ns[start..], &s.values[start * w..]);
+        }
+        self.last_t = last_t;
         self.keep();
         self.send_if_streaming(out);
         Ok(())

@@ -30,18 +30,18 @@ pub fn antialias_taps(factor: usize, half_length: usize) -> Vec<f64> {
 
 /// Keeps input samples 0, factor, 2·factor, … of a stream, each the filtered value centred on
 /// it. Before the first and after the last sample the input is taken as its edge value, so a
-/// recording's ends show no artificial step. One output per `factor` inputs: only the kept
-/// samples are filtered.
+/// recording's ends show no artificial step. Only the kept samples are filtered, a block of
+/// input at a time.
 #[derive(Debug, Clone)]
 pub struct Decimator {
     factor: usize,
     taps: Vec<f64>,
     width: usize,
-    /// Input samples (times, values) from `start` on; the window is the last `taps.len()`,
-    /// padded at the start. Consumed samples are dropped in blocks, not one by one.
+    /// Input samples (times, values), `half` copies of the first in front; buffer index
+    /// `i − dropped` holds the window start of kept input sample `i`.
     times: Vec<i64>,
     values: Vec<f64>,
-    start: usize,
+    dropped: usize,
     /// Input samples seen, and the index of the next one to keep.
     seen: usize,
     next: usize,
@@ -57,7 +57,7 @@ impl Decimator {
             width: 0,
             times: Vec::new(),
             values: Vec::new(),
-            start: 0,
+            dropped: 0,
             seen: 0,
             next: 0,
             out: Vec::new(),
@@ -71,31 +71,40 @@ impl Decimator {
     /// Takes one sample (`width` channels); `emit(t, values)` for each kept sample whose
     /// filter window is now full.
     pub fn push(&mut self, t_ns: i64, x: &[f64], emit: &mut impl FnMut(i64, &[f64])) {
-        if self.seen == 0 {
-            // The first sample stands for the unseen past.
-            self.width = x.len();
-            for _ in 0..self.half() {
-                self.append(t_ns, x);
-            }
-        }
-        self.append(t_ns, x);
-        self.seen += 1;
-        // The window now ends at input seen − 1 and is centred on seen − 1 − half.
-        if self.seen > self.half() && self.seen - 1 - self.half() == self.next {
-            self.filter_and_emit(emit);
-        }
+        self.push_block(std::slice::from_ref(&t_ns), x, emit);
     }
 
-    fn append(&mut self, t_ns: i64, x: &[f64]) {
-        self.times.push(t_ns);
-        self.values.extend_from_slice(x);
-        if self.times.len() - self.start > self.taps.len() {
-            self.start += 1;
+    /// [`Decimator::push`] of consecutive samples (`values` row-major, `times.len()` rows).
+    pub fn push_block(
+        &mut self,
+        times: &[i64],
+        values: &[f64],
+        emit: &mut impl FnMut(i64, &[f64]),
+    ) {
+        let Some(&first) = times.first() else {
+            return;
+        };
+        if self.seen == 0 {
+            // The first sample stands for the unseen past.
+            self.width = values.len() / times.len();
+            for _ in 0..self.half() {
+                self.times.push(first);
+                self.values.extend_from_slice(&values[..self.width]);
+            }
         }
-        if self.start >= 4096 {
-            self.times.drain(..self.start);
-            self.values.drain(..self.start * self.width);
-            self.start = 0;
+        self.times.extend_from_slice(times);
+        self.values.extend_from_slice(values);
+        self.seen += times.len();
+        // A kept sample's window ends `half` samples after it.
+        while self.next + self.half() < self.seen {
+            self.filter_and_emit(emit);
+        }
+        // Forget what no later window reaches, in blocks.
+        let unused = self.next - self.dropped;
+        if unused >= 4096 {
+            self.times.drain(..unused);
+            self.values.drain(..unused * self.width);
+            self.dropped = self.next;
         }
     }
 
@@ -106,22 +115,22 @@ impl Decimator {
             return;
         };
         let last = self.values[self.values.len() - self.width..].to_vec();
-        let mut padded = self.seen;
+        for _ in 0..self.half() {
+            self.times.push(t);
+            self.values.extend_from_slice(&last);
+        }
         while self.next < self.seen {
-            self.append(t, &last);
-            padded += 1;
-            if padded > self.half() && padded - 1 - self.half() == self.next {
-                self.filter_and_emit(emit);
-            }
+            self.filter_and_emit(emit);
         }
         self.times.clear();
         self.values.clear();
-        (self.start, self.seen, self.next) = (0, 0, 0);
+        (self.dropped, self.seen, self.next) = (0, 0, 0);
     }
 
     fn filter_and_emit(&mut self, emit: &mut impl FnMut(i64, &[f64])) {
         let w = self.width;
-        let window = &self.values[self.start * w..];
+        let start = self.next - self.dropped;
+        let window = &self.values[start * w..(start + self.taps.len()) * w];
         self.out.clear();
         self.out.resize(w, 0.0);
         if w == 1 {
@@ -133,25 +142,23 @@ impl Decimator {
                 }
             }
         }
-        emit(self.times[self.start + self.half()], &self.out);
+        emit(self.times[start + self.half()], &self.out);
         self.next += self.factor;
     }
 }
 
-/// Σ a_i b_i over the shorter length, in four independent sums so that the products pipeline
-/// (and vectorise) instead of waiting on one running total.
+/// Σ a_i b_i over the shorter length, four products at a time.
 fn dot(a: &[f64], b: &[f64]) -> f64 {
+    use wide::f64x4;
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
-    let mut sums = [0.0; 4];
+    let mut sums = f64x4::ZERO;
     for (x, y) in a.chunks_exact(4).zip(b.chunks_exact(4)) {
-        for k in 0..4 {
-            sums[k] += x[k] * y[k];
-        }
+        sums += f64x4::from([x[0], x[1], x[2], x[3]]) * f64x4::from([y[0], y[1], y[2], y[3]]);
     }
     let tail = n - n % 4;
     let rest: f64 = a[tail..].iter().zip(&b[tail..]).map(|(x, y)| x * y).sum();
-    (sums[0] + sums[1]) + (sums[2] + sums[3]) + rest
+    sums.reduce_add() + rest
 }
 
 #[cfg(test)]
