@@ -483,6 +483,40 @@ fn align_puts_two_rates_on_one_grid() {
     }
 }
 
+#[test]
+fn align_estimates_each_streams_clock_from_arrival_times() {
+    let two = &[MessageKind::Samples, MessageKind::Samples];
+    let mut h = Harness::new("stream.align", "rate_hz = 20.0\nclock = \"estimate\"", two);
+    // Both sense the same host-time ramp; the second sensor's clock is 1 s behind. Batches of
+    // ten samples arrive 1 to 3 ms after their last sample.
+    for (input, behind) in [(0usize, 0i64), (1, 1_000_000_000)] {
+        for batch_start in (0..100i64).step_by(10) {
+            let host: Vec<i64> = (batch_start..batch_start + 10)
+                .map(|k| k * 10_000_000)
+                .collect();
+            let sensor: Vec<i64> = host.iter().map(|t| t - behind).collect();
+            let mut msg = batch(
+                "s",
+                &[["a", "b"][input]],
+                &sensor,
+                &host.iter().map(|t| *t as f64 * 1e-9).collect::<Vec<_>>(),
+            );
+            if let Body::Samples(s) = &mut msg.body {
+                s.recv_time_ns = host[9] + 1_000_000 + (batch_start % 3) * 1_000_000;
+            }
+            h.send(input, msg).unwrap();
+        }
+    }
+    let (out, _) = rows(&h.finish());
+    assert!(out.len() > 10, "{}", out.len());
+    for (_, r) in &out {
+        assert!(
+            (r[0] - r[1]).abs() < 1e-9,
+            "the streams line up on the host clock: {r:?}"
+        );
+    }
+}
+
 fn segment(label: &str, start: i64, end: i64) -> Message {
     Message::new(
         "touch",

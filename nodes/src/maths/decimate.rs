@@ -176,6 +176,24 @@ mod tests {
         out
     }
 
+    proptest::proptest! {
+        #[test]
+        fn the_filter_is_linear(
+            x in proptest::collection::vec(-1e3..1e3f64, 40),
+            y in proptest::collection::vec(-1e3..1e3f64, 40),
+            a in -10.0..10.0f64,
+            b in -10.0..10.0f64,
+            factor in 1usize..6,
+        ) {
+            let mix: Vec<f64> = x.iter().zip(&y).map(|(x, y)| a * x + b * y).collect();
+            let (fx, fy) = (decimate(factor, 8, &x), decimate(factor, 8, &y));
+            for (k, (_, got)) in decimate(factor, 8, &mix).iter().enumerate() {
+                let want = a * fx[k].1 + b * fy[k].1;
+                proptest::prop_assert!((got - want).abs() < 1e-9 * (1.0 + want.abs()));
+            }
+        }
+    }
+
     #[test]
     fn keeps_every_factor_th_sample_with_its_own_time() {
         let x = vec![2.5; 103];

@@ -45,7 +45,9 @@ pub struct Params {
     /// `linear` (default) interpolation or `hold` (the last sample at or before).
     #[serde(default)]
     pub method: Resample,
-    /// `shared` (default) or `estimate`.
+    /// `shared` (default): the inputs' timestamps are on one clock already; `estimate`: each
+    /// stream has its own clock, whose offset to the host clock is estimated from the times
+    /// its batches arrived (the least delay per `clock_window_s`, a line through them).
     #[serde(default)]
     pub clock: Clock,
     /// Samples further apart than this (seconds) are not interpolated between: the values
