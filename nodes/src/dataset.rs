@@ -1,6 +1,10 @@
 //! Recorded trials on disk. A trial is a folder with one CSV per stream (`t` in seconds, then
-//! one column per channel named `name[unit]`); a dataset is a folder of trials. Here: reading a
-//! stream's CSV, and the per-channel statistics of a dataset that `signal.normalize` divides by.
+//! one column per channel named `name[unit]`), WAV files for audio, an optional `trial.toml`
+//! (what the trial is; where each WAV stream starts on the trial clock) and an optional
+//! `labels.toml` (ground truth: labelled points with tolerance windows, paper 000; cues with
+//! their four beeps, paper 001); a dataset is a folder of trials. Here: reading and writing
+//! those files, reading a stream's CSV, and the per-channel statistics of a dataset that
+//! `signal.normalize` divides by.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -115,6 +119,181 @@ impl StreamCsv {
         }
         Ok(rows)
     }
+}
+
+/// `trial.toml`: what the trial is, and where its WAV streams start on the trial clock.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialInfo {
+    /// The task, e.g. `peg_in_hole`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task: Option<String>,
+    /// Who demonstrated it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub demonstrator: Option<String>,
+    /// Per WAV stream (file name without `.wav`).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub streams: BTreeMap<String, WavStream>,
+}
+
+/// Where a WAV stream sits on the trial clock.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WavStream {
+    /// Trial time of the first sample, seconds.
+    pub start: f64,
+}
+
+/// `labels.toml`: the ground truth of a trial.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Labels {
+    /// Labelled segmentation points (paper 000, Fig. 9).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub point: Vec<Point>,
+    /// Cues (paper 001 §4.1).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cue: Vec<Cue>,
+}
+
+/// A labelled point: a detection counts within `[t − before, t + after]`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Point {
+    /// What happens there, e.g. `contact`.
+    pub name: String,
+    /// Trial time, seconds.
+    pub t: f64,
+    /// Tolerance before `t`, seconds, ≥ 0.
+    pub before: f64,
+    /// Tolerance after `t`, seconds, ≥ 0.
+    pub after: f64,
+}
+
+/// A cue: the times of its four beeps c1..c4 (paper 001 §4.1), ascending.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cue {
+    /// The action cued, e.g. `pick up`.
+    pub name: String,
+    /// Trial times of the four beeps, seconds.
+    pub beeps: [f64; 4],
+}
+
+/// One trial folder: its streams and its optional metadata and labels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trial {
+    /// The folder.
+    pub dir: PathBuf,
+    /// CSV streams (file names without `.csv`), in name order.
+    pub csv_streams: Vec<String>,
+    /// WAV streams (file names without `.wav`), in name order.
+    pub wav_streams: Vec<String>,
+    /// `trial.toml`, or the default when there is none.
+    pub info: TrialInfo,
+    /// `labels.toml`, or none when there is none.
+    pub labels: Labels,
+}
+
+impl Trial {
+    /// Reads a trial folder. Malformed `trial.toml` or `labels.toml` is an error naming the
+    /// file, the line and what was expected.
+    pub fn load(dir: &Path) -> anyhow::Result<Self> {
+        let entries = std::fs::read_dir(dir)
+            .map_err(|e| anyhow::anyhow!("cannot read the trial folder {}: {e}", dir.display()))?;
+        let (mut csv_streams, mut wav_streams) = (Vec::new(), Vec::new());
+        for entry in entries {
+            let path = entry
+                .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+                .path();
+            let stem = path.file_stem().and_then(|s| s.to_str()).map(str::to_owned);
+            match (stem, path.extension().and_then(|e| e.to_str())) {
+                (Some(stem), Some("csv")) => csv_streams.push(stem),
+                (Some(stem), Some("wav")) => wav_streams.push(stem),
+                _ => {}
+            }
+        }
+        csv_streams.sort();
+        wav_streams.sort();
+        let info: TrialInfo = read_optional_toml(&dir.join("trial.toml"))?.unwrap_or_default();
+        let labels: Labels = read_optional_toml(&dir.join("labels.toml"))?.unwrap_or_default();
+        let labels_path = dir.join("labels.toml");
+        for p in &labels.point {
+            if !(p.t.is_finite() && p.before >= 0.0 && p.after >= 0.0) {
+                anyhow::bail!(
+                    "{}: point `{}`: `t` must be a time and `before`, `after` tolerances ≥ 0 (seconds)",
+                    labels_path.display(),
+                    p.name
+                );
+            }
+        }
+        for c in &labels.cue {
+            if !c.beeps.windows(2).all(|w| w[0] <= w[1]) || !c.beeps.iter().all(|b| b.is_finite()) {
+                anyhow::bail!(
+                    "{}: cue `{}`: `beeps` must be four ascending times (c1 ≤ c2 ≤ c3 ≤ c4), found {:?}",
+                    labels_path.display(),
+                    c.name,
+                    c.beeps
+                );
+            }
+        }
+        let trial_path = dir.join("trial.toml");
+        if let Some(name) = info.streams.keys().find(|s| !wav_streams.contains(s)) {
+            anyhow::bail!(
+                "{}: [streams.{name}] gives a start time, but the trial has no {name}.wav",
+                trial_path.display()
+            );
+        }
+        Ok(Trial {
+            dir: dir.to_owned(),
+            csv_streams,
+            wav_streams,
+            info,
+            labels,
+        })
+    }
+
+    /// Writes `trial.toml` and `labels.toml` into the trial folder (none when empty).
+    pub fn save_metadata(&self) -> anyhow::Result<()> {
+        std::fs::create_dir_all(&self.dir)
+            .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", self.dir.display()))?;
+        for (name, text, empty) in [
+            (
+                "trial.toml",
+                toml::to_string(&self.info)?,
+                self.info == TrialInfo::default(),
+            ),
+            (
+                "labels.toml",
+                toml::to_string(&self.labels)?,
+                self.labels == Labels::default(),
+            ),
+        ] {
+            if !empty {
+                let path = self.dir.join(name);
+                std::fs::write(&path, text)
+                    .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Parses a TOML file if it exists; an error names the file and the line.
+fn read_optional_toml<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<Option<T>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => anyhow::bail!("cannot read {}: {e}", path.display()),
+    };
+    toml::from_str(&text).map(Some).map_err(|e| {
+        let line = e
+            .span()
+            .map(|span| text[..span.start].matches('\n').count() + 1)
+            .map(|l| format!(" line {l}"))
+            .unwrap_or_default();
+        anyhow::anyhow!("{}{line}: {}", path.display(), e.message())
+    })
 }
 
 /// The trial folders of a dataset, in name order: its subfolders that hold one of `streams`,
@@ -361,6 +540,80 @@ mod tests {
         assert!(
             err.contains("no channel `fy`") && err.contains("fx, fz"),
             "{err}"
+        );
+    }
+
+    /// The trial of `../shared/data/trial-format-example`, written out.
+    fn example_trial(dir: &Path) {
+        std::fs::write(dir.join("ft.csv"), "t,fx[N]\n0,1\n").unwrap();
+        std::fs::write(dir.join("audio.wav"), b"").unwrap();
+        std::fs::write(
+            dir.join("trial.toml"),
+            "task = \"peg_in_hole\"\ndemonstrator = \"A\"\n\n[streams.audio]\nstart = 0.0\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.join("labels.toml"),
+            "[[point]]\nname = \"contact\"\nt = 0.016\nbefore = 0.08\nafter = 0.08\n\n[[cue]]\nname = \"pick up\"\nbeeps = [0.0, 0.3, 0.6, 0.9]\n",
+        )
+        .unwrap();
+    }
+
+    #[test]
+    fn a_trial_round_trips() {
+        let dir = tempfile::tempdir().unwrap();
+        example_trial(dir.path());
+        let trial = Trial::load(dir.path()).unwrap();
+        assert_eq!(trial.csv_streams, ["ft"]);
+        assert_eq!(trial.wav_streams, ["audio"]);
+        assert_eq!(trial.info.task.as_deref(), Some("peg_in_hole"));
+        assert_eq!(trial.labels.point[0].before, 0.08);
+        assert_eq!(trial.labels.cue[0].beeps, [0.0, 0.3, 0.6, 0.9]);
+        let copy = tempfile::tempdir().unwrap();
+        let written = Trial {
+            dir: copy.path().to_owned(),
+            ..trial.clone()
+        };
+        written.save_metadata().unwrap();
+        std::fs::write(copy.path().join("ft.csv"), "t,fx[N]\n0,1\n").unwrap();
+        std::fs::write(copy.path().join("audio.wav"), b"").unwrap();
+        assert_eq!(Trial::load(copy.path()).unwrap(), written);
+    }
+
+    #[test]
+    fn malformed_metadata_is_located() {
+        let dir = tempfile::tempdir().unwrap();
+        example_trial(dir.path());
+        let labels = dir.path().join("labels.toml");
+        let cases = [
+            ("[[cue]]\nname = \"a\"\nbeeps = [0.0, 0.3]\n", "line 3"),
+            (
+                "[[point]]\nname = \"a\"\nt = 1.0\nbefore = 0.1\nafter = 0.1\nwhen = 2\n",
+                "unknown field `when`",
+            ),
+            (
+                "[[point]]\nname = \"a\"\nt = 1.0\nbefore = -0.1\nafter = 0.1\n",
+                "tolerances ≥ 0",
+            ),
+            (
+                "[[cue]]\nname = \"a\"\nbeeps = [0.9, 0.3, 0.6, 1.0]\n",
+                "four ascending times",
+            ),
+        ];
+        for (text, expected) in cases {
+            std::fs::write(&labels, text).unwrap();
+            let e = format!("{:#}", Trial::load(dir.path()).unwrap_err());
+            assert!(
+                e.contains("labels.toml") && e.contains(expected),
+                "{text}: {e}"
+            );
+        }
+        std::fs::remove_file(&labels).unwrap();
+        std::fs::remove_file(dir.path().join("audio.wav")).unwrap();
+        let e = format!("{:#}", Trial::load(dir.path()).unwrap_err());
+        assert!(
+            e.contains("trial.toml") && e.contains("no audio.wav"),
+            "{e}"
         );
     }
 
