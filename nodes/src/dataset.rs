@@ -215,7 +215,7 @@ impl Trial {
         }
         csv_streams.sort();
         wav_streams.sort();
-        let info: TrialInfo = read_optional_toml(&dir.join("trial.toml"))?.unwrap_or_default();
+        let info = read_trial_info(dir)?.unwrap_or_default();
         let labels: Labels = read_optional_toml(&dir.join("labels.toml"))?.unwrap_or_default();
         let labels_path = dir.join("labels.toml");
         for p in &labels.point {
@@ -277,6 +277,11 @@ impl Trial {
         }
         Ok(())
     }
+}
+
+/// A trial's `trial.toml`, if it has one.
+pub fn read_trial_info(dir: &Path) -> anyhow::Result<Option<TrialInfo>> {
+    read_optional_toml(&dir.join("trial.toml"))
 }
 
 /// Parses a TOML file if it exists; an error names the file and the line.

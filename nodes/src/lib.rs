@@ -21,6 +21,7 @@ use segflow::Registry;
 pub fn registry() -> Registry {
     let mut r = Registry::new();
     r.register::<replay::csv::ReplayCsv>()
+        .register::<replay::wav::ReplayWav>()
         .register::<signal::lowpass::LowPassNode>()
         .register::<signal::derivative::DerivativeNode>()
         .register::<signal::normalize::NormalizeNode>()

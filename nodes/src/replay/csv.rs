@@ -1,36 +1,15 @@
 //! `replay.csv`: plays a CSV recording (`t` in seconds, then channels named `name[unit]`).
 
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 
 use segflow::message::now_ns;
 
+use super::{Pace, Pacer};
 use crate::dataset::StreamCsv;
 use segflow::{
     BuildContext, Channel, Flow, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
     ParamError, Samples,
 };
-
-/// How fast to play.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    schemars::JsonSchema,
-)]
-#[serde(rename_all = "snake_case")]
-pub enum Pace {
-    /// As fast as the graph consumes (offline processing).
-    #[default]
-    Fast,
-    /// At the speed the file was recorded, following its `t` column (demos, live-like tests).
-    Recorded,
-}
 
 /// Parameters of `replay.csv`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
@@ -61,8 +40,7 @@ pub struct ReplayCsv {
     stream: String,
     reader: Option<StreamCsv>,
     channels: std::sync::Arc<[Channel]>,
-    /// Wall-clock instant of the first sample, for `recorded` pace.
-    clock: Option<(Instant, i64)>,
+    pacer: Pacer,
     pending: Option<Samples>,
     rows: u64,
 }
@@ -96,7 +74,7 @@ impl NodeKind for ReplayCsv {
             stream,
             reader: None,
             channels: Vec::new().into(),
-            clock: None,
+            pacer: Pacer::default(),
             pending: None,
             rows: 0,
         })
@@ -138,21 +116,9 @@ impl Node for ReplayCsv {
                 None => return Ok(Flow::Finished),
             },
         };
-        if self.params.pace == Pace::Recorded {
-            let last = *batch.timestamps_ns.last().expect("batches are not empty");
-            let (t0_wall, t0) = *self
-                .clock
-                .get_or_insert((Instant::now(), batch.timestamps_ns[0]));
-            let due = t0_wall + Duration::from_nanos((last - t0).max(0) as u64);
-            let now = Instant::now();
-            if due > now {
-                // Wait in short steps so that a stop request is seen promptly.
-                std::thread::sleep((due - now).min(Duration::from_millis(50)));
-                if Instant::now() < due {
-                    self.pending = Some(batch);
-                    return Ok(Flow::Continue);
-                }
-            }
+        if !self.pacer.ready(self.params.pace, &batch.timestamps_ns) {
+            self.pending = Some(batch);
+            return Ok(Flow::Continue);
         }
         self.rows += batch.len() as u64;
         out.send_samples(OUT, &self.stream, batch);

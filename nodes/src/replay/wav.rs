@@ -1,0 +1,259 @@
+//! `replay.wav`: plays a WAV recording (a trial's audio), its samples stamped on the trial
+//! clock from the start time in the trial's `trial.toml`.
+
+use std::path::PathBuf;
+
+use segflow::message::now_ns;
+use segflow::{
+    BuildContext, Channel, Flow, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
+    ParamError, Samples,
+};
+
+use super::{Pace, Pacer};
+use crate::dataset::TrialInfo;
+
+/// Parameters of `replay.wav`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    /// The WAV file (integer PCM or float). Relative paths are relative to the working
+    /// directory.
+    pub path: PathBuf,
+    /// Stream name; default the file name without extension.
+    #[serde(default)]
+    pub stream: Option<String>,
+    /// Trial time of the first sample, seconds; default the `[streams.<name>] start` of a
+    /// `trial.toml` beside the file, else 0.
+    #[serde(default)]
+    pub start_s: Option<f64>,
+    /// `fast` or `recorded`; default `fast`.
+    #[serde(default)]
+    pub pace: Pace,
+    /// Samples per message, 1 to 1000000; default 1024.
+    #[serde(default = "default_batch")]
+    #[schemars(range(min = 1, max = 1000000))]
+    pub batch: usize,
+}
+
+fn default_batch() -> usize {
+    1024
+}
+
+/// The `replay.wav` node.
+pub struct ReplayWav {
+    params: Params,
+    stream: String,
+    reader: Option<hound::WavReader<std::io::BufReader<std::fs::File>>>,
+    channels: std::sync::Arc<[Channel]>,
+    start_ns: i64,
+    rate: f64,
+    /// Integer samples are divided by this (full scale 1); 1 for float files.
+    full_scale: f64,
+    frames: u64,
+    pacer: Pacer,
+    pending: Option<Samples>,
+}
+
+const OUT: usize = 0;
+
+impl NodeKind for ReplayWav {
+    type Params = Params;
+    const KIND: &'static str = "replay.wav";
+    const SUMMARY: &'static str = "Plays a WAV recording on the trial clock (start from trial.toml), fast or at recorded speed.";
+    const INPUTS: &'static [segflow::InputPort] = &[];
+    const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+        name: "out",
+        kind: MessageKind::Samples,
+        doc: "the audio, channels `ch1`.., integer formats scaled to full scale 1",
+    }];
+
+    fn build(params: Params, _ctx: &BuildContext) -> Result<Self, ParamError> {
+        if params.start_s.is_some_and(|s| !s.is_finite()) {
+            return Err(ParamError::field("start_s", "must be a time in seconds"));
+        }
+        let stream = params.stream.clone().unwrap_or_else(|| {
+            params
+                .path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "audio".into())
+        });
+        Ok(ReplayWav {
+            params,
+            stream,
+            reader: None,
+            channels: Vec::new().into(),
+            start_ns: 0,
+            rate: 1.0,
+            full_scale: 1.0,
+            frames: 0,
+            pacer: Pacer::default(),
+            pending: None,
+        })
+    }
+}
+
+impl ReplayWav {
+    /// The start time: the parameter, else the trial's `trial.toml`, else 0.
+    fn start_s(&self) -> anyhow::Result<f64> {
+        if let Some(start) = self.params.start_s {
+            return Ok(start);
+        }
+        let dir = self
+            .params
+            .path
+            .parent()
+            .unwrap_or(std::path::Path::new("."));
+        let info = crate::dataset::read_trial_info(dir)?;
+        Ok(info
+            .as_ref()
+            .and_then(|i: &TrialInfo| i.streams.get(&self.stream))
+            .map_or(0.0, |s| s.start))
+    }
+
+    fn read_batch(&mut self) -> Result<Option<Samples>, NodeError> {
+        let reader = self.reader.as_mut().expect("started");
+        let width = self.channels.len();
+        let path = &self.params.path;
+        let mut values = Vec::with_capacity(self.params.batch * width);
+        let wanted = self.params.batch * width;
+        let fail = |e: hound::Error| anyhow::anyhow!("{}: {e}", path.display());
+        match reader.spec().sample_format {
+            hound::SampleFormat::Float => {
+                for v in reader.samples::<f32>().take(wanted) {
+                    values.push(f64::from(v.map_err(fail)?));
+                }
+            }
+            hound::SampleFormat::Int => {
+                for v in reader.samples::<i32>().take(wanted) {
+                    values.push(f64::from(v.map_err(fail)?) / self.full_scale);
+                }
+            }
+        }
+        if values.len() % width != 0 {
+            anyhow::bail!("{}: the file ends inside a frame", path.display());
+        }
+        let frames = (values.len() / width) as u64;
+        if frames == 0 {
+            return Ok(None);
+        }
+        let timestamps_ns = (self.frames..self.frames + frames)
+            .map(|k| self.start_ns + (k as f64 * 1e9 / self.rate).round() as i64)
+            .collect();
+        self.frames += frames;
+        Ok(Some(Samples {
+            recv_time_ns: now_ns(),
+            channels: self.channels.clone(),
+            timestamps_ns,
+            values,
+        }))
+    }
+}
+
+impl Node for ReplayWav {
+    fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        let path = &self.params.path;
+        let reader = hound::WavReader::open(path)
+            .map_err(|e| anyhow::anyhow!("cannot open {} as WAV: {e}", path.display()))?;
+        let spec = reader.spec();
+        self.rate = f64::from(spec.sample_rate);
+        self.full_scale = match spec.sample_format {
+            hound::SampleFormat::Int => 2f64.powi(i32::from(spec.bits_per_sample) - 1),
+            hound::SampleFormat::Float => 1.0,
+        };
+        self.channels = (1..=spec.channels)
+            .map(|c| Channel::new(format!("ch{c}"), ""))
+            .collect::<Vec<_>>()
+            .into();
+        self.start_ns = (self.start_s()? * 1e9).round() as i64;
+        self.reader = Some(reader);
+        Ok(())
+    }
+
+    fn produce(&mut self, out: &mut Outputs) -> Result<Flow, NodeError> {
+        let batch = match self.pending.take() {
+            Some(b) => b,
+            None => match self.read_batch()? {
+                Some(b) => b,
+                None => return Ok(Flow::Finished),
+            },
+        };
+        if !self.pacer.ready(self.params.pace, &batch.timestamps_ns) {
+            self.pending = Some(batch);
+            return Ok(Flow::Continue);
+        }
+        out.send_samples(OUT, &self.stream, batch);
+        Ok(Flow::Continue)
+    }
+
+    fn summary(&self) -> Option<String> {
+        Some(format!(
+            "sent {} frames ({:.3} s) from {}",
+            self.frames,
+            self.frames as f64 / self.rate,
+            self.params.path.display()
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use segflow::message::Body;
+
+    fn play(params: &str) -> Result<Vec<(i64, Vec<f64>)>, String> {
+        let params: Params = toml::from_str(params).unwrap();
+        let ctx = BuildContext {
+            node_id: "wav".into(),
+            graph: "g".into(),
+            inputs: Vec::new(),
+        };
+        let mut node = ReplayWav::build(params, &ctx).map_err(|e| e.message)?;
+        let mut out = Outputs::collecting(ReplayWav::OUTPUTS);
+        node.start(&mut out).map_err(|e| format!("{e:#}"))?;
+        while node.produce(&mut out).map_err(|e| format!("{e:#}"))? == Flow::Continue {}
+        let mut rows = Vec::new();
+        for m in out.take(0) {
+            if let Body::Samples(s) = &m.body {
+                rows.extend(s.rows().map(|(t, r)| (t, r.to_vec())));
+            }
+        }
+        Ok(rows)
+    }
+
+    #[test]
+    fn plays_on_the_trial_clock_at_full_scale_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("audio.wav");
+        let spec = hound::WavSpec {
+            channels: 2,
+            sample_rate: 4000,
+            bits_per_sample: 16,
+            sample_format: hound::SampleFormat::Int,
+        };
+        let mut w = hound::WavWriter::create(&path, spec).unwrap();
+        for k in 0..3000i32 {
+            w.write_sample((k % 100 * 100) as i16).unwrap();
+            w.write_sample(-16384i16).unwrap();
+        }
+        w.finalize().unwrap();
+        std::fs::write(
+            dir.path().join("trial.toml"),
+            "[streams.audio]\nstart = 1.5\n",
+        )
+        .unwrap();
+        let params = format!("path = {:?}\nbatch = 700", path.display().to_string());
+        let rows = play(&params).unwrap();
+        assert_eq!(rows.len(), 3000);
+        assert_eq!(rows[0].0, 1_500_000_000);
+        assert_eq!(rows[2999].0, 1_500_000_000 + 2999 * 250_000);
+        assert_eq!(rows[1].1, [100.0 / 32768.0, -0.5]);
+        let rows = play(&format!("{params}\nstart_s = 0.0")).unwrap();
+        assert_eq!(rows[0].0, 0);
+        let e = play("path = \"/nonexistent.wav\"").unwrap_err();
+        assert!(e.contains("cannot open /nonexistent.wav as WAV"), "{e}");
+        std::fs::write(&path, b"RIFF....not a wav").unwrap();
+        let e = play(&params).unwrap_err();
+        assert!(e.contains("audio.wav as WAV"), "{e}");
+    }
+}
