@@ -41,7 +41,6 @@ pub struct ReplayCsv {
     reader: Option<StreamCsv>,
     channels: std::sync::Arc<[Channel]>,
     pacer: Pacer,
-    pending: Option<Samples>,
     rows: u64,
 }
 
@@ -75,7 +74,6 @@ impl NodeKind for ReplayCsv {
             reader: None,
             channels: Vec::new().into(),
             pacer: Pacer::default(),
-            pending: None,
             rows: 0,
         })
     }
@@ -109,19 +107,18 @@ impl Node for ReplayCsv {
     }
 
     fn produce(&mut self, out: &mut Outputs) -> Result<Flow, NodeError> {
-        let batch = match self.pending.take() {
-            Some(b) => b,
-            None => match self.read_batch()? {
-                Some(b) => b,
-                None => return Ok(Flow::Finished),
-            },
+        let next = self
+            .pacer
+            .held()
+            .map(Ok)
+            .or_else(|| self.read_batch().transpose());
+        let Some(batch) = next.transpose()? else {
+            return Ok(Flow::Finished);
         };
-        if !self.pacer.ready(self.params.pace, &batch.timestamps_ns) {
-            self.pending = Some(batch);
-            return Ok(Flow::Continue);
+        if let Some(batch) = self.pacer.due(self.params.pace, batch) {
+            self.rows += batch.len() as u64;
+            out.send_samples(OUT, &self.stream, batch);
         }
-        self.rows += batch.len() as u64;
-        out.send_samples(OUT, &self.stream, batch);
         Ok(Flow::Continue)
     }
 

@@ -5,6 +5,8 @@ pub mod wav;
 
 use std::time::{Duration, Instant};
 
+use segflow::Samples;
+
 /// How fast to play.
 #[derive(
     Debug,
@@ -31,16 +33,25 @@ pub enum Pace {
 pub(crate) struct Pacer {
     /// Wall-clock instant of the first sample, and its time.
     clock: Option<(Instant, i64)>,
+    /// A batch read but not yet due.
+    held: Option<Samples>,
 }
 
 impl Pacer {
-    /// Whether a batch with these timestamps may go now; waits up to 50 ms for it first, so
-    /// that a source returns promptly and a stop request is seen.
-    pub fn ready(&mut self, pace: Pace, timestamps_ns: &[i64]) -> bool {
-        let (Pace::Recorded, Some(&first), Some(&last)) =
-            (pace, timestamps_ns.first(), timestamps_ns.last())
-        else {
-            return true;
+    /// The batch held back by the last call to [`Pacer::due`], if any.
+    pub fn held(&mut self) -> Option<Samples> {
+        self.held.take()
+    }
+
+    /// `batch` when it may go now, after waiting up to 50 ms for it (so that a source returns
+    /// promptly and a stop request is seen); otherwise it is held and `None` comes back.
+    pub fn due(&mut self, pace: Pace, batch: Samples) -> Option<Samples> {
+        let (Pace::Recorded, Some(&first), Some(&last)) = (
+            pace,
+            batch.timestamps_ns.first(),
+            batch.timestamps_ns.last(),
+        ) else {
+            return Some(batch);
         };
         let (t0_wall, t0) = *self.clock.get_or_insert((Instant::now(), first));
         let due = t0_wall + Duration::from_nanos((last - t0).max(0) as u64);
@@ -48,6 +59,11 @@ impl Pacer {
         if due > now {
             std::thread::sleep((due - now).min(Duration::from_millis(50)));
         }
-        Instant::now() >= due
+        if Instant::now() >= due {
+            Some(batch)
+        } else {
+            self.held = Some(batch);
+            None
+        }
     }
 }

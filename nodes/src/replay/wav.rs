@@ -51,7 +51,6 @@ pub struct ReplayWav {
     full_scale: f64,
     frames: u64,
     pacer: Pacer,
-    pending: Option<Samples>,
 }
 
 const OUT: usize = 0;
@@ -88,7 +87,6 @@ impl NodeKind for ReplayWav {
             full_scale: 1.0,
             frames: 0,
             pacer: Pacer::default(),
-            pending: None,
         })
     }
 }
@@ -171,18 +169,17 @@ impl Node for ReplayWav {
     }
 
     fn produce(&mut self, out: &mut Outputs) -> Result<Flow, NodeError> {
-        let batch = match self.pending.take() {
-            Some(b) => b,
-            None => match self.read_batch()? {
-                Some(b) => b,
-                None => return Ok(Flow::Finished),
-            },
+        let next = self
+            .pacer
+            .held()
+            .map(Ok)
+            .or_else(|| self.read_batch().transpose());
+        let Some(batch) = next.transpose()? else {
+            return Ok(Flow::Finished);
         };
-        if !self.pacer.ready(self.params.pace, &batch.timestamps_ns) {
-            self.pending = Some(batch);
-            return Ok(Flow::Continue);
+        if let Some(batch) = self.pacer.due(self.params.pace, batch) {
+            out.send_samples(OUT, &self.stream, batch);
         }
-        out.send_samples(OUT, &self.stream, batch);
         Ok(Flow::Continue)
     }
 
