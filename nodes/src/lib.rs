@@ -9,6 +9,7 @@ pub mod dataset;
 pub mod features;
 pub mod mask;
 pub mod maths;
+pub mod protocol;
 pub mod replay;
 pub mod signal;
 pub mod sinks;
