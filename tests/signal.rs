@@ -8,7 +8,7 @@ mod support;
 use std::process::Command;
 
 use segflow::message::{Body, Gap, Segment};
-use segflow::{BuildContext, Channel, Message, MessageKind, Node, Outputs, Samples};
+use segflow::{Channel, Message, MessageKind, Node, Outputs, Samples};
 
 /// A node of `kind` built from TOML `params`, with its wired inputs' kinds.
 struct Harness {
@@ -22,18 +22,7 @@ impl Harness {
     }
 
     fn try_new(kind: &str, params: &str, inputs: &[MessageKind]) -> Result<Self, String> {
-        let registry = segflow_nodes::registry();
-        let info = registry.get(kind).expect("registered");
-        let ctx = BuildContext {
-            node_id: "n".into(),
-            graph: "g".into(),
-            inputs: inputs.to_vec(),
-        };
-        let mut node = info
-            .build(toml::from_str(params).unwrap(), &ctx)
-            .map_err(|e| format!("{}: {}", e.field.unwrap_or_default(), e.message))?;
-        let mut out = Outputs::collecting(info.outputs);
-        node.start(&mut out).map_err(|e| format!("{e:#}"))?;
+        let (node, out) = support::started_node(kind, params, inputs)?;
         Ok(Harness { node, out })
     }
 

@@ -84,3 +84,26 @@ pub fn free_port() -> u16 {
         .expect("a bound socket has an address")
         .port()
 }
+
+/// A node of `kind` built from TOML `params` (with its wired inputs' kinds) through the
+/// registry and started, as the runtime does it; errors as `field: message` or the chain.
+pub fn started_node(
+    kind: &str,
+    params: &str,
+    inputs: &[segflow::MessageKind],
+) -> Result<(Box<dyn segflow::Node>, segflow::Outputs), String> {
+    let registry = segflow_nodes::registry();
+    let info = registry.get(kind).expect("registered");
+    let ctx = segflow::BuildContext {
+        node_id: "n".into(),
+        graph: "g".into(),
+        inputs: inputs.to_vec(),
+    };
+    let params = toml::from_str(params).map_err(|e| e.to_string())?;
+    let mut node = info
+        .build(params, &ctx)
+        .map_err(|e| format!("{}: {}", e.field.unwrap_or_default(), e.message))?;
+    let mut out = segflow::Outputs::collecting(info.outputs);
+    node.start(&mut out).map_err(|e| format!("{e:#}"))?;
+    Ok((node, out))
+}

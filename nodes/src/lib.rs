@@ -6,6 +6,7 @@ mod batch;
 pub mod changepoint;
 pub mod commands;
 pub mod dataset;
+mod drivers;
 pub mod features;
 pub mod mask;
 pub mod maths;
@@ -21,7 +22,8 @@ use segflow::Registry;
 /// Every built-in kind.
 pub fn registry() -> Registry {
     let mut r = Registry::new();
-    r.register::<replay::csv::ReplayCsv>()
+    r.register::<drivers::leptrino::LeptrinoNode>()
+        .register::<replay::csv::ReplayCsv>()
         .register::<replay::wav::ReplayWav>()
         .register::<signal::lowpass::LowPassNode>()
         .register::<signal::derivative::DerivativeNode>()

@@ -245,6 +245,16 @@ impl Measurement {
         })
     }
 
+    /// The frame a sensor sends for this measurement (`command` 0x30 or 0x32), for emulators.
+    pub fn frame(&self, command: Command) -> Vec<u8> {
+        let mut body = vec![20, SENSOR, command as u8, 0];
+        for c in self.counts {
+            body.extend(c.to_le_bytes());
+        }
+        body.extend([0, 0, self.status.0, 0]);
+        encode(&body)
+    }
+
     /// In N and N·m, given the rated limits.
     pub fn values(&self, limits: &[f64; 6]) -> [f64; 6] {
         std::array::from_fn(|k| f64::from(self.counts[k]) * limits[k] / COUNTS_AT_RATED_LOAD)
@@ -263,6 +273,20 @@ pub fn parse_limits(body: &[u8]) -> Result<[f64; 6], ReplyError> {
             body[at + 3],
         ]))
     }))
+}
+
+/// The frame of a rated-limits reply, for emulators.
+pub fn limits_frame(limits: &[f32; 6]) -> Vec<u8> {
+    let mut body = vec![28, SENSOR, Command::RatedLimits as u8, 0];
+    for l in limits {
+        body.extend(l.to_le_bytes());
+    }
+    encode(&body)
+}
+
+/// The frame of an acknowledgement (a reply without payload), for emulators.
+pub fn ack_frame(command: u8, result: u8) -> Vec<u8> {
+    encode(&[4, SENSOR, command, result])
 }
 
 #[cfg(test)]
@@ -337,6 +361,12 @@ mod tests {
             &mut |b| body = b.to_vec(),
         );
         assert!(Measurement::parse(&body).unwrap().status.overload());
+        // The emulator's side encodes the reference reply.
+        let m = Measurement {
+            counts: [100, -200, 10000, 16, -16, 0],
+            status: Status(0),
+        };
+        assert_eq!(m.frame(Command::GetOne), frame);
     }
 
     #[test]
@@ -365,6 +395,10 @@ mod tests {
         assert_eq!(
             parse_limits(&limits_body).unwrap(),
             [100.0, 100.0, 200.0, 2.0, 2.0, 2.5]
+        );
+        assert_eq!(
+            limits_frame(&[100.0, 100.0, 200.0, 2.0, 2.0, 2.5]),
+            encode(&limits_body)
         );
         let refused = [4, 0xFF, 0x2B, 2];
         let e = parse_limits(&refused).unwrap_err().to_string();

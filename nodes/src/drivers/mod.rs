@@ -1,0 +1,5 @@
+//! Driver nodes: sources that read the sensors of the two papers' setups. The protocols are
+//! plain code in [`crate::protocol`]; these files add the I/O.
+
+pub mod leptrino;
+mod serial;

@@ -1,0 +1,349 @@
+//! The driver nodes against emulated devices (pseudo-terminals, UDP on loopback): normal
+//! streaming with values converted, a corrupted frame counted and skipped, the device
+//! vanishing mid-stream (reconnection and a gap event, the rest of the graph running on), and
+//! a device that never answers (an error naming the port).
+
+mod emulators;
+mod support;
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use emulators::{Device, Emulator, Script};
+use segflow::message::Body;
+use segflow::{Flow, Message};
+use segflow_nodes::protocol::leptrino::{self, Command as Lep, Decoder, Measurement, Status};
+
+/// Runs a source node until it finishes (or fails the test after `limit`); its messages and
+/// summary.
+fn run_source(kind: &str, params: &str, limit: Duration) -> Result<(Vec<Message>, String), String> {
+    let (mut node, mut out) = support::started_node(kind, params, &[])?;
+    let deadline = Instant::now() + limit;
+    while node.produce(&mut out).map_err(|e| format!("{e:#}"))? == Flow::Continue {
+        assert!(
+            Instant::now() < deadline,
+            "{kind} did not finish within {limit:?}: {}",
+            node.summary().unwrap_or_default()
+        );
+    }
+    assert!(out.take_error().is_none());
+    Ok((out.take(0), node.summary().unwrap_or_default()))
+}
+
+/// Every sample row, and the gap events, in order of arrival.
+fn rows_and_gaps(messages: &[Message]) -> (Vec<(i64, Vec<f64>)>, Vec<String>) {
+    let mut rows = Vec::new();
+    let mut gaps = Vec::new();
+    for m in messages {
+        match &m.body {
+            Body::Samples(s) => rows.extend(s.rows().map(|(t, r)| (t, r.to_vec()))),
+            Body::Gap(g) => {
+                assert!(g.from_ns <= g.to_ns, "{g:?}");
+                gaps.push(g.reason.clone());
+            }
+            _ => {}
+        }
+    }
+    for w in rows.windows(2) {
+        assert!(
+            w[0].0 < w[1].0,
+            "stamps must increase: {} then {}",
+            w[0].0,
+            w[1].0
+        );
+    }
+    (rows, gaps)
+}
+
+fn toml_path(p: &std::path::Path) -> String {
+    format!("{:?}", p.display().to_string())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Leptrino
+
+const LIMITS: [f32; 6] = [200.0, 200.0, 400.0, 4.0, 4.0, 4.0];
+
+fn counts(k: usize) -> [i16; 6] {
+    let k = k as i16;
+    [k, -k, 2 * k, k % 100, -(k % 100), 7]
+}
+
+fn leptrino_values(k: usize) -> Vec<f64> {
+    counts(k)
+        .iter()
+        .zip(LIMITS)
+        .map(|(&c, l)| f64::from(c) * f64::from(l) / 10_000.0)
+        .collect()
+}
+
+/// A Leptrino sensor: answers stop, rated limits, start and get-one; streams when started.
+#[derive(Default)]
+struct LeptrinoSensor {
+    decoder: Decoder,
+    streaming: bool,
+    asked: usize,
+}
+
+impl Device for LeptrinoSensor {
+    fn request(&mut self, bytes: &[u8]) -> Vec<u8> {
+        let mut commands = Vec::new();
+        self.decoder.feed(bytes, &mut |b| commands.push(b[2]));
+        let mut reply = Vec::new();
+        for c in commands {
+            match c {
+                0x33 => {
+                    self.streaming = false;
+                    reply.extend(leptrino::ack_frame(c, 0));
+                }
+                0x32 => {
+                    self.streaming = true;
+                    reply.extend(leptrino::ack_frame(c, 0));
+                }
+                0x2B => reply.extend(leptrino::limits_frame(&LIMITS)),
+                0x30 => self.asked += 1,
+                _ => reply.extend(leptrino::ack_frame(c, 2)),
+            }
+        }
+        reply
+    }
+
+    fn sample(&mut self, k: usize) -> Option<Vec<u8>> {
+        let command = if self.streaming {
+            Lep::StartContinuous
+        } else if self.asked > 0 {
+            self.asked -= 1;
+            Lep::GetOne
+        } else {
+            return None;
+        };
+        let status = Status(if k == 10 { 0x04 } else { 0 });
+        Some(
+            Measurement {
+                counts: counts(k),
+                status,
+            }
+            .frame(command),
+        )
+    }
+
+    fn reset(&mut self) {
+        *self = LeptrinoSensor::default();
+    }
+}
+
+fn leptrino_params(emulator: &Emulator, extra: &str) -> String {
+    format!(
+        "port = {}\ntimeout_s = 1.0\nmax_backoff_s = 0.2\n{extra}",
+        toml_path(&emulator.link)
+    )
+}
+
+#[test]
+fn leptrino_streams_newtons_and_skips_a_corrupt_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Script {
+        samples: 200,
+        period: Duration::from_millis(2),
+        corrupt: Some(50),
+        ..Script::default()
+    };
+    let emulator = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
+    let params = leptrino_params(&emulator, "samples = 199");
+    let (messages, summary) =
+        run_source("driver.leptrino", &params, Duration::from_secs(20)).unwrap();
+    let (rows, gaps) = rows_and_gaps(&messages);
+    let expected: Vec<Vec<f64>> = (0..200).filter(|&k| k != 50).map(leptrino_values).collect();
+    let got: Vec<Vec<f64>> = rows.into_iter().map(|(_, r)| r).collect();
+    assert_eq!(got, expected);
+    assert!(gaps.is_empty(), "{gaps:?}");
+    assert!(summary.contains("199 samples"), "{summary}");
+    assert!(summary.contains("1 corrupt frame(s)"), "{summary}");
+    assert!(
+        summary.contains("1 sample(s) over the rated load"),
+        "{summary}"
+    );
+    let Body::Samples(first) = &messages[0].body else {
+        panic!("samples first");
+    };
+    let headers: Vec<String> = first.channels.iter().map(|c| c.column_header()).collect();
+    assert_eq!(
+        headers,
+        ["fx[N]", "fy[N]", "fz[N]", "mx[Nm]", "my[Nm]", "mz[Nm]"]
+    );
+}
+
+#[test]
+fn leptrino_handshake_mode_asks_for_each_sample() {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Script {
+        samples: 60,
+        period: Duration::from_millis(1),
+        ..Script::default()
+    };
+    let emulator = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
+    let params = leptrino_params(
+        &emulator,
+        "samples = 60\nmode = \"handshake\"\nrate_hz = 400\nstatus_channel = true",
+    );
+    let (messages, _) = run_source("driver.leptrino", &params, Duration::from_secs(20)).unwrap();
+    let (rows, _) = rows_and_gaps(&messages);
+    assert_eq!(rows.len(), 60);
+    for (k, (_, row)) in rows.iter().enumerate() {
+        let mut expected = leptrino_values(k);
+        expected.push(if k == 10 { 4.0 } else { 0.0 });
+        assert_eq!(row, &expected, "sample {k}");
+    }
+    // At 400 requests per second, 60 samples take at least 147.5 ms.
+    let span = rows[59].0 - rows[0].0;
+    assert!(span >= 140_000_000, "polled too fast: {span} ns");
+}
+
+#[test]
+fn leptrino_vanishing_mid_stream_reconnects_with_a_gap() {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Script {
+        samples: 150,
+        period: Duration::from_millis(2),
+        vanish_after: Some(60),
+        away: Duration::from_millis(500),
+        ..Script::default()
+    };
+    let emulator = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
+    let params = leptrino_params(&emulator, "samples = 150");
+    let (messages, summary) =
+        run_source("driver.leptrino", &params, Duration::from_secs(20)).unwrap();
+    let (rows, gaps) = rows_and_gaps(&messages);
+    let got: Vec<Vec<f64>> = rows.iter().map(|(_, r)| r.clone()).collect();
+    assert_eq!(got, (0..150).map(leptrino_values).collect::<Vec<_>>());
+    assert_eq!(gaps.len(), 1, "{gaps:?}");
+    assert!(gaps[0].contains("was lost"), "{}", gaps[0]);
+    assert!(summary.contains("reconnected 1 time(s)"), "{summary}");
+    // The gap sits between sample 59 and 60, and the hole is at least the time away.
+    let at = messages
+        .iter()
+        .position(|m| matches!(m.body, Body::Gap(_)))
+        .unwrap();
+    let before: usize = messages[..at]
+        .iter()
+        .map(|m| match &m.body {
+            Body::Samples(s) => s.len(),
+            _ => 0,
+        })
+        .sum();
+    assert_eq!(before, 60);
+    assert!(rows[60].0 - rows[59].0 >= 400_000_000);
+}
+
+#[test]
+fn leptrino_that_never_answers_is_an_error_naming_the_port() {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Script {
+        mute: true,
+        ..Script::default()
+    };
+    let emulator = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
+    let params = format!("port = {}\ntimeout_s = 0.3", toml_path(&emulator.link));
+    let e = run_source("driver.leptrino", &params, Duration::from_secs(5)).unwrap_err();
+    let link = emulator.link.display().to_string();
+    assert!(
+        e.contains(&format!(
+            "no answer to stop (0x33) from {link} within 0.3 s"
+        )),
+        "{e}"
+    );
+    let e = run_source(
+        "driver.leptrino",
+        "port = \"/dev/segflow-no-such-port\"",
+        Duration::from_secs(5),
+    )
+    .unwrap_err();
+    assert!(
+        e.contains("cannot open serial port /dev/segflow-no-such-port"),
+        "{e}"
+    );
+}
+
+#[test]
+fn bad_driver_parameters_name_the_field() {
+    for (kind, params, field) in [
+        ("driver.leptrino", "port = \"\"", "port"),
+        (
+            "driver.leptrino",
+            "port = \"/dev/x\"\ntimeout_s = -1.0",
+            "timeout_s",
+        ),
+        (
+            "driver.leptrino",
+            "port = \"/dev/x\"\nrate_hz = 5000.0",
+            "rate_hz",
+        ),
+        ("driver.leptrino", "port = \"/dev/x\"\nbaud = 0", "baud"),
+    ] {
+        let e = match support::started_node(kind, params, &[]) {
+            Ok(_) => panic!("{kind} accepted {params}"),
+            Err(e) => e,
+        };
+        assert!(e.starts_with(&format!("{field}:")), "{kind} {params}: {e}");
+    }
+}
+
+/// The whole graph keeps running while the sensor is away: a filter and a sink downstream
+/// of the driver see every sample and the gap, and the run ends normally.
+#[test]
+fn a_graph_runs_on_through_a_lost_sensor() {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Script {
+        samples: 120,
+        period: Duration::from_millis(4),
+        vanish_after: Some(40),
+        away: Duration::from_millis(600),
+        ..Script::default()
+    };
+    let emulator = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
+    let out = dir.path().join("out.jsonl");
+    let graph = dir.path().join("graph.toml");
+    std::fs::write(
+        &graph,
+        format!(
+            r#"
+[graph]
+name = "ft-live"
+
+[nodes.sensor]
+kind = "driver.leptrino"
+port = {port}
+samples = 120
+timeout_s = 1.0
+max_backoff_s = 0.2
+
+[nodes.filter]
+kind = "signal.lowpass"
+cutoff_hz = 8.0
+input = "sensor.out"
+
+[nodes.sink]
+kind = "sink.jsonl"
+path = {out}
+inputs = ["filter.out"]
+"#,
+            port = toml_path(&emulator.link),
+            out = toml_path(&out),
+        ),
+    )
+    .unwrap();
+    let child = support::ChildGuard::spawn(
+        Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .arg("run")
+            .arg(&graph),
+    );
+    let result = child.wait();
+    let (stdout, stderr) = support::text(&result);
+    assert!(result.status.success(), "{stdout}\n{stderr}");
+    assert!(stderr.contains("lost"), "{stderr}");
+    let lines = std::fs::read_to_string(&out).unwrap();
+    let samples = lines.lines().filter(|l| l.contains("\"sample\"")).count();
+    let gaps = lines.lines().filter(|l| l.contains("\"gap\"")).count();
+    assert_eq!((samples, gaps), (120, 1), "{lines}");
+    assert_eq!(emulator.sent(), 120);
+}

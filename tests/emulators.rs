@@ -1,0 +1,144 @@
+//! Emulated serial devices on pseudo-terminal pairs. The driver opens a symbolic link (as it
+//! would a `/dev/serial/by-id/` link); "unplugging" closes the pty and, after a pause, points
+//! the link at a fresh one, as a USB device that re-enumerates.
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serialport::{SerialPort, TTYPort};
+
+/// A device's behaviour, bytes in and bytes out.
+pub trait Device: Send + 'static {
+    /// Bytes the driver wrote; returns the reply.
+    fn request(&mut self, bytes: &[u8]) -> Vec<u8>;
+    /// The frame of sample `k` if one is due (streaming, or asked for); `None` otherwise.
+    fn sample(&mut self, k: usize) -> Option<Vec<u8>>;
+    /// After a power cycle.
+    fn reset(&mut self);
+}
+
+/// What goes wrong, and when.
+#[derive(Debug, Clone, Default)]
+pub struct Script {
+    /// Samples to send in all.
+    pub samples: usize,
+    /// Time between samples.
+    pub period: Duration,
+    /// This sample's frame is sent with a damaged byte.
+    pub corrupt: Option<usize>,
+    /// The device disappears after sending this many samples, for `away`.
+    pub vanish_after: Option<usize>,
+    /// How long it stays away.
+    pub away: Duration,
+    /// Never answers anything.
+    pub mute: bool,
+}
+
+/// A pseudo-terminal whose slave is reachable at `link`.
+struct Pty {
+    master: TTYPort,
+    /// Held open so that the master does not read EIO before the driver opens the slave.
+    _slave: TTYPort,
+}
+
+impl Pty {
+    fn at(link: &Path) -> Pty {
+        let (mut master, slave) = TTYPort::pair().expect("a pseudo-terminal pair");
+        master.set_timeout(Duration::from_millis(5)).unwrap();
+        let name = slave.name().expect("the slave has a name");
+        let tmp = link.with_extension("new");
+        let _ = std::fs::remove_file(&tmp);
+        std::os::unix::fs::symlink(&name, &tmp).unwrap();
+        std::fs::rename(&tmp, link).unwrap();
+        Pty {
+            master,
+            _slave: slave,
+        }
+    }
+}
+
+/// A running emulator; stops and closes its pty when dropped.
+pub struct Emulator {
+    /// The path the driver opens.
+    pub link: PathBuf,
+    stop: Arc<AtomicBool>,
+    sent: Arc<AtomicUsize>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Emulator {
+    /// Starts `device` behind a link in `dir`.
+    pub fn start(dir: &Path, mut device: impl Device, script: Script) -> Emulator {
+        let link = dir.join("device");
+        let mut pty = Some(Pty::at(&link));
+        let stop = Arc::new(AtomicBool::new(false));
+        let sent = Arc::new(AtomicUsize::new(0));
+        let thread = {
+            let (stop, sent, link) = (stop.clone(), sent.clone(), link.clone());
+            std::thread::spawn(move || {
+                let mut next = Instant::now();
+                let mut k = 0;
+                let mut buf = [0u8; 256];
+                while !stop.load(Ordering::Relaxed) {
+                    let Some(p) = pty.as_mut() else {
+                        break;
+                    };
+                    if let Ok(n) = p.master.read(&mut buf)
+                        && n > 0
+                        && !script.mute
+                    {
+                        let reply = device.request(&buf[..n]);
+                        let _ = p.master.write_all(&reply);
+                    }
+                    if k >= script.samples || Instant::now() < next {
+                        continue;
+                    }
+                    let Some(mut frame) = device.sample(k) else {
+                        continue;
+                    };
+                    if script.corrupt == Some(k) {
+                        let mid = frame.len() / 2;
+                        frame[mid] ^= 0x5A;
+                    }
+                    let _ = p.master.write_all(&frame);
+                    k += 1;
+                    sent.store(k, Ordering::Relaxed);
+                    next += script.period;
+                    if script.vanish_after == Some(k) {
+                        // Let the driver read the last frame, then pull the plug.
+                        std::thread::sleep(Duration::from_millis(50));
+                        drop(pty.take());
+                        std::thread::sleep(script.away);
+                        device.reset();
+                        pty = Some(Pty::at(&link));
+                        next = Instant::now();
+                    }
+                }
+            })
+        };
+        Emulator {
+            link,
+            stop,
+            sent,
+            thread: Some(thread),
+        }
+    }
+
+    /// Samples sent so far.
+    pub fn sent(&self) -> usize {
+        self.sent.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
