@@ -13,6 +13,7 @@ use emulators::{Device, Emulator, Script};
 use segflow::message::Body;
 use segflow::{Flow, Message};
 use segflow_nodes::protocol::leptrino::{self, Command as Lep, Decoder, Measurement, Status};
+use segflow_nodes::protocol::{cyberglove, fsr};
 
 /// Runs a source node until it finishes (or fails the test after `limit`); its messages and
 /// summary.
@@ -132,15 +133,24 @@ impl Device for LeptrinoSensor {
     }
 }
 
-fn leptrino_params(emulator: &Emulator, extra: &str) -> String {
+// ---------------------------------------------------------------------------------------------
+// The scenarios every serial driver must pass
+
+fn params(emulator: &Emulator, extra: &str) -> String {
     format!(
         "port = {}\ntimeout_s = 1.0\nmax_backoff_s = 0.2\n{extra}",
         toml_path(&emulator.link)
     )
 }
 
-#[test]
-fn leptrino_streams_newtons_and_skips_a_corrupt_frame() {
+/// 200 samples with number 50 damaged: every other sample arrives, converted, in order;
+/// the damaged one is counted. Returns the messages and the summary.
+fn streams_and_skips_a_corrupt_frame(
+    kind: &str,
+    device: impl Device,
+    extra: &str,
+    expected: impl Fn(usize) -> Vec<f64>,
+) -> (Vec<Message>, String) {
     let dir = tempfile::tempdir().unwrap();
     let script = Script {
         samples: 200,
@@ -148,17 +158,97 @@ fn leptrino_streams_newtons_and_skips_a_corrupt_frame() {
         corrupt: Some(50),
         ..Script::default()
     };
-    let emulator = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
-    let params = leptrino_params(&emulator, "samples = 199");
-    let (messages, summary) =
-        run_source("driver.leptrino", &params, Duration::from_secs(20)).unwrap();
+    let emulator = Emulator::start(dir.path(), device, script);
+    let params = params(&emulator, &format!("samples = 199\n{extra}"));
+    let (messages, summary) = run_source(kind, &params, Duration::from_secs(20)).unwrap();
     let (rows, gaps) = rows_and_gaps(&messages);
-    let expected: Vec<Vec<f64>> = (0..200).filter(|&k| k != 50).map(leptrino_values).collect();
     let got: Vec<Vec<f64>> = rows.into_iter().map(|(_, r)| r).collect();
-    assert_eq!(got, expected);
-    assert!(gaps.is_empty(), "{gaps:?}");
+    let want: Vec<Vec<f64>> = (0..200).filter(|&k| k != 50).map(expected).collect();
+    assert_eq!(got, want, "{kind}");
+    assert!(gaps.is_empty(), "{kind}: {gaps:?}");
     assert!(summary.contains("199 samples"), "{summary}");
     assert!(summary.contains("1 corrupt frame(s)"), "{summary}");
+    (messages, summary)
+}
+
+/// The device vanishes after 60 of 150 samples for half a second: all 150 arrive, with one
+/// gap event between samples 59 and 60 spanning the time away.
+fn reconnects_with_a_gap(
+    kind: &str,
+    device: impl Device,
+    extra: &str,
+    expected: impl Fn(usize) -> Vec<f64>,
+) {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Script {
+        samples: 150,
+        period: Duration::from_millis(2),
+        vanish_after: Some(60),
+        away: Duration::from_millis(500),
+        ..Script::default()
+    };
+    let emulator = Emulator::start(dir.path(), device, script);
+    let params = params(&emulator, &format!("samples = 150\n{extra}"));
+    let (messages, summary) = run_source(kind, &params, Duration::from_secs(20)).unwrap();
+    let (rows, gaps) = rows_and_gaps(&messages);
+    let got: Vec<Vec<f64>> = rows.iter().map(|(_, r)| r.clone()).collect();
+    assert_eq!(got, (0..150).map(expected).collect::<Vec<_>>(), "{kind}");
+    assert_eq!(gaps.len(), 1, "{kind}: {gaps:?}");
+    assert!(gaps[0].contains("was lost"), "{}", gaps[0]);
+    assert!(summary.contains("reconnected 1 time(s)"), "{summary}");
+    let at = messages
+        .iter()
+        .position(|m| matches!(m.body, Body::Gap(_)))
+        .unwrap();
+    let before: usize = messages[..at]
+        .iter()
+        .map(|m| match &m.body {
+            Body::Samples(s) => s.len(),
+            _ => 0,
+        })
+        .sum();
+    assert_eq!(before, 60, "{kind}");
+    assert!(rows[60].0 - rows[59].0 >= 400_000_000, "{kind}");
+}
+
+/// A device that never answers: `start` fails within the timeout, naming the port and what
+/// went unanswered. A port that does not exist is named too.
+fn never_answering_names_the_port(kind: &str, device: impl Device, unanswered: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Script {
+        mute: true,
+        ..Script::default()
+    };
+    let emulator = Emulator::start(dir.path(), device, script);
+    let params = format!("port = {}\ntimeout_s = 0.3", toml_path(&emulator.link));
+    let e = run_source(kind, &params, Duration::from_secs(5)).unwrap_err();
+    let link = emulator.link.display().to_string();
+    assert!(
+        e.contains(&format!(
+            "no answer to {unanswered} from {link} within 0.3 s"
+        )),
+        "{kind}: {e}"
+    );
+    let e = run_source(
+        kind,
+        "port = \"/dev/segflow-no-such-port\"",
+        Duration::from_secs(5),
+    )
+    .unwrap_err();
+    assert!(
+        e.contains("cannot open serial port /dev/segflow-no-such-port"),
+        "{kind}: {e}"
+    );
+}
+
+#[test]
+fn leptrino_streams_newtons_and_skips_a_corrupt_frame() {
+    let (messages, summary) = streams_and_skips_a_corrupt_frame(
+        "driver.leptrino",
+        LeptrinoSensor::default(),
+        "",
+        leptrino_values,
+    );
     assert!(
         summary.contains("1 sample(s) over the rated load"),
         "{summary}"
@@ -174,6 +264,21 @@ fn leptrino_streams_newtons_and_skips_a_corrupt_frame() {
 }
 
 #[test]
+fn leptrino_vanishing_mid_stream_reconnects_with_a_gap() {
+    reconnects_with_a_gap(
+        "driver.leptrino",
+        LeptrinoSensor::default(),
+        "",
+        leptrino_values,
+    );
+}
+
+#[test]
+fn leptrino_that_never_answers_is_an_error_naming_the_port() {
+    never_answering_names_the_port("driver.leptrino", LeptrinoSensor::default(), "stop (0x33)");
+}
+
+#[test]
 fn leptrino_handshake_mode_asks_for_each_sample() {
     let dir = tempfile::tempdir().unwrap();
     let script = Script {
@@ -182,7 +287,7 @@ fn leptrino_handshake_mode_asks_for_each_sample() {
         ..Script::default()
     };
     let emulator = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
-    let params = leptrino_params(
+    let params = params(
         &emulator,
         "samples = 60\nmode = \"handshake\"\nrate_hz = 400\nstatus_channel = true",
     );
@@ -199,69 +304,180 @@ fn leptrino_handshake_mode_asks_for_each_sample() {
     assert!(span >= 140_000_000, "polled too fast: {span} ns");
 }
 
-#[test]
-fn leptrino_vanishing_mid_stream_reconnects_with_a_gap() {
-    let dir = tempfile::tempdir().unwrap();
-    let script = Script {
-        samples: 150,
-        period: Duration::from_millis(2),
-        vanish_after: Some(60),
-        away: Duration::from_millis(500),
-        ..Script::default()
-    };
-    let emulator = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
-    let params = leptrino_params(&emulator, "samples = 150");
-    let (messages, summary) =
-        run_source("driver.leptrino", &params, Duration::from_secs(20)).unwrap();
-    let (rows, gaps) = rows_and_gaps(&messages);
-    let got: Vec<Vec<f64>> = rows.iter().map(|(_, r)| r.clone()).collect();
-    assert_eq!(got, (0..150).map(leptrino_values).collect::<Vec<_>>());
-    assert_eq!(gaps.len(), 1, "{gaps:?}");
-    assert!(gaps[0].contains("was lost"), "{}", gaps[0]);
-    assert!(summary.contains("reconnected 1 time(s)"), "{summary}");
-    // The gap sits between sample 59 and 60, and the hole is at least the time away.
-    let at = messages
-        .iter()
-        .position(|m| matches!(m.body, Body::Gap(_)))
-        .unwrap();
-    let before: usize = messages[..at]
-        .iter()
-        .map(|m| match &m.body {
-            Body::Samples(s) => s.len(),
-            _ => 0,
-        })
-        .sum();
-    assert_eq!(before, 60);
-    assert!(rows[60].0 - rows[59].0 >= 400_000_000);
+// ---------------------------------------------------------------------------------------------
+// CyberGlove
+
+/// A 22-sensor CyberGlove II: answers `?S`, `?N`, the setters, `S`, `G` and `^C`.
+#[derive(Default)]
+struct Glove {
+    pending: Vec<u8>,
+    streaming: bool,
+    asked: usize,
+}
+
+fn glove_bytes(k: usize) -> Vec<u8> {
+    (0..22)
+        .map(|i| ((k * 3 + i * 11) % 254 + 1) as u8)
+        .collect()
+}
+
+impl Device for Glove {
+    fn request(&mut self, bytes: &[u8]) -> Vec<u8> {
+        self.pending.extend_from_slice(bytes);
+        let mut reply = Vec::new();
+        loop {
+            let used = match self.pending.as_slice() {
+                [0x03, ..] => {
+                    self.streaming = false;
+                    1
+                }
+                [b'S', ..] => {
+                    self.streaming = true;
+                    1
+                }
+                [b'G', ..] => {
+                    self.asked += 1;
+                    1
+                }
+                [b'?', q @ (b'S' | b'N'), ..] => {
+                    reply.extend([b'?', *q, 22, 0]);
+                    2
+                }
+                [l @ (b'U' | b'D'), _, ..] => {
+                    reply.extend([*l, 0]);
+                    2
+                }
+                [b'?'] | [b'U'] | [b'D'] | [] => break,
+                [_, ..] => 1,
+            };
+            self.pending.drain(..used);
+        }
+        reply
+    }
+
+    fn sample(&mut self, k: usize) -> Option<Vec<u8>> {
+        let header = if self.streaming {
+            b'S'
+        } else if self.asked > 0 {
+            self.asked -= 1;
+            b'G'
+        } else {
+            return None;
+        };
+        Some(cyberglove::record(header, &glove_bytes(k)))
+    }
+
+    fn reset(&mut self) {
+        *self = Glove::default();
+    }
+
+    /// A glove record has no checksum: damage that can be noticed is a lost byte.
+    fn corrupt(&self, frame: &mut Vec<u8>) {
+        frame.remove(5);
+    }
+}
+
+fn glove_values(k: usize) -> Vec<f64> {
+    glove_bytes(k)
+        .into_iter()
+        .map(cyberglove::fraction)
+        .collect()
 }
 
 #[test]
-fn leptrino_that_never_answers_is_an_error_naming_the_port() {
-    let dir = tempfile::tempdir().unwrap();
-    let script = Script {
-        mute: true,
-        ..Script::default()
+fn cyberglove_streams_joint_values_and_skips_a_cut_record() {
+    let (messages, summary) =
+        streams_and_skips_a_corrupt_frame("driver.cyberglove", Glove::default(), "", glove_values);
+    assert!(summary.contains("22 sensors"), "{summary}");
+    let Body::Samples(first) = &messages[0].body else {
+        panic!("samples first");
     };
-    let emulator = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
-    let params = format!("port = {}\ntimeout_s = 0.3", toml_path(&emulator.link));
-    let e = run_source("driver.leptrino", &params, Duration::from_secs(5)).unwrap_err();
-    let link = emulator.link.display().to_string();
-    assert!(
-        e.contains(&format!(
-            "no answer to stop (0x33) from {link} within 0.3 s"
-        )),
-        "{e}"
+    assert_eq!(first.channels[0].name, "thumb_rotate");
+    assert_eq!(first.channels[21].name, "wrist_yaw");
+}
+
+#[test]
+fn cyberglove_polled_and_raw() {
+    let raw = |k: usize| glove_bytes(k).into_iter().map(f64::from).collect();
+    streams_and_skips_a_corrupt_frame(
+        "driver.cyberglove",
+        Glove::default(),
+        "mode = \"poll\"\nrate_hz = 150\nraw = true",
+        raw,
     );
-    let e = run_source(
-        "driver.leptrino",
-        "port = \"/dev/segflow-no-such-port\"",
-        Duration::from_secs(5),
-    )
-    .unwrap_err();
-    assert!(
-        e.contains("cannot open serial port /dev/segflow-no-such-port"),
-        "{e}"
+}
+
+#[test]
+fn cyberglove_vanishing_mid_stream_reconnects_with_a_gap() {
+    reconnects_with_a_gap("driver.cyberglove", Glove::default(), "", glove_values);
+}
+
+#[test]
+fn cyberglove_that_never_answers_is_an_error_naming_the_port() {
+    never_answering_names_the_port(
+        "driver.cyberglove",
+        Glove::default(),
+        "the sensor-count query ?S",
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// FSR microcontroller
+
+/// A microcontroller sending `$FSR` lines for five sensors from power-up.
+#[derive(Default)]
+struct FsrBoard;
+
+fn fsr_counts(k: usize) -> Vec<u32> {
+    (0..5).map(|i| ((k * 7 + i * 100) % 1024) as u32).collect()
+}
+
+impl Device for FsrBoard {
+    fn request(&mut self, _bytes: &[u8]) -> Vec<u8> {
+        Vec::new()
+    }
+
+    fn sample(&mut self, k: usize) -> Option<Vec<u8>> {
+        Some(fsr::format_line(k as u32, k as u64 * 8000, &fsr_counts(k)).into_bytes())
+    }
+
+    fn reset(&mut self) {}
+}
+
+const FSR_LINEAR: &str = "calibration = { model = \"linear\", gain = [0.01, 0.02, 0.03, 0.04, 0.05], offset = [1.0, 2.0, 3.0, 4.0, 5.0] }";
+
+fn fsr_newtons(k: usize) -> Vec<f64> {
+    fsr_counts(k)
+        .into_iter()
+        .enumerate()
+        .map(|(i, c)| 0.01 * (i + 1) as f64 * (f64::from(c) - (i + 1) as f64))
+        .collect()
+}
+
+#[test]
+fn fsr_lines_become_newtons_and_a_bad_checksum_is_skipped() {
+    let (messages, summary) = streams_and_skips_a_corrupt_frame(
+        "driver.fsr",
+        FsrBoard,
+        &format!("names = [\"thumb\", \"index\", \"middle\", \"ring\", \"little\"]\n{FSR_LINEAR}"),
+        fsr_newtons,
+    );
+    // The damaged line's number is missing from the sequence too.
+    assert!(summary.contains("1 line(s) missing"), "{summary}");
+    let Body::Samples(first) = &messages[0].body else {
+        panic!("samples first");
+    };
+    assert_eq!(first.channels[4].column_header(), "little[N]");
+}
+
+#[test]
+fn fsr_vanishing_mid_stream_reconnects_with_a_gap() {
+    reconnects_with_a_gap("driver.fsr", FsrBoard, FSR_LINEAR, fsr_newtons);
+}
+
+#[test]
+fn fsr_board_that_never_answers_is_an_error_naming_the_port() {
+    never_answering_names_the_port("driver.fsr", FsrBoard, "the first FSR line");
 }
 
 #[test]
@@ -279,6 +495,18 @@ fn bad_driver_parameters_name_the_field() {
             "rate_hz",
         ),
         ("driver.leptrino", "port = \"/dev/x\"\nbaud = 0", "baud"),
+        (
+            "driver.cyberglove",
+            "port = \"/dev/x\"\nrate_hz = 0.0",
+            "rate_hz",
+        ),
+        ("driver.fsr", "port = \"/dev/x\"\nsensors = 0", "sensors"),
+        ("driver.fsr", "port = \"/dev/x\"\nnames = [\"a\"]", "names"),
+        (
+            "driver.fsr",
+            "port = \"/dev/x\"\ncalibration = { model = \"linear\", gain = [1.0], offset = [0.0] }",
+            "calibration",
+        ),
     ] {
         let e = match support::started_node(kind, params, &[]) {
             Ok(_) => panic!("{kind} accepted {params}"),

@@ -19,6 +19,12 @@ pub trait Device: Send + 'static {
     fn sample(&mut self, k: usize) -> Option<Vec<u8>>;
     /// After a power cycle.
     fn reset(&mut self);
+    /// Damages a frame so that the driver must notice: by default one byte in the middle is
+    /// changed (caught by a checksum).
+    fn corrupt(&self, frame: &mut Vec<u8>) {
+        let mid = frame.len() / 2;
+        frame[mid] ^= 0x5A;
+    }
 }
 
 /// What goes wrong, and when.
@@ -101,8 +107,7 @@ impl Emulator {
                         continue;
                     };
                     if script.corrupt == Some(k) {
-                        let mid = frame.len() / 2;
-                        frame[mid] ^= 0x5A;
+                        device.corrupt(&mut frame);
                     }
                     let _ = p.master.write_all(&frame);
                     k += 1;

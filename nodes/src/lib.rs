@@ -23,6 +23,8 @@ use segflow::Registry;
 pub fn registry() -> Registry {
     let mut r = Registry::new();
     r.register::<drivers::leptrino::LeptrinoNode>()
+        .register::<drivers::cyberglove::CyberGloveNode>()
+        .register::<drivers::fsr::FsrNode>()
         .register::<replay::csv::ReplayCsv>()
         .register::<replay::wav::ReplayWav>()
         .register::<signal::lowpass::LowPassNode>()

@@ -4,11 +4,10 @@
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 
 use segflow::{BuildContext, Channel, MessageKind, NodeKind, OutputPort, ParamError};
 
-use super::serial::{Port, Protocol, SerialSource, link};
+use super::serial::{Poller, Port, Protocol, SerialSource, link, request_period};
 use crate::protocol::leptrino::{Command, Decoder, Measurement, Status, parse_limits, request};
 
 /// How the sensor is asked for data.
@@ -83,7 +82,6 @@ fn default_stream() -> String {
 pub(crate) struct Leptrino {
     node: String,
     mode: Mode,
-    period: Duration,
     status_channel: bool,
     decoder: Decoder,
     /// Corrupt frames counted by decoders of earlier connections.
@@ -94,9 +92,8 @@ pub(crate) struct Leptrino {
     status: Status,
     overloaded: u64,
     refused: u64,
-    /// Handshake mode: when the outstanding request was sent.
-    asked: Option<Instant>,
-    next_request: Instant,
+    /// Handshake mode's requests.
+    poller: Poller,
 }
 
 impl Leptrino {
@@ -165,11 +162,7 @@ impl Protocol for Leptrino {
                     );
                 }
             }
-            Mode::Handshake => {
-                port.write(&request(Command::GetOne))?;
-                self.asked = Some(Instant::now());
-                self.next_request = Instant::now() + self.period;
-            }
+            Mode::Handshake => self.poller.restart(),
         }
         Ok(())
     }
@@ -184,7 +177,7 @@ impl Protocol for Leptrino {
                         values.push(f64::from(m.status.0));
                     }
                     self.note_status(m.status);
-                    self.asked = None;
+                    self.poller.answered();
                 }
                 Err(e) => {
                     self.refused += 1;
@@ -195,18 +188,8 @@ impl Protocol for Leptrino {
     }
 
     fn poll(&mut self, port: &mut Port) -> anyhow::Result<()> {
-        if self.mode != Mode::Handshake {
-            return Ok(());
-        }
-        let now = Instant::now();
-        // A request whose reply was corrupted is asked again rather than waited for.
-        let stale = self
-            .asked
-            .is_some_and(|at| now - at > (self.period * 10).max(Duration::from_millis(100)));
-        if (self.asked.is_none() && now >= self.next_request) || stale {
+        if self.mode == Mode::Handshake && self.poller.due() {
             port.write(&request(Command::GetOne))?;
-            self.asked = Some(now);
-            self.next_request = (self.next_request + self.period).max(now);
         }
         Ok(())
     }
@@ -256,15 +239,7 @@ impl NodeKind for LeptrinoNode {
     }];
 
     fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
-        if !(params.rate_hz.is_finite() && (1.0..=1200.0).contains(&params.rate_hz)) {
-            return Err(ParamError::field(
-                "rate_hz",
-                format!(
-                    "must be in 1..=1200 requests per second, found {}",
-                    params.rate_hz
-                ),
-            ));
-        }
+        let period = request_period(params.rate_hz, 1200.0)?;
         let link = link(
             &params.port,
             params.baud,
@@ -275,7 +250,6 @@ impl NodeKind for LeptrinoNode {
         let protocol = Leptrino {
             node: ctx.node_id.clone(),
             mode: params.mode,
-            period: Duration::from_secs_f64(1.0 / params.rate_hz),
             status_channel: params.status_channel,
             decoder: Decoder::default(),
             corrupt_before: 0,
@@ -284,8 +258,7 @@ impl NodeKind for LeptrinoNode {
             status: Status::default(),
             overloaded: 0,
             refused: 0,
-            asked: None,
-            next_request: Instant::now(),
+            poller: Poller::new(period),
         };
         Ok(SerialSource::new(
             protocol,

@@ -169,6 +169,64 @@ pub(crate) fn link(
     })
 }
 
+/// Paces one request per sample (polling modes): the next goes out when the last was
+/// answered and its period has passed, or again if its answer is overdue (lost or corrupted).
+#[derive(Debug, Clone)]
+pub(crate) struct Poller {
+    period: Duration,
+    asked: Option<Instant>,
+    next: Instant,
+}
+
+impl Poller {
+    /// One request every `period`.
+    pub fn new(period: Duration) -> Self {
+        Poller {
+            period,
+            asked: None,
+            next: Instant::now(),
+        }
+    }
+
+    /// Whether to send a request now; if so it counts as sent.
+    pub fn due(&mut self) -> bool {
+        let now = Instant::now();
+        let overdue = self
+            .asked
+            .is_some_and(|at| now - at > (self.period * 10).max(Duration::from_millis(100)));
+        if (self.asked.is_none() && now >= self.next) || overdue {
+            self.asked = Some(now);
+            self.next = (self.next + self.period).max(now);
+            true
+        } else {
+            false
+        }
+    }
+
+    /// The outstanding request was answered.
+    pub fn answered(&mut self) {
+        self.asked = None;
+    }
+
+    /// Forgets the outstanding request (a new connection).
+    pub fn restart(&mut self) {
+        self.asked = None;
+        self.next = Instant::now();
+    }
+}
+
+/// The time between requests at `rate_hz` (parameter `rate_hz`, at most `max`).
+pub(crate) fn request_period(rate_hz: f64, max: f64) -> Result<Duration, segflow::ParamError> {
+    if rate_hz.is_finite() && (1.0..=max).contains(&rate_hz) {
+        Ok(Duration::from_secs_f64(1.0 / rate_hz))
+    } else {
+        Err(segflow::ParamError::field(
+            "rate_hz",
+            format!("must be in 1..={max} requests per second, found {rate_hz}"),
+        ))
+    }
+}
+
 /// A device that went away, and when to look for it again.
 struct Lost {
     reason: String,
