@@ -501,6 +501,8 @@ fn bad_driver_parameters_name_the_field() {
             "rate_hz",
         ),
         ("driver.fsr", "port = \"/dev/x\"\nsensors = 0", "sensors"),
+        ("driver.natnet", "bodies = []", "bodies"),
+        ("driver.natnet", "timeout_s = 0.0", "timeout_s"),
         ("driver.fsr", "port = \"/dev/x\"\nnames = [\"a\"]", "names"),
         (
             "driver.fsr",
@@ -574,4 +576,171 @@ inputs = ["filter.out"]
     let gaps = lines.lines().filter(|l| l.contains("\"gap\"")).count();
     assert_eq!((samples, gaps), (120, 1), "{lines}");
     assert_eq!(emulator.sent(), 120);
+}
+
+// ---------------------------------------------------------------------------------------------
+// NatNet (OptiTrack Motive)
+
+/// Frame k's pose of body 1: position (k mm, 0.5 m, -0.25 m), a yaw of 0.01·k rad.
+fn body_pose(k: usize) -> ([f32; 3], [f32; 4]) {
+    let yaw = 0.01 * k as f32;
+    (
+        [0.001 * k as f32, 0.5, -0.25],
+        [0.0, 0.0, (yaw / 2.0).sin(), (yaw / 2.0).cos()],
+    )
+}
+
+fn frame_time(k: usize) -> f64 {
+    10.0 + 0.008 * k as f64
+}
+
+/// A NatNet 3.0 frame of data written out field by field from the layout in
+/// ../shared/reference/sensors.md §1b (not by the crate the driver decodes with).
+fn frame_v3(k: usize) -> Vec<u8> {
+    let (position, orientation) = body_pose(k);
+    let mut p = Vec::new();
+    p.extend((k as i32).to_le_bytes()); // frame number
+    p.extend(0u32.to_le_bytes()); // marker sets
+    p.extend(0u32.to_le_bytes()); // other markers
+    p.extend(1u32.to_le_bytes()); // rigid bodies
+    p.extend(1i32.to_le_bytes()); // id
+    for v in position.iter().chain(&orientation) {
+        p.extend(v.to_le_bytes());
+    }
+    p.extend(0.0002f32.to_le_bytes()); // mean marker error
+    p.extend(1i16.to_le_bytes()); // params: tracking valid
+    for _ in 0..4 {
+        p.extend(0u32.to_le_bytes()); // skeletons, labelled markers, force plates, devices
+    }
+    p.extend(0u32.to_le_bytes()); // timecode
+    p.extend(0u32.to_le_bytes()); // timecode subframe
+    p.extend(frame_time(k).to_le_bytes());
+    for _ in 0..3 {
+        p.extend(0u64.to_le_bytes()); // mid-exposure, data received, transmit
+    }
+    p.extend(0i16.to_le_bytes()); // params
+    p.extend(0i32.to_le_bytes()); // end of data
+    let mut d = Vec::new();
+    d.extend(7u16.to_le_bytes());
+    d.extend((p.len() as u16).to_le_bytes());
+    d.extend(p);
+    d
+}
+
+/// A NatNet 4.1 frame with body 1 tracked and body 2 present but untracked, from the
+/// crate's synthetic server.
+fn frame_v41(k: usize) -> Vec<u8> {
+    let (position, orientation) = body_pose(k);
+    natnet::SyntheticServer::new(natnet::Version::V4_1, 1_000_000)
+        .datagram(
+            k as i32,
+            frame_time(k),
+            &[
+                natnet::PlannedBody::tracked(1, position, orientation),
+                natnet::PlannedBody::dropout(2),
+            ],
+        )
+        .unwrap()
+}
+
+fn assert_pose(k: usize, row: &[f64]) {
+    let expected = [0.001 * k as f64, 0.5, -0.25, 0.0, 0.0, 0.01 * k as f64];
+    for (got, want) in row.iter().zip(expected) {
+        assert!((got - want).abs() < 1e-5, "frame {k}: {row:?}");
+    }
+}
+
+fn natnet_params(motive: &emulators::Motive, extra: &str) -> String {
+    format!(
+        "server = \"127.0.0.1\"\ncommand_port = {}\ninterface = \"127.0.0.1\"\ntimeout_s = 0.5\nmax_backoff_s = 0.2\n{extra}",
+        motive.address.port()
+    )
+}
+
+#[test]
+fn natnet_3_frames_become_poses_on_the_frame_clock_and_a_cut_datagram_is_skipped() {
+    let script = Script {
+        samples: 100,
+        period: Duration::from_millis(2),
+        corrupt: Some(30),
+        ..Script::default()
+    };
+    let motive = emulators::Motive::start(natnet::Version::new(3, 0, 0, 0), script, frame_v3);
+    let params = natnet_params(&motive, "samples = 99");
+    let (messages, summary) =
+        run_source("driver.natnet", &params, Duration::from_secs(20)).unwrap();
+    let (rows, gaps) = rows_and_gaps(&messages);
+    assert!(gaps.is_empty());
+    let frames: Vec<usize> = (0..100).filter(|&k| k != 30).collect();
+    assert_eq!(rows.len(), frames.len());
+    for (&k, (t, row)) in frames.iter().zip(&rows) {
+        assert_eq!(*t, (frame_time(k) * 1e9).round() as i64, "frame {k}");
+        assert_pose(k, row);
+    }
+    assert!(summary.contains("1 malformed datagram(s)"), "{summary}");
+    let Body::Samples(first) = &messages[0].body else {
+        panic!("samples first");
+    };
+    let headers: Vec<String> = first.channels.iter().map(|c| c.column_header()).collect();
+    assert_eq!(
+        headers,
+        [
+            "px[m]",
+            "py[m]",
+            "pz[m]",
+            "roll[rad]",
+            "pitch[rad]",
+            "yaw[rad]"
+        ]
+    );
+}
+
+#[test]
+fn natnet_4_1_untracked_bodies_are_nan_and_a_lost_server_is_reconnected() {
+    let script = Script {
+        samples: 120,
+        period: Duration::from_millis(2),
+        vanish_after: Some(50),
+        away: Duration::from_millis(900),
+        ..Script::default()
+    };
+    let motive = emulators::Motive::start(natnet::Version::V4_1, script, frame_v41);
+    let params = natnet_params(&motive, "samples = 120\nbodies = [1, 2]");
+    let (messages, summary) =
+        run_source("driver.natnet", &params, Duration::from_secs(20)).unwrap();
+    let (rows, gaps) = rows_and_gaps(&messages);
+    assert_eq!(rows.len(), 120, "{summary}");
+    for (k, (_, row)) in rows.iter().enumerate() {
+        assert_pose(k, &row[..6]);
+        assert!(row[6..].iter().all(|v| v.is_nan()), "frame {k}: {row:?}");
+    }
+    assert_eq!(gaps.len(), 1, "{gaps:?}");
+    assert!(gaps[0].contains("was lost (no frames for"), "{}", gaps[0]);
+    assert!(summary.contains("reconnected 1 time(s)"), "{summary}");
+    assert!(summary.contains("120 body pose(s) untracked"), "{summary}");
+    let Body::Samples(first) = &messages[0].body else {
+        panic!("samples first");
+    };
+    assert_eq!(first.channels[6].column_header(), "b2_px[m]");
+}
+
+#[test]
+fn natnet_server_that_never_answers_is_an_error_naming_it() {
+    let script = Script {
+        mute: true,
+        ..Script::default()
+    };
+    let motive = emulators::Motive::start(natnet::Version::V4_1, script, frame_v41);
+    let params = format!(
+        "command_port = {}\ninterface = \"127.0.0.1\"\ntimeout_s = 0.3",
+        motive.address.port()
+    );
+    let e = run_source("driver.natnet", &params, Duration::from_secs(5)).unwrap_err();
+    assert!(
+        e.contains(&format!(
+            "no answer to NAT_CONNECT from Motive at 127.0.0.1:{} within 0.3 s",
+            motive.address.port()
+        )),
+        "{e}"
+    );
 }

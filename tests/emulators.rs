@@ -147,3 +147,97 @@ impl Drop for Emulator {
         }
     }
 }
+
+/// An emulated Motive server on UDP loopback (port from the OS), unicast: answers
+/// NAT_CONNECT with its server info and then streams `frame(k)` datagrams to the client
+/// that connected. Follows `script` (`corrupt` sends that frame cut short; while "away" it
+/// neither streams nor answers).
+pub struct Motive {
+    /// The command address the driver connects to.
+    pub address: std::net::SocketAddr,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Motive {
+    /// Starts a server speaking `version` whose k-th frame datagram is `frame(k)`.
+    pub fn start(
+        version: natnet::Version,
+        script: Script,
+        frame: impl Fn(usize) -> Vec<u8> + Send + 'static,
+    ) -> Motive {
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(1)))
+            .unwrap();
+        let address = socket.local_addr().unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let info = natnet::ServerInfo {
+            application_name: "Motive (emulated)".into(),
+            server_version: natnet::Version::new(3, 1, 0, 0),
+            protocol_version: version,
+            high_res_clock_frequency: 1_000_000,
+            connection: natnet::ConnectionInfo {
+                data_port: 1511,
+                multicast: false,
+                multicast_group: [239, 255, 42, 99],
+            },
+        }
+        .to_datagram()
+        .unwrap();
+        let thread = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut client = None;
+                let mut k = 0;
+                let mut next = Instant::now();
+                let mut back_at: Option<Instant> = None;
+                let mut buf = [0u8; 2048];
+                while !stop.load(Ordering::Relaxed) {
+                    let away = back_at.is_some_and(|t| Instant::now() < t);
+                    if let Ok((n, from)) = socket.recv_from(&mut buf)
+                        && n >= 4
+                        && u16::from_le_bytes([buf[0], buf[1]]) == natnet::NAT_CONNECT
+                        && !script.mute
+                        && !away
+                    {
+                        socket.send_to(&info, from).unwrap();
+                        client = Some(from);
+                        next = Instant::now();
+                    }
+                    let Some(to) = client else {
+                        continue;
+                    };
+                    if k >= script.samples || Instant::now() < next {
+                        continue;
+                    }
+                    let mut datagram = frame(k);
+                    if script.corrupt == Some(k) {
+                        datagram.truncate(datagram.len() / 2);
+                    }
+                    let _ = socket.send_to(&datagram, to);
+                    k += 1;
+                    next += script.period;
+                    if script.vanish_after == Some(k) {
+                        client = None;
+                        back_at = Some(Instant::now() + script.away);
+                    }
+                }
+            })
+        };
+        Motive {
+            address,
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for Motive {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}

@@ -25,6 +25,7 @@ pub fn registry() -> Registry {
     r.register::<drivers::leptrino::LeptrinoNode>()
         .register::<drivers::cyberglove::CyberGloveNode>()
         .register::<drivers::fsr::FsrNode>()
+        .register::<drivers::natnet::NatNetNode>()
         .register::<replay::csv::ReplayCsv>()
         .register::<replay::wav::ReplayWav>()
         .register::<signal::lowpass::LowPassNode>()

@@ -7,14 +7,11 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
-use segflow::message::{Body, Gap, now_ns};
-use segflow::{Channel, Flow, Message, Node, NodeError, Outputs, Samples};
+use super::{READ_SLICE, Recovery, Stamper, seconds};
 
-/// How long one read waits, so that `produce` returns promptly for Ctrl-C.
-const READ_SLICE: Duration = Duration::from_millis(50);
-/// First wait before reopening a lost device; doubled up to the link's `max_backoff`.
-const FIRST_BACKOFF: Duration = Duration::from_millis(100);
+use anyhow::Context;
+use segflow::message::{Body, now_ns};
+use segflow::{Channel, Flow, Message, Node, NodeError, Outputs, Samples};
 
 /// An open serial port, named in every error.
 pub(crate) struct Port {
@@ -141,16 +138,6 @@ pub(crate) fn link(
     max_backoff_s: f64,
     samples: Option<u64>,
 ) -> Result<Link, segflow::ParamError> {
-    let seconds = |field: &str, v: f64| {
-        if v.is_finite() && v > 0.0 && v <= 3600.0 {
-            Ok(Duration::from_secs_f64(v))
-        } else {
-            Err(segflow::ParamError::field(
-                field,
-                format!("must be a time in seconds in (0, 3600], found {v}"),
-            ))
-        }
-    };
     if path.as_os_str().is_empty() {
         return Err(segflow::ParamError::field(
             "port",
@@ -227,59 +214,6 @@ pub(crate) fn request_period(rate_hz: f64, max: f64) -> Result<Duration, segflow
     }
 }
 
-/// A device that went away, and when to look for it again.
-struct Lost {
-    reason: String,
-    since_ns: i64,
-    attempts: u32,
-    backoff: Duration,
-    next_attempt: Instant,
-}
-
-/// Host-clock stamps for samples that arrive in bursts: the last sample of a read gets the
-/// receive time, earlier ones are spaced back by the running estimate of the sample period,
-/// and stamps always increase.
-#[derive(Debug, Default)]
-pub(crate) struct Stamper {
-    last_ns: Option<i64>,
-    period_ns: Option<f64>,
-}
-
-impl Stamper {
-    /// Stamps for `count` samples completed by a read at `now_ns`.
-    pub fn stamps(&mut self, count: usize, now_ns: i64) -> Vec<i64> {
-        if count == 0 {
-            return Vec::new();
-        }
-        if let Some(last) = self.last_ns {
-            let observed = ((now_ns - last) as f64 / count as f64).max(0.0);
-            self.period_ns = Some(match self.period_ns {
-                None => observed,
-                // A pause (device gone, host busy) says nothing about the rate.
-                Some(p) if observed > 10.0 * p => p,
-                Some(p) => 0.9 * p + 0.1 * observed,
-            });
-        }
-        let period = self.period_ns.unwrap_or(0.0);
-        let mut stamps = Vec::with_capacity(count);
-        for k in 0..count {
-            let back = (count - 1 - k) as f64 * period;
-            let mut t = now_ns - back.round() as i64;
-            if let Some(last) = stamps.last().copied().or(self.last_ns) {
-                t = t.max(last + 1);
-            }
-            stamps.push(t);
-        }
-        self.last_ns = stamps.last().copied();
-        stamps
-    }
-
-    /// The newest stamp given.
-    pub fn last_ns(&self) -> Option<i64> {
-        self.last_ns
-    }
-}
-
 /// A source node reading a serial device through protocol `P`.
 pub(crate) struct SerialSource<P> {
     pub protocol: P,
@@ -287,13 +221,12 @@ pub(crate) struct SerialSource<P> {
     node: String,
     stream: String,
     port: Option<Port>,
-    lost: Option<Lost>,
+    recovery: Recovery,
     channels: Arc<[Channel]>,
     stamper: Stamper,
     last_data: Instant,
     buf: Vec<u8>,
     sent: u64,
-    gaps: u64,
     warned_corrupt: u64,
 }
 
@@ -302,19 +235,19 @@ const OUT: usize = 0;
 impl<P: Protocol> SerialSource<P> {
     /// A source for `protocol` on `link`; `node` (the node id) prefixes its warnings.
     pub fn new(protocol: P, link: Link, node: &str, stream: String) -> Self {
+        let max_backoff = link.max_backoff;
         SerialSource {
             protocol,
             link,
             node: node.to_owned(),
             stream,
             port: None,
-            lost: None,
+            recovery: Recovery::new(max_backoff),
             channels: Vec::new().into(),
             stamper: Stamper::default(),
             last_data: Instant::now(),
             buf: vec![0; 4096],
             sent: 0,
-            gaps: 0,
             warned_corrupt: 0,
         }
     }
@@ -342,64 +275,17 @@ impl<P: Protocol> SerialSource<P> {
         Ok(())
     }
 
-    fn lose(&mut self, reason: String) {
-        tracing::warn!(
-            "{}: lost {}: {reason}; reconnecting",
-            self.node,
-            self.path()
-        );
-        self.port = None;
-        self.lost = Some(Lost {
-            reason,
-            since_ns: self.stamper.last_ns().unwrap_or_else(now_ns),
-            attempts: 0,
-            backoff: FIRST_BACKOFF,
-            next_attempt: Instant::now() + FIRST_BACKOFF,
-        });
-    }
-
     /// One reconnection attempt when it is due; a gap event once the device is back.
     fn reconnect(&mut self, out: &mut Outputs) {
-        let lost = self.lost.as_mut().expect("lost");
-        let now = Instant::now();
-        if now < lost.next_attempt {
-            std::thread::sleep((lost.next_attempt - now).min(READ_SLICE));
+        if !self.recovery.attempt_due() {
             return;
         }
-        lost.attempts += 1;
         match self.connect() {
             Ok(()) => {
-                let lost = self.lost.take().expect("lost");
-                self.gaps += 1;
-                tracing::info!(
-                    "{}: {} is back after {} attempt(s)",
-                    self.node,
-                    self.path(),
-                    lost.attempts
-                );
-                let gap = Gap {
-                    from_ns: lost.since_ns,
-                    to_ns: now_ns(),
-                    reason: format!(
-                        "{} was lost ({}), then reconnected",
-                        self.path(),
-                        lost.reason
-                    ),
-                };
+                let gap = self.recovery.recovered(&self.node, &self.path());
                 out.send(OUT, Message::new(self.stream.clone(), Body::Gap(gap)));
             }
-            Err(e) => {
-                let lost = self.lost.as_mut().expect("lost");
-                if lost.attempts.is_power_of_two() {
-                    tracing::warn!(
-                        "{}: attempt {} to reconnect failed: {e:#}",
-                        self.node,
-                        lost.attempts
-                    );
-                }
-                lost.backoff = (lost.backoff * 2).min(self.link.max_backoff);
-                lost.next_attempt = Instant::now() + lost.backoff;
-            }
+            Err(e) => self.recovery.failed(&self.node, &e),
         }
     }
 
@@ -460,10 +346,13 @@ impl<P: Protocol> Node for SerialSource<P> {
         if self.link.samples.is_some_and(|n| self.sent >= n) {
             return Ok(Flow::Finished);
         }
-        if self.lost.is_some() {
+        if self.recovery.is_lost() {
             self.reconnect(out);
         } else if let Err(e) = self.read(out) {
-            self.lose(format!("{e:#}"));
+            self.port = None;
+            let since = self.stamper.last_ns().unwrap_or_else(now_ns);
+            self.recovery
+                .lose(&self.node, &self.path(), format!("{e:#}"), since);
         }
         Ok(Flow::Continue)
     }
@@ -475,7 +364,7 @@ impl<P: Protocol> Node for SerialSource<P> {
             self.sent,
             self.link.path.display(),
             self.protocol.corrupt(),
-            self.gaps,
+            self.recovery.recovered_count(),
             if extra.is_empty() { "" } else { "; " },
             extra
         ))
@@ -485,19 +374,6 @@ impl<P: Protocol> Node for SerialSource<P> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn stamps_increase_and_spread_bursts_by_the_period() {
-        let mut s = Stamper::default();
-        assert_eq!(s.stamps(1, 1_000), [1_000]);
-        assert_eq!(s.stamps(1, 2_000), [2_000]);
-        // A burst of three at 5000: period estimate 0.9·1000 + 0.1·1000 = 1000.
-        assert_eq!(s.stamps(3, 5_000), [3_000, 4_000, 5_000]);
-        // A long pause does not change the period; stamps never go back.
-        assert_eq!(s.stamps(2, 1_000_000), [999_000, 1_000_000]);
-        assert_eq!(s.stamps(2, 999_000), [1_000_001, 1_000_002]);
-        assert_eq!(s.last_ns(), Some(1_000_002));
-    }
 
     #[test]
     fn link_parameters_are_checked() {
