@@ -744,3 +744,142 @@ fn natnet_server_that_never_answers_is_an_error_naming_it() {
         "{e}"
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// Audio
+
+fn write_tone(path: &std::path::Path, rate: u32, frames: usize) -> Vec<f64> {
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: rate,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let mut w = hound::WavWriter::create(path, spec).unwrap();
+    let mut values = Vec::new();
+    for k in 0..frames {
+        let v = ((k as f64 * 0.3).sin() * 16000.0).round() as i16;
+        w.write_sample(v).unwrap();
+        values.push(f64::from(v) / 32768.0);
+    }
+    w.finalize().unwrap();
+    values
+}
+
+#[test]
+fn audio_from_a_file_plays_like_a_live_microphone() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("mic.wav");
+    let expected = write_tone(&path, 8000, 2400);
+    let started = Instant::now();
+    let (messages, _) = run_source(
+        "driver.audio",
+        &format!("file = {}\nbatch = 256", toml_path(&path)),
+        Duration::from_secs(20),
+    )
+    .unwrap();
+    // 0.3 s of audio at its recorded pace.
+    assert!(started.elapsed() >= Duration::from_millis(250));
+    let (rows, _) = rows_and_gaps(&messages);
+    assert_eq!(rows.iter().map(|(_, r)| r[0]).collect::<Vec<_>>(), expected);
+    assert_eq!(rows[2399].0, 2399 * 125_000);
+    assert_eq!(messages[0].stream, "audio");
+    for (params, field) in [
+        ("", "device"),
+        ("device = \"default\"\nfile = \"x.wav\"", "file"),
+    ] {
+        let e = match support::started_node("driver.audio", params, &[]) {
+            Ok(_) => panic!("accepted {params:?}"),
+            Err(e) => e,
+        };
+        assert!(e.starts_with(&format!("{field}:")), "{e}");
+    }
+}
+
+#[cfg(not(feature = "audio-device"))]
+#[test]
+fn audio_device_without_the_feature_says_how_to_get_it() {
+    let e = match support::started_node("driver.audio", "device = \"default\"", &[]) {
+        Ok(_) => panic!("a device without the feature"),
+        Err(e) => e,
+    };
+    assert!(e.contains("--features audio-device"), "{e}");
+}
+
+/// A microphone emulated by ALSA's `file` plugin: capture reads the samples of a raw file
+/// (over the `null` PCM, so as fast as the driver takes them). Built with
+/// `--features audio-device`; `.ci/run` runs it.
+#[cfg(feature = "audio-device")]
+#[test]
+fn audio_device_captures_what_the_sound_card_delivers() {
+    let dir = tempfile::tempdir().unwrap();
+    let raw = dir.path().join("mic.raw");
+    let expected: Vec<f64> = (0..8000)
+        .map(|k| f64::from((k as f32 * 0.05).sin() * 0.5))
+        .collect();
+    let bytes: Vec<u8> = expected
+        .iter()
+        .flat_map(|&v| (v as f32).to_le_bytes())
+        .collect();
+    std::fs::write(&raw, bytes).unwrap();
+    let config = dir.path().join("asound.conf");
+    std::fs::write(
+        &config,
+        format!(
+            "</usr/share/alsa/alsa.conf>\npcm.segflow_mic {{\n  type file\n  slave.pcm \"null\"\n  \
+             file \"/dev/null\"\n  infile {:?}\n  format \"raw\"\n}}\n",
+            raw.display().to_string()
+        ),
+    )
+    .unwrap();
+    let graph = dir.path().join("mic.toml");
+    let out = dir.path().join("mic.csv");
+    std::fs::write(
+        &graph,
+        format!(
+            "[graph]\nname = \"mic\"\n\n[nodes.mic]\nkind = \"driver.audio\"\ndevice = \
+             \"alsa:segflow_mic\"\nsample_rate = 8000\nchannels = 1\nsamples = 6000\n\n\
+             [nodes.sink]\nkind = \"sink.csv\"\npath = {}\ninput = \"mic.out\"\n",
+            toml_path(&out)
+        ),
+    )
+    .unwrap();
+    let run = |graph: &std::path::Path| {
+        support::output(
+            Command::new(env!("CARGO_BIN_EXE_segflow"))
+                .arg("run")
+                .arg(graph)
+                .env("ALSA_CONFIG_PATH", &config),
+        )
+    };
+    let result = run(&graph);
+    let (stdout, stderr) = support::text(&result);
+    assert!(result.status.success(), "{stdout}\n{stderr}");
+    let csv = std::fs::read_to_string(&out).unwrap();
+    let rows: Vec<(f64, f64)> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let (t, v) = l.split_once(',').unwrap();
+            (t.parse().unwrap(), v.parse().unwrap())
+        })
+        .collect();
+    assert_eq!(rows.len(), 6000);
+    for (k, ((_, got), want)) in rows.iter().zip(&expected).enumerate() {
+        assert!((got - want).abs() < 1e-7, "frame {k}: {got} vs {want}");
+    }
+    // On the sample clock: 125 µs apart.
+    assert!((rows[5999].0 - rows[0].0 - 5999.0 / 8000.0).abs() < 1e-6);
+    // A device that is not there: named, with the inputs that are.
+    std::fs::write(
+        &graph,
+        std::fs::read_to_string(&graph)
+            .unwrap()
+            .replace("alsa:segflow_mic", "alsa:segflow_no_such_mic"),
+    )
+    .unwrap();
+    let result = run(&graph);
+    let (_, stderr) = support::text(&result);
+    assert!(!result.status.success());
+    assert!(stderr.contains("alsa:segflow_no_such_mic"), "{stderr}");
+}

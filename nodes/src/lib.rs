@@ -26,6 +26,7 @@ pub fn registry() -> Registry {
         .register::<drivers::cyberglove::CyberGloveNode>()
         .register::<drivers::fsr::FsrNode>()
         .register::<drivers::natnet::NatNetNode>()
+        .register::<drivers::audio::AudioNode>()
         .register::<replay::csv::ReplayCsv>()
         .register::<replay::wav::ReplayWav>()
         .register::<signal::lowpass::LowPassNode>()

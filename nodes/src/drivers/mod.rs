@@ -2,6 +2,7 @@
 //! plain code in [`crate::protocol`]; these files add the I/O. A device that vanishes is
 //! waited for (reconnection with backoff, then a gap event) so that the graph keeps running.
 
+pub mod audio;
 pub mod cyberglove;
 pub mod fsr;
 pub mod leptrino;
