@@ -665,7 +665,8 @@ fn natnet_3_frames_become_poses_on_the_frame_clock_and_a_cut_datagram_is_skipped
         corrupt: Some(30),
         ..Script::default()
     };
-    let motive = emulators::Motive::start(natnet::Version::new(3, 0, 0, 0), script, frame_v3);
+    let motive =
+        emulators::Motive::start(natnet::Version::new(3, 0, 0, 0), false, script, frame_v3);
     let params = natnet_params(&motive, "samples = 99");
     let (messages, summary) =
         run_source("driver.natnet", &params, Duration::from_secs(20)).unwrap();
@@ -704,7 +705,7 @@ fn natnet_4_1_untracked_bodies_are_nan_and_a_lost_server_is_reconnected() {
         away: Duration::from_millis(900),
         ..Script::default()
     };
-    let motive = emulators::Motive::start(natnet::Version::V4_1, script, frame_v41);
+    let motive = emulators::Motive::start(natnet::Version::V4_1, false, script, frame_v41);
     let params = natnet_params(&motive, "samples = 120\nbodies = [1, 2]");
     let (messages, summary) =
         run_source("driver.natnet", &params, Duration::from_secs(20)).unwrap();
@@ -725,12 +726,31 @@ fn natnet_4_1_untracked_bodies_are_nan_and_a_lost_server_is_reconnected() {
 }
 
 #[test]
+fn natnet_multicast_frames_arrive_on_the_group() {
+    let script = Script {
+        samples: 80,
+        period: Duration::from_millis(2),
+        ..Script::default()
+    };
+    let motive = emulators::Motive::start(natnet::Version::V4_1, true, script, frame_v41);
+    let params = natnet_params(&motive, "samples = 80");
+    let (messages, summary) =
+        run_source("driver.natnet", &params, Duration::from_secs(20)).unwrap();
+    let (rows, _) = rows_and_gaps(&messages);
+    assert_eq!(rows.len(), 80, "{summary}");
+    for (t, row) in &rows {
+        let k = ((*t as f64 / 1e9 - 10.0) / 0.008).round() as usize;
+        assert_pose(k, row);
+    }
+}
+
+#[test]
 fn natnet_server_that_never_answers_is_an_error_naming_it() {
     let script = Script {
         mute: true,
         ..Script::default()
     };
-    let motive = emulators::Motive::start(natnet::Version::V4_1, script, frame_v41);
+    let motive = emulators::Motive::start(natnet::Version::V4_1, false, script, frame_v41);
     let params = format!(
         "command_port = {}\ninterface = \"127.0.0.1\"\ntimeout_s = 0.3",
         motive.address.port()

@@ -148,10 +148,10 @@ impl Drop for Emulator {
     }
 }
 
-/// An emulated Motive server on UDP loopback (port from the OS), unicast: answers
-/// NAT_CONNECT with its server info and then streams `frame(k)` datagrams to the client
-/// that connected. Follows `script` (`corrupt` sends that frame cut short; while "away" it
-/// neither streams nor answers).
+/// An emulated Motive server on UDP loopback (ports from the OS): answers NAT_CONNECT with its
+/// server info and then streams `frame(k)` datagrams to the client that connected (unicast)
+/// or to a multicast group on the loopback interface. Follows `script` (`corrupt` sends that
+/// frame cut short; while "away" it neither streams nor answers).
 pub struct Motive {
     /// The command address the driver connects to.
     pub address: std::net::SocketAddr,
@@ -163,6 +163,7 @@ impl Motive {
     /// Starts a server speaking `version` whose k-th frame datagram is `frame(k)`.
     pub fn start(
         version: natnet::Version,
+        multicast: bool,
         script: Script,
         frame: impl Fn(usize) -> Vec<u8> + Send + 'static,
     ) -> Motive {
@@ -172,15 +173,43 @@ impl Motive {
             .unwrap();
         let address = socket.local_addr().unwrap();
         let stop = Arc::new(AtomicBool::new(false));
+        const GROUP: [u8; 4] = [239, 255, 42, 99];
+        let data_port = if multicast {
+            std::net::UdpSocket::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port()
+        } else {
+            1511
+        };
+        let group = std::net::SocketAddr::from((GROUP, data_port));
+        if multicast {
+            // Multicast out of the loopback interface only (std has no setter for it).
+            use std::os::fd::AsRawFd;
+            let interface = libc::in_addr {
+                s_addr: u32::from_ne_bytes([127, 0, 0, 1]),
+            };
+            let set = unsafe {
+                libc::setsockopt(
+                    socket.as_raw_fd(),
+                    libc::IPPROTO_IP,
+                    libc::IP_MULTICAST_IF,
+                    (&interface as *const libc::in_addr).cast(),
+                    std::mem::size_of::<libc::in_addr>() as libc::socklen_t,
+                )
+            };
+            assert_eq!(set, 0, "IP_MULTICAST_IF");
+        }
         let info = natnet::ServerInfo {
             application_name: "Motive (emulated)".into(),
             server_version: natnet::Version::new(3, 1, 0, 0),
             protocol_version: version,
             high_res_clock_frequency: 1_000_000,
             connection: natnet::ConnectionInfo {
-                data_port: 1511,
-                multicast: false,
-                multicast_group: [239, 255, 42, 99],
+                data_port,
+                multicast,
+                multicast_group: GROUP,
             },
         }
         .to_datagram()
@@ -203,11 +232,16 @@ impl Motive {
                     {
                         socket.send_to(&info, from).unwrap();
                         client = Some(from);
-                        next = Instant::now();
+                        // A multicast client joins the group after the handshake.
+                        next =
+                            Instant::now() + Duration::from_millis(if multicast { 100 } else { 0 });
                     }
-                    let Some(to) = client else {
+                    let Some(mut to) = client else {
                         continue;
                     };
+                    if multicast {
+                        to = group;
+                    }
                     if k >= script.samples || Instant::now() < next {
                         continue;
                     }
