@@ -99,11 +99,26 @@ pub fn started_node(
         graph: "g".into(),
         inputs: inputs.to_vec(),
     };
-    let params = toml::from_str(params).map_err(|e| e.to_string())?;
+    let table = toml::from_str(params).map_err(|e| e.to_string())?;
     let mut node = info
-        .build(params, &ctx)
+        .build(table, &ctx)
         .map_err(|e| format!("{}: {}", e.field.unwrap_or_default(), e.message))?;
-    let mut out = segflow::Outputs::collecting(info.outputs);
+    let ports = info.outputs_for(&params_table(params)).unwrap_or_default();
+    let mut out = segflow::Outputs::collecting_declared(&ports);
     node.start(&mut out).map_err(|e| format!("{e:#}"))?;
     Ok((node, out))
+}
+
+fn params_table(params: &str) -> toml::Table {
+    toml::from_str(params).unwrap_or_default()
+}
+
+/// The rows of the shipped demo recording `data/demo/peg_in_hole/trial01/ft.csv` (a
+/// simulated trial: the count is read, not assumed).
+pub fn demo_rows() -> usize {
+    std::fs::read_to_string(workspace().join("data/demo/peg_in_hole/trial01/ft.csv"))
+        .expect("the demo recording")
+        .lines()
+        .count()
+        - 1
 }

@@ -2,6 +2,7 @@
 //! source). Every other hook has a default.
 
 use crate::message::{Body, Message, MessageKind, Samples};
+use crate::registry::DeclaredOutput;
 
 /// Errors a node returns while running; the runtime adds the node id and kind.
 pub type NodeError = anyhow::Error;
@@ -56,6 +57,16 @@ pub trait Node: Send {
     }
 }
 
+fn declared(ports: &[crate::registry::OutputPort]) -> Vec<DeclaredOutput> {
+    ports
+        .iter()
+        .map(|p| DeclaredOutput {
+            port: p.name.to_owned(),
+            kind: p.kind,
+        })
+        .collect()
+}
+
 /// Where an output port's messages go (the runtime's edges).
 pub trait Publish: Send {
     /// Delivers one message, its sequence number stamped.
@@ -68,7 +79,7 @@ enum Destination {
 }
 
 struct OutPort {
-    name: &'static str,
+    name: String,
     kind: MessageKind,
     seq: u64,
     destination: Destination,
@@ -84,11 +95,16 @@ pub struct Outputs {
 impl Outputs {
     /// Outputs that keep every message in memory, for calling a node directly.
     pub fn collecting(ports: &[crate::registry::OutputPort]) -> Self {
+        Self::collecting_declared(&declared(ports))
+    }
+
+    /// The same for ports named by a node's parameters ([`crate::registry::KindInfo::outputs_for`]).
+    pub fn collecting_declared(ports: &[DeclaredOutput]) -> Self {
         Outputs {
             ports: ports
                 .iter()
                 .map(|p| OutPort {
-                    name: p.name,
+                    name: p.port.clone(),
                     kind: p.kind,
                     seq: 0,
                     destination: Destination::Collect(Vec::new()),
@@ -98,17 +114,15 @@ impl Outputs {
         }
     }
 
-    /// Outputs that hand every message to a publisher (the runtime's edges).
-    pub fn publishing(
-        ports: &[crate::registry::OutputPort],
-        publishers: Vec<Box<dyn Publish>>,
-    ) -> Self {
+    /// Outputs that hand every message to a publisher (the runtime's edges), one per port in
+    /// port order.
+    pub fn publishing(ports: &[DeclaredOutput], publishers: Vec<Box<dyn Publish>>) -> Self {
         Outputs {
             ports: ports
                 .iter()
                 .zip(publishers)
                 .map(|(p, publisher)| OutPort {
-                    name: p.name,
+                    name: p.port.clone(),
                     kind: p.kind,
                     seq: 0,
                     destination: Destination::Publish(publisher),

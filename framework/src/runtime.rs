@@ -21,7 +21,7 @@ use crate::graph::spec::{PeerLoss, QueuePolicy};
 use crate::message::{Body, Message};
 use crate::node::{Flow, Node, NodeError, Outputs, Publish};
 use crate::peers::{Inject, InputLink, Peers, Remote, status_key, token_key};
-use crate::registry::{BuildContext, Registry};
+use crate::registry::{BuildContext, DeclaredOutput, Registry};
 use crate::wire::{self, Decoder};
 
 /// Asks the sources to stop; the rest of the graph then drains and flushes.
@@ -756,7 +756,15 @@ pub async fn run(
             }
             publishers.push(Box::new(edge));
         }
-        let out = Outputs::publishing(info.outputs, publishers);
+        let ports: Vec<DeclaredOutput> = planned
+            .outputs
+            .iter()
+            .map(|o| DeclaredOutput {
+                port: o.port.clone(),
+                kind: o.kind,
+            })
+            .collect();
+        let out = Outputs::publishing(&ports, publishers);
         prepared.push((
             planned.id.clone(),
             info.kind,

@@ -1,6 +1,7 @@
 //! Sources that play recordings.
 
 pub mod csv;
+pub mod trial;
 pub mod wav;
 
 use std::time::{Duration, Instant};
