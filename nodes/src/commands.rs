@@ -63,3 +63,91 @@ fn run_stats(matches: &clap::ArgMatches) -> Result<(), CliError> {
     );
     Ok(())
 }
+
+/// Simulated demonstrations with their ground truth, written as a dataset.
+#[derive(Debug, Args)]
+struct SimulateArgs {
+    /// The task: peg_in_hole, bottle_lid or bimanual_bottle.
+    task: String,
+    /// How many trials.
+    #[arg(long, default_value_t = 20)]
+    trials: u64,
+    /// Seed of the randomness: the same seed gives the same dataset.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The dataset folder to write (trial01, trial02, …).
+    #[arg(long)]
+    out: PathBuf,
+    /// The demonstrator: a preset (A, B, C) whose speed, force and consistency differ.
+    #[arg(long, default_value = "A")]
+    demonstrator: String,
+    /// Replace trials already in the folder.
+    #[arg(long)]
+    overwrite: bool,
+}
+
+/// `segflow simulate TASK --trials N --seed S --out DIR`: a labelled dataset from the
+/// simulator, for demos, tests and the evaluation.
+pub fn simulate() -> Tool {
+    let command = SimulateArgs::augment_args(clap::Command::new("simulate"));
+    Tool {
+        command,
+        run: run_simulate,
+    }
+}
+
+fn run_simulate(matches: &clap::ArgMatches) -> Result<(), CliError> {
+    use crate::maths::simulate::{self, Demonstrator, TASKS};
+    let args =
+        SimulateArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
+    if !TASKS.contains(&args.task.as_str()) {
+        return Err(CliError::Usage(format!(
+            "unknown task `{}`; choose one of {}",
+            args.task,
+            TASKS.join(", ")
+        )));
+    }
+    let who = Demonstrator::preset(&args.demonstrator).ok_or_else(|| {
+        CliError::Usage(format!(
+            "unknown demonstrator `{}`; the presets are A, B and C",
+            args.demonstrator
+        ))
+    })?;
+    if args.trials == 0 || args.trials > 999 {
+        return Err(CliError::Usage(format!(
+            "--trials must be 1 to 999, found {}",
+            args.trials
+        )));
+    }
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", args.out.display()))?;
+    for trial in 0..args.trials {
+        let dir = args.out.join(format!("trial{:02}", trial + 1));
+        if dir.exists() && !args.overwrite {
+            return Err(anyhow::anyhow!(
+                "{} exists; pass --overwrite to replace it, or choose another --out",
+                dir.display()
+            )
+            .into());
+        }
+        eprint!("\r{} trial {}/{}", args.task, trial + 1, args.trials);
+        let sim = simulate::simulate(&args.task, &who, args.seed, trial)?;
+        // Written beside, then moved in place: Ctrl-C never leaves half a trial.
+        let partial = args.out.join(format!(".trial{:02}.partial", trial + 1));
+        let _ = std::fs::remove_dir_all(&partial);
+        sim.write(&partial)?;
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::rename(&partial, &dir)
+            .map_err(|e| anyhow::anyhow!("cannot move {} into place: {e}", dir.display()))?;
+    }
+    eprintln!();
+    println!(
+        "wrote {} {} trial(s) (demonstrator {}, seed {}) to {}",
+        args.trials,
+        args.task,
+        who.name,
+        args.seed,
+        args.out.display()
+    );
+    Ok(())
+}

@@ -13,6 +13,7 @@ pub mod maths;
 pub mod protocol;
 pub mod replay;
 pub mod signal;
+pub mod sim;
 pub mod sinks;
 pub mod stream;
 pub mod tcpd;
@@ -29,6 +30,10 @@ pub fn registry() -> Registry {
         .register::<drivers::audio::AudioNode>()
         .register::<replay::csv::ReplayCsv>()
         .register::<replay::wav::ReplayWav>()
+        .register::<replay::trial::ReplayTrial>()
+        .register::<sim::peg_in_hole::Node>()
+        .register::<sim::bottle_lid::Node>()
+        .register::<sim::bimanual_bottle::Node>()
         .register::<signal::lowpass::LowPassNode>()
         .register::<signal::derivative::DerivativeNode>()
         .register::<signal::normalize::NormalizeNode>()

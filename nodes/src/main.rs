@@ -5,6 +5,9 @@ use std::process::ExitCode;
 fn main() -> ExitCode {
     segflow::cli::main_with(
         segflow_nodes::registry(),
-        vec![segflow_nodes::commands::stats()],
+        vec![
+            segflow_nodes::commands::stats(),
+            segflow_nodes::commands::simulate(),
+        ],
     )
 }

@@ -7,4 +7,5 @@ pub mod decimate;
 pub mod derivative;
 pub mod dft;
 pub mod lowpass;
+pub mod simulate;
 pub mod tcpd;
