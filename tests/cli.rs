@@ -26,11 +26,15 @@ fn the_readme_run_command_works_and_says_where_the_output_went() {
     assert!(out.status.success(), "{stdout}\n{stderr}");
     assert!(stderr.contains("graph `demo` finished in"), "{stderr}");
     assert!(
-        stderr.contains(&format!("sink: wrote 1500 rows to {}", out_csv.display())),
+        stderr.contains(&format!(
+            "sink: wrote {} rows to {}",
+            support::demo_rows(),
+            out_csv.display()
+        )),
         "{stderr}"
     );
     let written = std::fs::read_to_string(&out_csv).unwrap();
-    assert_eq!(written.lines().count(), 1501);
+    assert_eq!(written.lines().count(), support::demo_rows() + 1);
     assert!(written.starts_with("t,fx[N],fy[N],fz[N],mx[Nm],my[Nm],mz[Nm]\n"));
 }
 
@@ -53,7 +57,7 @@ fn set_overrides_parameters_and_json_reports() {
         );
         assert!(out.status.success(), "{:?}", text(&out));
         let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        assert_eq!(report["edges"][0]["samples"], 1500);
+        assert_eq!(report["edges"][0]["samples"], support::demo_rows());
         std::fs::read_to_string(path).unwrap()
     };
     let slow = run("0.5", "slow.csv");

@@ -43,11 +43,14 @@ fn a_python_node_between_rust_nodes_matches_the_rust_twin() {
             .arg(format!("sink.path={}", python.display())),
     );
     assert!(
-        report.contains("double.out -> sink.input  1500 samples"),
+        report.contains(&format!(
+            "double.out -> sink.input  {} samples",
+            support::demo_rows()
+        )),
         "{report}"
     );
     let (r, p) = (read(&rust), read(&python));
-    assert_eq!(r.lines().count(), 1501);
+    assert_eq!(r.lines().count(), support::demo_rows() + 1);
     assert_eq!(
         r, p,
         "the Python node's output differs from example.scale's"
@@ -98,7 +101,7 @@ fn a_python_node_on_another_machine_reaches_both_neighbours() {
     assert!(lab.status.success(), "{:?}", text(&lab));
     assert!(analysis.status.success(), "{:?}", text(&analysis));
     let rows: Vec<String> = read(&sink).lines().map(str::to_owned).collect();
-    assert_eq!(rows.len(), 1501);
+    assert_eq!(rows.len(), support::demo_rows() + 1);
     assert!(rows[0].starts_with("t,fx[N×2]"), "{}", rows[0]);
 }
 

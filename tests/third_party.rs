@@ -83,12 +83,15 @@ fn the_embedding_example_runs() {
     assert!(out.status.success(), "{stdout}{stderr}");
     assert!(stdout.contains("graph `embedded` finished"), "{stdout}");
     assert!(
-        stdout.contains("half.out -> sink.input  1500 samples"),
+        stdout.contains(&format!(
+            "half.out -> sink.input  {} samples",
+            support::demo_rows()
+        )),
         "{stdout}"
     );
     assert_eq!(
         std::fs::read_to_string(&path).unwrap().lines().count(),
-        1501
+        support::demo_rows() + 1
     );
 }
 
