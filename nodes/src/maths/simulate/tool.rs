@@ -4,9 +4,9 @@
 //! tool reads the hand's force and the contact's moment about the sensor; the motion capture
 //! reads the tool's pose. Everything is integrated at 1 kHz and sampled every 8 ms.
 //!
-//! Contact onsets are underdamped (the tool's mass on the contact spring), which gives the
-//! small fluctuation of about 0.5 N that paper 000 Fig. 4 shows at contact, followed by the
-//! slower rise of the hand's pressing force.
+//! At a contact onset the tool's mass on the stiff, lightly damped contact gives a fast change
+//! of 0.5–1 N within some 30 ms (paper 000 Fig. 4 shows about 0.5 N), followed by the slower
+//! rise of the hand's pressing force.
 
 use nalgebra::Vector3;
 
