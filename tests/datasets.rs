@@ -355,4 +355,13 @@ inputs = ["sim.pose"]
     std::fs::write(&graph, bad).unwrap();
     let (ok, _, stderr) = segflow(&["run", graph.to_str().unwrap()]);
     assert!(!ok && stderr.contains("source.ft"), "{stderr}");
+    // A trial folder that is not there is the one problem reported (not its wirings).
+    let missing = std::fs::read_to_string(&graph)
+        .unwrap()
+        .replace("bimanual_bottle/trial01", "bimanual_bottle/trial99");
+    std::fs::write(&graph, missing).unwrap();
+    let (ok, _, stderr) = segflow(&["check", graph.to_str().unwrap()]);
+    assert!(!ok, "{stderr}");
+    assert!(stderr.contains("cannot read the trial folder"), "{stderr}");
+    assert!(stderr.contains("1 problem found"), "{stderr}");
 }

@@ -131,7 +131,8 @@ impl NodeKind for ReplayTrial {
     const OUTPUTS_FROM_PARAMS: bool = true;
 
     fn outputs_for(params: &Params) -> Option<Vec<DeclaredOutput>> {
-        let (csv, wav) = chosen_streams(params).unwrap_or_default();
+        // Unknown when the folder cannot be read: `build` reports why, not the wirings.
+        let (csv, wav) = chosen_streams(params).ok()?;
         Some(
             csv.into_iter()
                 .chain(wav)
