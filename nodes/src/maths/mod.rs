@@ -6,6 +6,7 @@ pub mod changepoint;
 pub mod decimate;
 pub mod derivative;
 pub mod dft;
+pub mod evaluate;
 pub mod lowpass;
 pub mod simulate;
 pub mod tcpd;
