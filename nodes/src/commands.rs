@@ -151,3 +151,64 @@ fn run_simulate(matches: &clap::ArgMatches) -> Result<(), CliError> {
     );
     Ok(())
 }
+
+/// Scores a segmentation graph on a labelled dataset.
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// The graph: node `source` reads a trial folder (`path`), node `sink` writes change
+    /// points (`path`, a CSV `t,index`).
+    graph: PathBuf,
+    /// The dataset: a folder of labelled trials (or one trial).
+    #[arg(long)]
+    dataset: PathBuf,
+    /// NODE.PARAM=VALUE for every run, e.g. `--set normalize.stats=DATASET/stats.toml`.
+    #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
+    sets: Vec<String>,
+    /// Trials run at once; default the number of cores.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// One JSON object instead of the tables.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `segflow eval GRAPH --dataset DIR`: detection rates, false positives, precision, recall and
+/// F-score (paper 000's labelled points), or timing errors, borders and undetected cues
+/// (paper 001's cues), per trial and over the dataset.
+pub fn eval() -> Tool {
+    let command = EvalArgs::augment_args(clap::Command::new("eval"));
+    Tool {
+        command,
+        run: run_eval,
+    }
+}
+
+fn run_eval(matches: &clap::ArgMatches) -> Result<(), CliError> {
+    let args = EvalArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
+    if let Some(bad) = args.sets.iter().find(|s| !s.contains('=')) {
+        return Err(CliError::Usage(format!(
+            "--set {bad}: expected NODE.PARAM=VALUE"
+        )));
+    }
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if jobs == 0 {
+        return Err(CliError::Usage("--jobs must be at least 1".into()));
+    }
+    let report = crate::eval::evaluate(&crate::eval::Options {
+        graph: args.graph,
+        dataset: args.dataset,
+        sets: args.sets,
+        jobs,
+    })?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?
+        );
+    } else {
+        print!("{}", crate::eval::table(&report));
+    }
+    Ok(())
+}

@@ -7,6 +7,7 @@ pub mod changepoint;
 pub mod commands;
 pub mod dataset;
 mod drivers;
+pub mod eval;
 pub mod features;
 pub mod mask;
 pub mod maths;

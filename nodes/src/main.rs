@@ -8,6 +8,7 @@ fn main() -> ExitCode {
         vec![
             segflow_nodes::commands::stats(),
             segflow_nodes::commands::simulate(),
+            segflow_nodes::commands::eval(),
         ],
     )
 }
