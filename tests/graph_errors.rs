@@ -503,3 +503,144 @@ fn zenoh_tables_must_name_machines_of_the_graph() {
         "{found:#?}"
     );
 }
+
+/// Writes `files` into a fresh folder and loads the first one from there.
+fn load_with_includes(
+    files: &[(&str, &str)],
+) -> (
+    tempfile::TempDir,
+    Result<segflow::graph::Graph, Vec<String>>,
+) {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, text) in files {
+        let path = dir.path().join(name);
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(path, text).unwrap();
+    }
+    let loaded = segflow::graph::load_file(
+        &dir.path().join(files[0].0),
+        &[],
+        &registry(),
+        segflow::graph::Links::Verify,
+    )
+    .map_err(|e| e.messages());
+    (dir, loaded)
+}
+
+const SHARED: &str = r#"# shared preprocessing
+[graph]
+description = "a fragment"
+
+[nodes.ft]
+kind = "replay.csv"
+path = "ft.csv"
+
+[nodes.lpf]
+kind = "signal.lowpass"
+cutoff_hz = 8.0
+input = "ft.out"
+"#;
+
+#[test]
+fn includes_merge_node_tables_key_by_key() {
+    let method = r#"[graph]
+include = ["common/shared.toml"]
+
+[nodes.lpf]
+cutoff_hz = 1.0
+
+[nodes.sink]
+kind = "sink.csv"
+path = "out.csv"
+input = "lpf.out"
+"#;
+    let (_dir, graph) =
+        load_with_includes(&[("method.toml", method), ("common/shared.toml", SHARED)]);
+    let graph = graph.expect("the merged graph loads");
+    let ids: Vec<_> = graph.nodes.iter().map(|n| n.id.as_str()).collect();
+    assert_eq!(
+        ids,
+        ["ft", "lpf", "sink"],
+        "included nodes first, in file order"
+    );
+    let lpf = &graph.nodes[1];
+    assert_eq!(
+        lpf.kind, "signal.lowpass",
+        "the kind comes from the include"
+    );
+    assert_eq!(
+        lpf.params["cutoff_hz"],
+        toml::Value::Float(1.0),
+        "the includer wins"
+    );
+    assert_eq!(lpf.inputs[0].from_node, "ft");
+    assert_eq!(graph.name, "method", "the name is the including file's");
+}
+
+#[test]
+fn include_mistakes_name_the_file_and_line() {
+    let with = |include: &str| {
+        format!(
+            "[graph]\ninclude = {include}\n\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"o.csv\"\ninput = \"lpf.out\"\n"
+        )
+    };
+    let one = |files: &[(&str, &str)]| {
+        let (_dir, loaded) = load_with_includes(files);
+        let problems = loaded.err().expect("refused");
+        assert_eq!(problems.len(), 1, "{problems:#?}");
+        problems[0].clone()
+    };
+
+    let missing = one(&[("m.toml", &with("[\"nope.toml\"]"))]);
+    assert!(
+        missing.contains("m.toml:2:12: cannot read included graph file")
+            && missing.contains("nope.toml"),
+        "{missing}"
+    );
+
+    let wrong_type = one(&[
+        ("m.toml", &with("\"shared.toml\"")),
+        ("shared.toml", SHARED),
+    ]);
+    assert!(
+        wrong_type.contains("m.toml:2:11: `include` must list graph files"),
+        "{wrong_type}"
+    );
+
+    let cycle = one(&[
+        ("m.toml", &with("[\"a.toml\"]")),
+        ("a.toml", "[graph]\ninclude = [\"m.toml\"]\n"),
+    ]);
+    assert!(
+        cycle.contains("a.toml:2:12:") && cycle.contains("includes itself"),
+        "{cycle}"
+    );
+
+    let setting = one(&[
+        ("m.toml", &with("[\"shared.toml\"]")),
+        (
+            "shared.toml",
+            &SHARED.replace("description", "queue_size = 4\ndescription"),
+        ),
+    ]);
+    assert!(
+        setting
+            .contains("shared.toml:3:1: `graph.queue_size` in an included file would be ignored"),
+        "{setting}"
+    );
+
+    // A mistake inside an included node is located in the included file.
+    let inner = one(&[
+        ("m.toml", &with("[\"shared.toml\"]")),
+        (
+            "shared.toml",
+            &SHARED.replace("cutoff_hz = 8.0", "cutof_hz = 8.0"),
+        ),
+    ]);
+    assert!(
+        inner.contains(
+            "shared.toml:11:1: node `lpf` (signal.lowpass): unknown parameter `cutof_hz`"
+        ),
+        "{inner}"
+    );
+}

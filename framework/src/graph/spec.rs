@@ -239,20 +239,26 @@ pub fn is_key_chunk(id: &str) -> bool {
             .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
 }
 
-/// Parses graph text. `file_name` is used in messages and as the default graph name.
-pub fn parse(
+/// One graph file after its includes: its top-level tables other than `nodes` (with
+/// `graph.include` taken out), and the nodes of its includes with its own merged over them.
+struct Layer {
+    root: toml::Table,
+    nodes: Vec<(String, toml::Table)>,
+}
+
+/// Reads one graph file and, first, the files its `[graph] include = [...]` names (relative
+/// to it). Same-id node tables merge key by key, later files winning, so a method's graph
+/// states only what differs from the shared preprocessing. `chain` holds the files being read,
+/// to refuse an include cycle.
+fn read_layer(
     file_name: &str,
     text: &str,
-    overrides: &[Override],
-) -> Result<ParsedGraph, LoadError> {
-    let mut sources = Sources::default();
+    sources: &mut Sources,
+    spans: &mut SpanMap,
+    diags: &mut Vec<Diagnostic>,
+    chain: &mut Vec<std::path::PathBuf>,
+) -> Option<Layer> {
     let file = sources.add(file_name, text);
-    let fail = |sources: Sources, diagnostics| LoadError {
-        sources,
-        diagnostics,
-    };
-    let mut diags = Vec::new();
-
     let doc = match DeTable::parse(text) {
         Ok(d) => d,
         Err(e) => {
@@ -261,7 +267,7 @@ pub fn parse(
                 range,
             });
             let message = e.message().trim().to_owned();
-            let diag = if message.contains("duplicate key") {
+            diags.push(if message.contains("duplicate key") {
                 let key = e
                     .span()
                     .and_then(|r| text.get(r))
@@ -273,12 +279,12 @@ pub fn parse(
             } else {
                 Diagnostic::new(format!("TOML syntax error: {message}"), span)
                     .expected("valid TOML")
-            };
-            return Err(fail(sources, vec![diag]));
+            });
+            return None;
         }
     };
-    let mut spans = SpanMap::default();
-    spans.record_table(file, "", doc.get_ref());
+    let mut own = SpanMap::default();
+    own.record_table(file, "", doc.get_ref());
     let mut root: toml::Table = match toml::from_str(text) {
         Ok(t) => t,
         Err(e) => {
@@ -286,25 +292,164 @@ pub fn parse(
                 source: file,
                 range,
             });
-            return Err(fail(
-                sources,
-                vec![Diagnostic::new(
-                    format!("TOML error: {}", e.message().trim()),
-                    span,
-                )],
+            diags.push(Diagnostic::new(
+                format!("TOML error: {}", e.message().trim()),
+                span,
             ));
+            return None;
         }
     };
-
     for key in root.keys() {
         if !["graph", "nodes", "zenoh"].contains(&key.as_str()) {
             diags.push(
-                Diagnostic::new(format!("unknown top-level table `{key}`"), spans.key(key))
+                Diagnostic::new(format!("unknown top-level table `{key}`"), own.key(key))
                     .expected("`graph`, `nodes` or `zenoh`")
                     .did_you_mean(closest(key, ["graph", "nodes", "zenoh"])),
             );
         }
     }
+    let included = !chain.is_empty();
+    chain.push(std::fs::canonicalize(file_name).unwrap_or_else(|_| file_name.into()));
+
+    let mut nodes: Vec<(String, toml::Table)> = Vec::new();
+    let includes = match root.get_mut("graph").and_then(|g| g.as_table_mut()) {
+        Some(graph) => graph.remove("include"),
+        None => None,
+    };
+    let includes = match includes {
+        None => Vec::new(),
+        Some(toml::Value::Array(list)) if list.iter().all(|v| v.is_str()) => list
+            .into_iter()
+            .filter_map(|v| v.as_str().map(str::to_owned))
+            .collect(),
+        Some(_) => {
+            diags.push(
+                Diagnostic::new(
+                    "`include` must list graph files",
+                    own.value("graph.include"),
+                )
+                .expected("an array of paths relative to this file, e.g. [\"common.toml\"]"),
+            );
+            Vec::new()
+        }
+    };
+    let dir = std::path::Path::new(file_name)
+        .parent()
+        .unwrap_or(std::path::Path::new(""));
+    for (i, include) in includes.iter().enumerate() {
+        let path = dir.join(include);
+        let name = path.display().to_string();
+        let at = own.value(&format!("graph.include[{i}]"));
+        let canonical = std::fs::canonicalize(&path).unwrap_or_else(|_| path.clone());
+        if chain.contains(&canonical) {
+            diags.push(
+                Diagnostic::new(format!("{name} includes itself, through {file_name}"), at)
+                    .expected("includes that do not lead back to a file being read"),
+            );
+            continue;
+        }
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) => {
+                diags.push(
+                    Diagnostic::new(format!("cannot read included graph file {name}: {e}"), at)
+                        .expected("a readable graph file, relative to the including file"),
+                );
+                continue;
+            }
+        };
+        if let Some(layer) = read_layer(&name, &text, sources, spans, diags, chain) {
+            merge_nodes(&mut nodes, layer.nodes);
+        }
+    }
+    chain.pop();
+
+    if included {
+        for (table, allowed) in [("graph", &["description"][..]), ("zenoh", &[][..])] {
+            let Some(toml::Value::Table(t)) = root.get(table) else {
+                continue;
+            };
+            for key in t.keys().filter(|k| !allowed.contains(&k.as_str())) {
+                diags.push(
+                    Diagnostic::new(
+                        format!("`{table}.{key}` in an included file would be ignored"),
+                        own.key(&format!("{table}.{key}")),
+                    )
+                    .expected("only `[nodes.<id>]` tables, `include` and `description`")
+                    .help("set it in the graph that includes this file"),
+                );
+            }
+        }
+    }
+
+    let mut mine = Vec::new();
+    match root.remove("nodes") {
+        Some(toml::Value::Table(table)) => {
+            for (id, value) in table {
+                let path = format!("nodes.{id}");
+                match value {
+                    toml::Value::Table(fields) => mine.push((id, fields)),
+                    _ => diags.push(
+                        Diagnostic::new(format!("node `{id}` must be a table"), own.value(&path))
+                            .expected(format!("a `[nodes.{id}]` table with a `kind`")),
+                    ),
+                }
+            }
+        }
+        Some(other) => diags.push(
+            Diagnostic::new(
+                format!("`nodes` must be a table, found a {}", other.type_str()),
+                own.value("nodes"),
+            )
+            .expected("`[nodes.<id>]` tables"),
+        ),
+        None => {}
+    }
+    // toml keeps tables sorted by key; keep the file order instead, so plans read like the file.
+    mine.sort_by_key(|(id, _)| own.node(id).map(|s| s.range.start).unwrap_or(usize::MAX));
+    merge_nodes(&mut nodes, mine);
+    spans.values.extend(own.values);
+    spans.keys.extend(own.keys);
+    Some(Layer { root, nodes })
+}
+
+/// Merges `later` over `nodes`: a known id gets the later keys, a new id is appended.
+fn merge_nodes(nodes: &mut Vec<(String, toml::Table)>, later: Vec<(String, toml::Table)>) {
+    for (id, fields) in later {
+        match nodes.iter_mut().find(|(known, _)| *known == id) {
+            Some((_, known)) => known.extend(fields),
+            None => nodes.push((id, fields)),
+        }
+    }
+}
+
+/// Parses graph text. `file_name` is used in messages and as the default graph name.
+pub fn parse(
+    file_name: &str,
+    text: &str,
+    overrides: &[Override],
+) -> Result<ParsedGraph, LoadError> {
+    let mut sources = Sources::default();
+    let mut spans = SpanMap::default();
+    let mut diags = Vec::new();
+    let fail = |sources: Sources, diagnostics| LoadError {
+        sources,
+        diagnostics,
+    };
+    let Some(Layer {
+        mut root,
+        nodes: merged,
+    }) = read_layer(
+        file_name,
+        text,
+        &mut sources,
+        &mut spans,
+        &mut diags,
+        &mut Vec::new(),
+    )
+    else {
+        return Err(fail(sources, diags));
+    };
 
     let settings_table = match root.remove("graph") {
         None => toml::Table::new(),
@@ -379,83 +524,62 @@ pub fn parse(
     };
 
     let mut nodes = Vec::new();
-    match root.remove("nodes") {
-        Some(toml::Value::Table(table)) => {
-            for (id, value) in table {
-                let path = format!("nodes.{id}");
-                let toml::Value::Table(mut fields) = value else {
-                    diags.push(
-                        Diagnostic::new(format!("node `{id}` must be a table"), spans.value(&path))
-                            .expected(format!("a `[nodes.{id}]` table with a `kind`")),
-                    );
-                    continue;
-                };
-                if !is_key_chunk(&id) {
-                    diags.push(
-                        Diagnostic::new(
-                            format!("node id `{id}` cannot be used in Zenoh keys"),
-                            spans.key(&path),
-                        )
-                        .expected("lower-case letters, digits, `_` and `-` only"),
-                    );
-                }
-                let kind = match fields.remove("kind") {
-                    Some(toml::Value::String(k)) => k,
-                    Some(other) => {
-                        diags.push(
-                            Diagnostic::new(
-                                format!(
-                                    "`kind` of node `{id}` must be a string, found a {}",
-                                    other.type_str()
-                                ),
-                                spans.value(&format!("{path}.kind")),
-                            )
-                            .expected("a kind name such as \"replay.csv\" (see `segflow nodes`)"),
-                        );
-                        continue;
-                    }
-                    None => {
-                        diags.push(
-                            Diagnostic::new(format!("node `{id}` has no `kind`"), spans.key(&path))
-                                .expected(
-                                    "a `kind = \"...\"` line (see `segflow nodes` for the kinds)",
-                                ),
-                        );
-                        continue;
-                    }
-                };
-                let machine = match fields.remove("machine") {
-                    None => None,
-                    Some(toml::Value::String(m)) if is_key_chunk(&m) => Some(m),
-                    Some(other) => {
-                        diags.push(
-                            Diagnostic::new(
-                                format!("`machine` of node `{id}` must be a machine name"),
-                                spans.value(&format!("{path}.machine")),
-                            )
-                            .expected(format!(
-                                "a string of lower-case letters, digits, `_` and `-`, found {other}"
-                            )),
-                        );
-                        None
-                    }
-                };
-                nodes.push(NodeSpec {
-                    id,
-                    kind,
-                    machine,
-                    fields,
-                });
-            }
+    for (id, mut fields) in merged {
+        let path = format!("nodes.{id}");
+        if !is_key_chunk(&id) {
+            diags.push(
+                Diagnostic::new(
+                    format!("node id `{id}` cannot be used in Zenoh keys"),
+                    spans.key(&path),
+                )
+                .expected("lower-case letters, digits, `_` and `-` only"),
+            );
         }
-        Some(other) => diags.push(
-            Diagnostic::new(
-                format!("`nodes` must be a table, found a {}", other.type_str()),
-                spans.value("nodes"),
-            )
-            .expected("`[nodes.<id>]` tables"),
-        ),
-        None => {}
+        let kind = match fields.remove("kind") {
+            Some(toml::Value::String(k)) => k,
+            Some(other) => {
+                diags.push(
+                    Diagnostic::new(
+                        format!(
+                            "`kind` of node `{id}` must be a string, found a {}",
+                            other.type_str()
+                        ),
+                        spans.value(&format!("{path}.kind")),
+                    )
+                    .expected("a kind name such as \"replay.csv\" (see `segflow nodes`)"),
+                );
+                continue;
+            }
+            None => {
+                diags.push(
+                    Diagnostic::new(format!("node `{id}` has no `kind`"), spans.key(&path))
+                        .expected("a `kind = \"...\"` line (see `segflow nodes` for the kinds)"),
+                );
+                continue;
+            }
+        };
+        let machine = match fields.remove("machine") {
+            None => None,
+            Some(toml::Value::String(m)) if is_key_chunk(&m) => Some(m),
+            Some(other) => {
+                diags.push(
+                    Diagnostic::new(
+                        format!("`machine` of node `{id}` must be a machine name"),
+                        spans.value(&format!("{path}.machine")),
+                    )
+                    .expected(format!(
+                        "a string of lower-case letters, digits, `_` and `-`, found {other}"
+                    )),
+                );
+                None
+            }
+        };
+        nodes.push(NodeSpec {
+            id,
+            kind,
+            machine,
+            fields,
+        });
     }
     if nodes.is_empty() && diags.is_empty() {
         diags.push(
@@ -463,13 +587,6 @@ pub fn parse(
                 .expected("at least one `[nodes.<id>]` table with a `kind`"),
         );
     }
-    // toml keeps tables sorted by key; keep the file order instead, so plans read like the file.
-    nodes.sort_by_key(|n| {
-        spans
-            .node(&n.id)
-            .map(|s| s.range.start)
-            .unwrap_or(usize::MAX)
-    });
 
     for o in overrides {
         let source = sources.add(format!("--set {}", o.text), o.text.clone());
