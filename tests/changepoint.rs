@@ -228,11 +228,16 @@ input = "contact.segments"
 kind = "sink.csv"
 path = "{borders}"
 input = "sub.segments"
+[nodes.changes]
+kind = "sink.csv"
+path = "{changes}"
+input = "sub.out"
 "#,
             tactile = tactile.display(),
             audio = audio.display(),
             contacts = dir.path().join("contacts.csv").display(),
             borders = dir.path().join("borders.csv").display(),
+            changes = dir.path().join("changes.csv").display(),
         ),
     )
     .unwrap();
@@ -274,6 +279,23 @@ input = "sub.segments"
     );
     assert_eq!(rows.first().map(|r| r.0), Some(1000), "{borders}");
     assert!(rows.len() <= 6, "{borders}");
+    // The change points: every kept segment's start, the audio change inside, and where the
+    // dropped no-contact segment begins (the last contact's end, 5 s).
+    let changes = std::fs::read_to_string(dir.path().join("changes.csv")).unwrap();
+    let at: Vec<u64> = changes
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect();
+    for expected in [1000, 2000, 4000, 5000] {
+        assert!(at.contains(&expected), "{expected} missing: {changes}");
+    }
+    assert!(at.iter().any(|i| i.abs_diff(3000) <= 20), "{changes}");
+    assert_eq!(
+        at.len(),
+        rows.len() + 1,
+        "kept starts and the dropped one: {changes}"
+    );
 }
 
 #[test]

@@ -233,3 +233,70 @@ fn ctrl_c_stops_the_sources_flushes_the_sinks_and_exits_0() {
         "{stderr}"
     );
 }
+
+#[test]
+fn set_file_applies_a_settings_file_before_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let settings = dir.path().join("best.toml");
+    let check = |file_text: &str, extra: &[&str]| {
+        std::fs::write(&settings, file_text).unwrap();
+        output(
+            segflow_cmd()
+                .args(["check", "graphs/demo.toml", "--json", "--set-file"])
+                .arg(&settings)
+                .args(extra),
+        )
+    };
+    let cutoff = |out: &std::process::Output| {
+        assert!(out.status.success(), "{:?}", text(out));
+        let plan: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        plan["machines"][0]["nodes"][1]["params"]["cutoff_hz"].clone()
+    };
+    assert_eq!(cutoff(&check("[lpf]\ncutoff_hz = 2.5\n", &[])), 2.5);
+    assert_eq!(
+        cutoff(&check(
+            "[lpf]\ncutoff_hz = 2.5\n",
+            &["--set", "lpf.cutoff_hz=3.0"]
+        )),
+        3.0,
+        "--set wins over the file"
+    );
+
+    let refused = |file_text: &str, fragments: &[&str]| {
+        let out = check(file_text, &[]);
+        let (_, stderr) = text(&out);
+        assert_eq!(out.status.code(), Some(2), "{stderr}");
+        for f in fragments {
+            assert!(stderr.contains(f), "`{f}` missing from:\n{stderr}");
+        }
+    };
+    let name = settings.display().to_string();
+    refused(
+        "lpf = 3\n",
+        &[&name, "`lpf` must be a `[lpf]` table of PARAM = VALUE"],
+    );
+    refused("[lpf\n", &["settings file", &name]);
+    refused(
+        "[lfp]\ncutoff_hz = 2.5\n",
+        &[
+            &format!("--set-file {name} names node `lfp`"),
+            "did you mean `lpf`?",
+        ],
+    );
+    refused(
+        "[lpf]\ncutoff_hz = \"fast\"\n",
+        &[&format!("--set-file {name} lpf.cutoff_hz"), "expected f64"],
+    );
+    let out = output(segflow_cmd().args([
+        "check",
+        "graphs/demo.toml",
+        "--set-file",
+        "no/such/best.toml",
+    ]));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out)
+            .1
+            .contains("cannot read the settings file no/such/best.toml")
+    );
+}

@@ -22,6 +22,10 @@ pub struct GraphArgs {
     /// Repeatable.
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
     pub set: Vec<String>,
+    /// Overrides from a TOML file of `[NODE]` tables with `PARAM = VALUE` lines (`segflow
+    /// tune` writes one), applied before the `--set` ones. Repeatable.
+    #[arg(long = "set-file", value_name = "FILE")]
+    pub set_file: Vec<PathBuf>,
     /// A Zenoh JSON5 configuration file replacing the hermetic defaults; the graph's
     /// `[zenoh.<machine>]` settings apply on top, and links between machines are not verified.
     #[arg(long, value_name = "FILE")]
@@ -31,12 +35,13 @@ pub struct GraphArgs {
 impl GraphArgs {
     /// Loads and checks the graph with its overrides.
     pub fn load(&self, registry: &Registry) -> Result<Graph, CliError> {
-        let overrides = self
-            .set
-            .iter()
-            .map(|s| Override::parse(s))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(CliError::Usage)?;
+        let mut overrides = Vec::new();
+        for file in &self.set_file {
+            overrides.extend(Override::from_file(file).map_err(CliError::Usage)?);
+        }
+        for s in &self.set {
+            overrides.push(Override::parse(s).map_err(CliError::Usage)?);
+        }
         let links = match self.zenoh_config {
             Some(_) => graph::Links::Trust,
             None => graph::Links::Verify,

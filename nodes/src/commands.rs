@@ -1,6 +1,6 @@
 //! Commands the `segflow` binary adds to the framework's.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::{Args, FromArgMatches};
 use segflow::cli::{CliError, Tool};
@@ -32,36 +32,41 @@ pub fn stats() -> Tool {
 
 fn run_stats(matches: &clap::ArgMatches) -> Result<(), CliError> {
     let args = StatsArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
-    let stats = DatasetStats::compute(&args.dataset, &args.streams, |done, total| {
-        eprint!("\rtrial {done}/{total}");
+    let output = args
+        .output
+        .unwrap_or_else(|| args.dataset.join("stats.toml"));
+    println!("{}", write_stats(&args.dataset, &args.streams, &output)?);
+    Ok(())
+}
+
+/// Computes and writes a dataset's statistics file; says what it wrote.
+fn write_stats(dataset: &Path, streams: &[String], output: &Path) -> anyhow::Result<String> {
+    let stats = DatasetStats::compute(dataset, streams, |done, total| {
+        eprint!("\rstatistics: trial {done}/{total}");
         if done == total {
             eprintln!();
         }
     })?;
-    let output = args
-        .output
-        .unwrap_or_else(|| args.dataset.join("stats.toml"));
     let text = format!(
         "# Per-channel statistics written by `segflow stats`; signal.normalize reads them.\n{}",
-        toml::to_string(&stats).map_err(anyhow::Error::from)?
+        toml::to_string(&stats)?
     );
     // Written whole or not at all: a stopped run leaves no half file.
     let partial = output.with_extension("toml.partial");
     std::fs::write(&partial, text)
-        .and_then(|()| std::fs::rename(&partial, &output))
+        .and_then(|()| std::fs::rename(&partial, output))
         .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", output.display()))?;
     let channels: Vec<String> = stats
         .streams
         .iter()
         .map(|(s, c)| format!("{s} ({} channels)", c.len()))
         .collect();
-    println!(
+    Ok(format!(
         "wrote {}: {} trials, {}",
         output.display(),
         stats.trials.len(),
         channels.join(", ")
-    );
-    Ok(())
+    ))
 }
 
 /// Simulated demonstrations with their ground truth, written as a dataset.
@@ -149,32 +154,74 @@ fn run_simulate(matches: &clap::ArgMatches) -> Result<(), CliError> {
         args.seed,
         args.out.display()
     );
+    // The deviations over all trials that paper 000's graphs normalise by.
+    let first = crate::dataset::Trial::load(&args.out.join("trial01"))?;
+    println!(
+        "{}",
+        write_stats(&args.out, &first.csv_streams, &args.out.join("stats.toml"))?
+    );
     Ok(())
 }
 
-/// Scores a segmentation graph on a labelled dataset.
+/// Options shared by `eval` and `tune`.
 #[derive(Debug, Args)]
-struct EvalArgs {
-    /// The graph: node `source` reads a trial folder (`path`), node `sink` writes change
-    /// points (`path`, a CSV `t,index`).
-    graph: PathBuf,
+struct DatasetArgs {
     /// The dataset: a folder of labelled trials (or one trial).
     #[arg(long)]
     dataset: PathBuf,
-    /// NODE.PARAM=VALUE for every run, e.g. `--set normalize.stats=DATASET/stats.toml`.
+    /// NODE.PARAM=VALUE for every run, e.g. `--set detector.lambda=300`. Repeatable.
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
     sets: Vec<String>,
-    /// Trials run at once; default the number of cores.
+    /// A settings file for every run (`[NODE]` tables, as `segflow tune` writes). Repeatable.
+    #[arg(long = "set-file", value_name = "FILE")]
+    set_files: Vec<PathBuf>,
+    /// Runs at once; default the number of cores.
     #[arg(long)]
     jobs: Option<usize>,
+    /// Also write the results as one self-contained HTML page (signals, change points,
+    /// labels, tables and charts).
+    #[arg(long, value_name = "FILE")]
+    report: Option<PathBuf>,
+}
+
+impl DatasetArgs {
+    fn setup(&self) -> Result<crate::eval::Setup, CliError> {
+        if let Some(bad) = self.sets.iter().find(|s| !s.contains('=')) {
+            return Err(CliError::Usage(format!(
+                "--set {bad}: expected NODE.PARAM=VALUE"
+            )));
+        }
+        let jobs = self
+            .jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        if jobs == 0 {
+            return Err(CliError::Usage("--jobs must be at least 1".into()));
+        }
+        Ok(crate::eval::Setup {
+            sets: self.sets.clone(),
+            set_files: self.set_files.clone(),
+            jobs,
+        })
+    }
+}
+
+/// Scores segmentation graphs on a labelled dataset.
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// The graphs, one per method: node `source` reads a trial folder (`path`), node `sink`
+    /// writes change points (`path`, a CSV `t,index`).
+    #[arg(required = true, num_args = 1..)]
+    graphs: Vec<PathBuf>,
+    #[command(flatten)]
+    dataset: DatasetArgs,
     /// One JSON object instead of the tables.
     #[arg(long)]
     json: bool,
 }
 
-/// `segflow eval GRAPH --dataset DIR`: detection rates, false positives, precision, recall and
-/// F-score (paper 000's labelled points), or timing errors, borders and undetected cues
-/// (paper 001's cues), per trial and over the dataset.
+/// `segflow eval GRAPH… --dataset DIR`: detection rates, false positives, precision, recall
+/// and F-score (paper 000's labelled points), or timing errors, borders and undetected cues
+/// (paper 001's cues), per trial and over the dataset, for each graph and side by side.
 pub fn eval() -> Tool {
     let command = EvalArgs::augment_args(clap::Command::new("eval"));
     Tool {
@@ -185,30 +232,129 @@ pub fn eval() -> Tool {
 
 fn run_eval(matches: &clap::ArgMatches) -> Result<(), CliError> {
     let args = EvalArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
-    if let Some(bad) = args.sets.iter().find(|s| !s.contains('=')) {
-        return Err(CliError::Usage(format!(
-            "--set {bad}: expected NODE.PARAM=VALUE"
-        )));
-    }
-    let jobs = args
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if jobs == 0 {
-        return Err(CliError::Usage("--jobs must be at least 1".into()));
-    }
-    let report = crate::eval::evaluate(&crate::eval::Options {
-        graph: args.graph,
-        dataset: args.dataset,
-        sets: args.sets,
-        jobs,
-    })?;
+    let setup = args.dataset.setup()?;
+    let reports = crate::eval::evaluate(&args.graphs, &args.dataset.dataset, &setup)?;
     if args.json {
+        let json = match reports.as_slice() {
+            [one] => serde_json::to_value(one),
+            all => serde_json::to_value(serde_json::json!({ "methods": all })),
+        }
+        .map_err(anyhow::Error::from)?;
         println!(
             "{}",
-            serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?
+            serde_json::to_string_pretty(&json).map_err(anyhow::Error::from)?
         );
     } else {
-        print!("{}", crate::eval::table(&report));
+        for r in &reports {
+            println!("{}", crate::eval::table(r));
+        }
+        if reports.len() > 1 {
+            print!("{}", crate::eval::comparison(&reports));
+        }
+    }
+    if let Some(path) = &args.dataset.report {
+        crate::report::write(path, &crate::report::Page::evaluation(&reports))?;
+        eprintln!("wrote the report to {}", path.display());
+    }
+    Ok(())
+}
+
+/// Grid search over a segmentation graph's parameters on a labelled dataset.
+#[derive(Debug, Args)]
+struct TuneArgs {
+    /// The graph (node `source` reads a trial, node `sink` writes change points).
+    graph: PathBuf,
+    #[command(flatten)]
+    dataset: DatasetArgs,
+    /// The grid: `[NODE]` tables of `PARAM = [candidate, …]`.
+    #[arg(long)]
+    grid: PathBuf,
+    /// What to maximise (f_score, precision, recall) or minimise (the others); default
+    /// f_score for labelled points, timing_error for cues.
+    #[arg(long, value_enum)]
+    metric: Option<crate::eval::Metric>,
+    /// Test the best setting on this separate dataset.
+    #[arg(long, value_name = "DIR", conflicts_with = "holdout")]
+    test_dataset: Option<PathBuf>,
+    /// Or hold out this fraction of the dataset's trials (spread evenly) for testing.
+    #[arg(long, value_name = "FRACTION")]
+    holdout: Option<f64>,
+    /// Where to write the best setting; default out/tune/GRAPH_NAME.toml.
+    #[arg(long, short)]
+    out: Option<PathBuf>,
+    /// Settings shown in the ranking.
+    #[arg(long, default_value_t = 10)]
+    top: usize,
+    /// One JSON object instead of the tables.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `segflow tune GRAPH --dataset DIR --grid GRID.toml`: ranks every combination of the grid,
+/// writes the best as a settings file for `--set-file`, scores it on held-out trials.
+pub fn tune() -> Tool {
+    let command = TuneArgs::augment_args(clap::Command::new("tune"));
+    Tool {
+        command,
+        run: run_tune,
+    }
+}
+
+fn run_tune(matches: &clap::ArgMatches) -> Result<(), CliError> {
+    use crate::tune::{self, Options};
+    let args = TuneArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
+    let setup = args.dataset.setup()?;
+    let tuning = tune::tune(
+        &Options {
+            graph: args.graph.clone(),
+            dataset: args.dataset.dataset.clone(),
+            grid: args.grid.clone(),
+            metric: args.metric,
+            test_dataset: args.test_dataset.clone(),
+            holdout: args.holdout,
+        },
+        &setup,
+    )?;
+    let command: Vec<String> = std::env::args().collect();
+    let best = tune::best_file(&tuning, &command.join(" ")).map_err(anyhow::Error::from)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        let name = tuning.ranking[0].report.method.clone();
+        PathBuf::from("out/tune").join(format!("{name}.toml"))
+    });
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", dir.display()))?;
+    }
+    std::fs::write(&out, &best)
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", out.display()))?;
+    if args.json {
+        let mut json = serde_json::to_value(&tuning).map_err(anyhow::Error::from)?;
+        json["best_file"] = out.display().to_string().into();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json).map_err(anyhow::Error::from)?
+        );
+    } else {
+        println!(
+            "{} settings of {} on {} training trials, by {}:\n",
+            tuning.ranking.len(),
+            tuning.parameters.join(", "),
+            tuning.train.len(),
+            tuning.metric.name()
+        );
+        print!(
+            "{}",
+            tune::text_table(&tune::ranking_rows(&tuning, args.top))
+        );
+        if let Some(test) = &tuning.test_report {
+            println!("\nthe best setting on {} test trials:\n", tuning.test.len());
+            print!("{}", crate::eval::table(test));
+        }
+    }
+    eprintln!("wrote the best setting to {}", out.display());
+    if let Some(path) = &args.dataset.report {
+        crate::report::write(path, &tune::page(&tuning))?;
+        eprintln!("wrote the report to {}", path.display());
     }
     Ok(())
 }

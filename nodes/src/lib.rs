@@ -13,11 +13,13 @@ pub mod mask;
 pub mod maths;
 pub mod protocol;
 pub mod replay;
+pub mod report;
 pub mod signal;
 pub mod sim;
 pub mod sinks;
 pub mod stream;
 pub mod tcpd;
+pub mod tune;
 
 use segflow::Registry;
 

@@ -9,6 +9,7 @@ fn main() -> ExitCode {
             segflow_nodes::commands::stats(),
             segflow_nodes::commands::simulate(),
             segflow_nodes::commands::eval(),
+            segflow_nodes::commands::tune(),
         ],
     )
 }

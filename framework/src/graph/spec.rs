@@ -180,6 +180,8 @@ pub struct Override {
     pub value: toml::Value,
     /// The argument as given.
     pub text: String,
+    /// Where it came from, for messages: `--set`, or `--set-file FILE`.
+    pub origin: String,
 }
 
 impl Override {
@@ -203,7 +205,38 @@ impl Override {
             field: field.to_owned(),
             value: parse_value(value),
             text: arg.to_owned(),
+            origin: "--set".into(),
         })
+    }
+
+    /// Reads a settings file: one `[NODE]` table per node, `PARAM = VALUE` in it (what
+    /// `segflow tune` writes as the best setting).
+    pub fn from_file(path: &std::path::Path) -> Result<Vec<Self>, String> {
+        let name = path.display();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read the settings file {name}: {e}"))?;
+        let table: toml::Table = toml::from_str(&text)
+            .map_err(|e| format!("settings file {name}: {}", e.to_string().trim_end()))?;
+        let mut overrides = Vec::new();
+        for (node, params) in table {
+            let toml::Value::Table(params) = params else {
+                return Err(format!(
+                    "settings file {name}: `{node}` must be a `[{node}]` table of PARAM = VALUE \
+                     lines, found a {}",
+                    params.type_str()
+                ));
+            };
+            for (field, value) in params {
+                overrides.push(Override {
+                    text: format!("{node}.{field}={value}"),
+                    node: node.clone(),
+                    field,
+                    value,
+                    origin: format!("--set-file {name}"),
+                });
+            }
+        }
+        Ok(overrides)
     }
 
     fn value_offset(&self) -> usize {
@@ -589,7 +622,7 @@ pub fn parse(
     }
 
     for o in overrides {
-        let source = sources.add(format!("--set {}", o.text), o.text.clone());
+        let source = sources.add(format!("{} {}", o.origin, o.text), o.text.clone());
         let span = Span {
             source,
             range: o.value_offset()..o.text.len(),
@@ -598,8 +631,8 @@ pub fn parse(
             diags.push(
                 Diagnostic::new(
                     format!(
-                        "--set names node `{}`, which the graph does not have",
-                        o.node
+                        "{} names node `{}`, which the graph does not have",
+                        o.origin, o.node
                     ),
                     Some(Span {
                         source,

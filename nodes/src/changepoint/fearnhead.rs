@@ -122,7 +122,7 @@ impl NodeKind for FearnheadNode {
         OutputPort {
             name: "out",
             kind: MessageKind::ChangePoints,
-            doc: "first sample of every segment but the stream's first; probability = posterior (NaN when pruned)",
+            doc: "first sample of every segment but the stream's first, skipped upstream segments included; probability = posterior (NaN when pruned or skipped)",
         },
         OutputPort {
             name: "segments",
@@ -266,13 +266,25 @@ impl Node for FearnheadNode {
             return Ok(());
         }
         for seg in std::mem::take(&mut self.within) {
-            if self.params.skip_labels.contains(&seg.label) {
-                continue;
-            }
             // The kept samples whose time falls inside the upstream segment.
             let t = &self.samples.timestamps_ns;
             let range =
                 t.partition_point(|v| *v < seg.start_ns)..t.partition_point(|v| *v <= seg.end_ns);
+            if self.params.skip_labels.contains(&seg.label) {
+                // Dropped, but where it starts the segment before it ends: still a border.
+                if let Some(&index) = self.samples.indices.get(range.start)
+                    && !range.is_empty()
+                    && index > 0
+                {
+                    self.changes += 1;
+                    let stream = self.samples.stream.clone();
+                    out.send(
+                        OUT,
+                        change(&stream, t[range.start], index, f64::NAN, f64::NAN),
+                    );
+                }
+                continue;
+            }
             self.segment_range(range, Some(&seg.label), out);
         }
         Ok(())
