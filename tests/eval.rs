@@ -151,13 +151,344 @@ fn evaluation_mistakes_are_named() {
         !ok && stderr.contains("expected change points (header `t,index`)"),
         "{stderr}"
     );
-    // A graph that fails on a trial: its error, and the trial.
+    // A parameter the graph refuses: located before anything runs.
     let (ok, _, stderr) = eval(&graph, &data, &["--set", "detector.lambda=0.5"]);
+    assert!(
+        !ok && stderr.contains("--set detector.lambda=0.5"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("out of range"), "{stderr}");
+    // No node `sink`, or no `source` with a path: what eval needs.
+    let unsunk = dir.path().join("unsunk.toml");
+    std::fs::write(&unsunk, GRAPH.replace("nodes.sink", "nodes.out")).unwrap();
+    let (ok, _, stderr) = eval(&unsunk, &data, &[]);
+    assert!(
+        !ok && stderr.contains("needs a node `sink` of kind sink.csv"),
+        "{stderr}"
+    );
+    // Normalising by a dataset's statistics that the dataset lacks.
+    let normalising = dir.path().join("normalising.toml");
+    std::fs::write(
+        &normalising,
+        GRAPH.replace("input = \"source.x\"", "input = \"scale.out\"")
+            + "[nodes.scale]\nkind = \"signal.normalize\"\nstats = \"x.toml\"\ninput = \"source.x\"\n",
+    )
+    .unwrap();
+    let (ok, _, stderr) = eval(&normalising, &data, &[]);
+    assert!(!ok && stderr.contains("node `scale`"), "{stderr}");
+    assert!(
+        stderr.contains("stats.toml does not exist: run `segflow stats"),
+        "{stderr}"
+    );
+    // A graph that fails on a trial: its error, and the trial.
+    std::fs::create_dir_all(data.join("trial02")).unwrap();
+    std::fs::write(data.join("trial02/x.csv"), "t,x[N]\n0.0,1\nlater,2\n").unwrap();
+    std::fs::write(data.join("trial02/labels.toml"), points(&[1.0])).unwrap();
+    let (ok, _, stderr) = eval(&graph, &data, &[]);
     assert!(!ok && stderr.contains("the graph failed on"), "{stderr}");
-    assert!(stderr.contains("lambda"), "{stderr}");
+    assert!(stderr.contains("trial02"), "{stderr}");
     let (ok, _, stderr) = eval(&graph, &data, &["--set", "detector"]);
     assert!(
         !ok && stderr.contains("expected NODE.PARAM=VALUE"),
         "{stderr}"
     );
+}
+
+/// Two step trials and a labelled dataset of four trials for the tuning tests.
+fn step_dataset(data: &Path, trials: usize) {
+    for k in 1..=trials {
+        trial(
+            &data.join(format!("trial{k:02}")),
+            &[1.0, 2.0],
+            &points(&[1.0, 2.0]),
+        );
+    }
+}
+
+#[test]
+fn several_methods_side_by_side_with_a_report_and_tuned_settings() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    step_dataset(&data, 2);
+    let (good, noisy) = (dir.path().join("good.toml"), dir.path().join("noisy.toml"));
+    std::fs::write(&good, GRAPH).unwrap();
+    std::fs::write(
+        &noisy,
+        GRAPH.replace("name = \"steps\"", "name = \"noisy\""),
+    )
+    .unwrap();
+    // noisy.toml gets a tuned file with λ = 1.5: the MAP run length stays near zero, so it
+    // never halves and nothing is found.
+    let tuned = dir.path().join("tuned");
+    std::fs::create_dir_all(&tuned).unwrap();
+    std::fs::write(tuned.join("noisy.toml"), "[detector]\nlambda = 1.5\n").unwrap();
+    let report = dir.path().join("report/eval.html");
+    let out = output(
+        Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .arg("eval")
+            .args([&good, &noisy])
+            .arg("--dataset")
+            .arg(&data)
+            .arg("--tuned")
+            .arg(&tuned)
+            .arg("--report")
+            .arg(&report)
+            .arg("--json"),
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let methods = json["methods"].as_array().expect("one report per graph");
+    assert_eq!(methods.len(), 2);
+    assert_eq!(methods[0]["method"], "steps");
+    assert_eq!(methods[0]["f_score"], 1.0, "{json}");
+    assert!(methods[0].get("settings").is_none());
+    assert_eq!(
+        methods[1]["settings"][0],
+        tuned.join("noisy.toml").display().to_string()
+    );
+    assert_eq!(
+        methods[1]["f_score"], 0.0,
+        "λ = 1.5 applied to noisy.toml only: {json}"
+    );
+    // The page: both methods, the table, charts and one figure per trial.
+    let html = std::fs::read_to_string(&report).unwrap();
+    assert!(html.contains("<td>steps</td>") && html.contains("<td>noisy</td>"));
+    assert!(html.contains("F-score") && html.contains("trial02"));
+    assert_eq!(
+        html.matches("<svg").count(),
+        2 + 2,
+        "2 bar charts, 2 trials"
+    );
+    assert!(stderr.contains(&format!("wrote the report to {}", report.display())));
+    // The text output compares them.
+    let out = output(
+        Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .arg("eval")
+            .args([&good, &noisy])
+            .arg("--dataset")
+            .arg(&data)
+            .arg("--tuned")
+            .arg(&tuned),
+    );
+    let (stdout, _) = text(&out);
+    assert!(stdout.contains("method"), "{stdout}");
+    assert!(stdout.contains("settings from"), "{stdout}");
+}
+
+fn tune(args: &[&std::ffi::OsStr]) -> (bool, String, String) {
+    let out = output(
+        Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .arg("tune")
+            .args(args),
+    );
+    let (stdout, stderr) = text(&out);
+    (out.status.success(), stdout, stderr)
+}
+
+#[test]
+fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    step_dataset(&data, 4);
+    let graph = dir.path().join("g.toml");
+    std::fs::write(&graph, GRAPH).unwrap();
+    let grid = dir.path().join("grid.toml");
+    // λ = 1.5 finds nothing (the MAP run length never grows to halve); 100 finds the steps.
+    std::fs::write(&grid, "[detector]\nlambda = [1.5, 100.0]\n").unwrap();
+    let best = dir.path().join("best.toml");
+    let report = dir.path().join("tune.html");
+    let (ok, stdout, stderr) = tune(&[
+        graph.as_os_str(),
+        "--dataset".as_ref(),
+        data.as_os_str(),
+        "--grid".as_ref(),
+        grid.as_os_str(),
+        "--holdout".as_ref(),
+        "0.5".as_ref(),
+        "--out".as_ref(),
+        best.as_os_str(),
+        "--report".as_ref(),
+        report.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(json["metric"], "f_score");
+    assert_eq!(json["train"], serde_json::json!(["trial01", "trial03"]));
+    assert_eq!(json["test"], serde_json::json!(["trial02", "trial04"]));
+    let ranking = json["ranking"].as_array().unwrap();
+    assert_eq!(ranking.len(), 2);
+    assert_eq!(
+        ranking[0]["setting"][0],
+        serde_json::json!(["detector.lambda", 100.0])
+    );
+    assert_eq!(ranking[0]["score"], 1.0);
+    assert!(ranking[1]["score"].as_f64().unwrap() < 0.2, "{json}");
+    assert_eq!(json["test_score"], 1.0);
+    assert!(
+        stderr.contains("evaluated 4/4 runs"),
+        "2 settings × 2 training trials: {stderr}"
+    );
+    // The best setting runs as it is, through eval and run.
+    let file = std::fs::read_to_string(&best).unwrap();
+    assert!(file.contains("[detector]\nlambda = 100.0"), "{file}");
+    let (ok, stdout, stderr) = eval(
+        &graph,
+        &data,
+        &["--set-file", best.to_str().unwrap(), "--json"],
+    );
+    assert!(ok, "{stderr}");
+    let scored: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(scored["f_score"], 1.0);
+    let html = std::fs::read_to_string(&report).unwrap();
+    assert!(
+        html.contains("Metrics over detector.lambda"),
+        "the sweep is drawn"
+    );
+    assert!(html.contains("The best setting on the test trials"));
+    // The text ranking.
+    let (ok, stdout, _) = tune(&[
+        graph.as_os_str(),
+        "--dataset".as_ref(),
+        data.as_os_str(),
+        "--grid".as_ref(),
+        grid.as_os_str(),
+        "--out".as_ref(),
+        best.as_os_str(),
+    ]);
+    assert!(ok);
+    assert!(
+        stdout.contains("2 settings of detector.lambda on 4 training trials, by f_score"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("detector.lambda"), "{stdout}");
+}
+
+#[test]
+fn tuning_mistakes_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    step_dataset(&data, 2);
+    let graph = dir.path().join("g.toml");
+    std::fs::write(&graph, GRAPH).unwrap();
+    let grid = dir.path().join("grid.toml");
+    let refused = |grid_text: &str, extra: &[&str], fragments: &[&str]| {
+        std::fs::write(&grid, grid_text).unwrap();
+        let mut args: Vec<&std::ffi::OsStr> = vec![
+            graph.as_os_str(),
+            "--dataset".as_ref(),
+            data.as_os_str(),
+            "--grid".as_ref(),
+            grid.as_os_str(),
+        ];
+        args.extend(extra.iter().map(|a| std::ffi::OsStr::new(*a)));
+        let (ok, _, stderr) = tune(&args);
+        assert!(!ok, "{grid_text} {extra:?} was accepted");
+        for f in fragments {
+            assert!(stderr.contains(f), "`{f}` missing from:\n{stderr}");
+        }
+    };
+    refused(
+        "[detector]\nlambda = 100.0\n",
+        &[],
+        &["`detector.lambda` must be a non-empty list"],
+    );
+    refused("[detector]\nlambda = []\n", &[], &["non-empty list"]);
+    refused(
+        "lambda = [1, 2]\n",
+        &[],
+        &["`lambda` must be a `[lambda]` table"],
+    );
+    refused("[detector\n", &[], &["grid", "grid.toml"]);
+    refused("", &[], &["has no parameters"]);
+    refused(
+        "[detecter]\nlambda = [100.0]\n",
+        &[],
+        &[
+            "the setting detecter.lambda=100.0 is refused",
+            "did you mean `detector`?",
+        ],
+    );
+    refused(
+        "[detector]\nlambda = [0.5, 100.0]\n",
+        &[],
+        &["the setting detector.lambda=0.5 is refused", "out of range"],
+    );
+    let ok_grid = "[detector]\nlambda = [100.0]\n";
+    refused(
+        ok_grid,
+        &["--holdout", "1.5"],
+        &["--holdout must be a fraction between 0 and 1"],
+    );
+    refused(
+        ok_grid,
+        &["--holdout", "0.1"],
+        &["leaves no training or no test trial"],
+    );
+    refused(
+        ok_grid,
+        &["--metric", "timing_error"],
+        &[
+            "--metric timing_error scores cues (paper 001)",
+            "has labelled points",
+        ],
+    );
+}
+
+#[test]
+fn the_shipped_paper_000_graphs_run_on_both_demo_tasks() {
+    let graphs: Vec<std::path::PathBuf> =
+        std::fs::read_dir(support::workspace().join("graphs/sugawara"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+            .collect();
+    assert_eq!(graphs.len(), 8, "one graph per row of Table I: {graphs:?}");
+    for task in ["peg_in_hole", "bottle_lid"] {
+        let out = output(
+            Command::new(env!("CARGO_BIN_EXE_segflow"))
+                .current_dir(support::workspace())
+                .arg("eval")
+                .args(&graphs)
+                .args(["--dataset", &format!("data/demo/{task}"), "--json"]),
+        );
+        let (stdout, stderr) = text(&out);
+        assert!(out.status.success(), "{task}: {stderr}");
+        let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        let methods = json["methods"].as_array().unwrap();
+        let mut names: Vec<&str> = methods
+            .iter()
+            .map(|m| m["method"].as_str().unwrap())
+            .collect();
+        names.sort();
+        assert_eq!(
+            names,
+            [
+                "bocpd-all",
+                "bocpd-ft",
+                "bocpd-pos",
+                "bocpd-pos-ft",
+                "bocpd-vel",
+                "proposed",
+                "zvc-ft",
+                "zvc-pos"
+            ]
+        );
+        for m in methods {
+            assert_eq!(
+                m["detection_rate"].as_array().unwrap().len(),
+                4,
+                "{task}: {m}"
+            );
+            assert_eq!(m["trials"].as_array().unwrap().len(), 3, "{task}: {m}");
+        }
+        // As measured on the demo trials (see BENCHMARKS.md for 20 trials per task).
+        let proposed = methods.iter().find(|m| m["method"] == "proposed").unwrap();
+        assert_eq!(
+            proposed["detection_rate"],
+            serde_json::json!([1.0, 1.0, 1.0, 1.0]),
+            "{task}"
+        );
+    }
 }

@@ -586,7 +586,9 @@ fn include_mistakes_name_the_file_and_line() {
     };
     let one = |files: &[(&str, &str)]| {
         let (_dir, loaded) = load_with_includes(files);
-        let problems = loaded.err().expect("refused");
+        let Err(problems) = loaded else {
+            panic!("the graph was accepted")
+        };
         assert_eq!(problems.len(), 1, "{problems:#?}");
         problems[0].clone()
     };

@@ -201,6 +201,7 @@ impl DatasetArgs {
             sets: self.sets.clone(),
             set_files: self.set_files.clone(),
             jobs,
+            tuned: None,
         })
     }
 }
@@ -214,6 +215,10 @@ struct EvalArgs {
     graphs: Vec<PathBuf>,
     #[command(flatten)]
     dataset: DatasetArgs,
+    /// A folder of per-graph settings files, as `segflow tune --out DIR/GRAPH_FILE` writes
+    /// them: each graph runs with DIR/<its file name> when there is one.
+    #[arg(long, value_name = "DIR")]
+    tuned: Option<PathBuf>,
     /// One JSON object instead of the tables.
     #[arg(long)]
     json: bool,
@@ -232,7 +237,16 @@ pub fn eval() -> Tool {
 
 fn run_eval(matches: &clap::ArgMatches) -> Result<(), CliError> {
     let args = EvalArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
-    let setup = args.dataset.setup()?;
+    let mut setup = args.dataset.setup()?;
+    if let Some(dir) = &args.tuned {
+        if !dir.is_dir() {
+            return Err(CliError::Usage(format!(
+                "--tuned {}: not a folder of settings files",
+                dir.display()
+            )));
+        }
+        setup.tuned = Some(dir.clone());
+    }
     let reports = crate::eval::evaluate(&args.graphs, &args.dataset.dataset, &setup)?;
     if args.json {
         let json = match reports.as_slice() {
@@ -316,7 +330,7 @@ fn run_tune(matches: &clap::ArgMatches) -> Result<(), CliError> {
         &setup,
     )?;
     let command: Vec<String> = std::env::args().collect();
-    let best = tune::best_file(&tuning, &command.join(" ")).map_err(anyhow::Error::from)?;
+    let best = tune::best_file(&tuning, &command.join(" "))?;
     let out = args.out.clone().unwrap_or_else(|| {
         let name = tuning.ranking[0].report.method.clone();
         PathBuf::from("out/tune").join(format!("{name}.toml"))

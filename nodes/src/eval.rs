@@ -28,6 +28,9 @@ pub struct Setup {
     pub set_files: Vec<PathBuf>,
     /// Runs at once.
     pub jobs: usize,
+    /// A folder of per-graph settings files (`segflow tune --out`): `DIR/<graph file name>`
+    /// applies to that graph only, before `set_files`.
+    pub tuned: Option<PathBuf>,
 }
 
 /// A graph made ready for one dataset: which outputs to redirect, which statistics to use.
@@ -43,6 +46,8 @@ pub struct Method {
     pub muted: Vec<String>,
     /// `--set` arguments that point `signal.normalize` nodes at the dataset's statistics.
     pub dataset_sets: Vec<String>,
+    /// Settings files for every run: its own tuned one, then the shared ones.
+    pub set_files: Vec<PathBuf>,
 }
 
 /// What a stage sink wrote.
@@ -51,8 +56,19 @@ pub struct Method {
 pub enum StageOutput {
     /// Change points, s.
     ChangePoints(Vec<f64>),
-    /// Segments: start and end (s) and label.
-    Segments(Vec<(f64, f64, String)>),
+    /// Segments.
+    Segments(Vec<StageSegment>),
+}
+
+/// One segment a stage sink wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StageSegment {
+    /// First sample's time, s.
+    pub start: f64,
+    /// Last sample's time, s.
+    pub end: f64,
+    /// Its label (a contact pattern, a model).
+    pub label: String,
 }
 
 /// One trial's outcome.
@@ -86,6 +102,9 @@ pub struct Report {
     pub graph: String,
     /// Its name.
     pub method: String,
+    /// The settings files it ran with.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub settings: Vec<String>,
     /// The dataset.
     pub dataset: String,
     /// Paper 000's summary, when the trials have labelled points.
@@ -101,6 +120,7 @@ pub struct Report {
 /// A number to rank settings by; which way is better is part of it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum Metric {
     /// Paper 000: F-score (higher is better).
     FScore,
@@ -160,14 +180,38 @@ impl Metric {
         }
     }
 
-    /// The default for a dataset: F-score for labelled points, timing error for cues.
-    pub fn default_for(trials: &[PathBuf]) -> anyhow::Result<Metric> {
+    /// Whether it scores paper 001's cues (else paper 000's labelled points).
+    pub fn of_cues(self) -> bool {
+        matches!(
+            self,
+            Metric::TimingError | Metric::Borders | Metric::Undetected
+        )
+    }
+
+    /// `chosen`, or the default for the dataset (F-score for labelled points, timing error
+    /// for cues); refused when the labels cannot give it.
+    pub fn for_trials(chosen: Option<Metric>, trials: &[PathBuf]) -> anyhow::Result<Metric> {
         let first = Trial::load(&trials[0])?;
-        Ok(if first.labels.point.is_empty() {
+        let cues = first.labels.point.is_empty();
+        let metric = chosen.unwrap_or(if cues {
             Metric::TimingError
         } else {
             Metric::FScore
-        })
+        });
+        if metric.of_cues() != cues {
+            anyhow::bail!(
+                "--metric {} scores {}, and {} has {}",
+                metric.name(),
+                if metric.of_cues() {
+                    "cues (paper 001)"
+                } else {
+                    "labelled points (paper 000)"
+                },
+                trials[0].display(),
+                if cues { "cues" } else { "labelled points" }
+            );
+        }
+        Ok(metric)
     }
 }
 
@@ -206,13 +250,25 @@ impl Method {
     /// the dataset's own `stats.toml` (paper 000 normalises by the deviations over all
     /// trials), unless the user set that node's `stats` themselves.
     pub fn prepare(graph: &Path, dataset: &Path, setup: &Setup) -> anyhow::Result<Method> {
+        let tuned = setup
+            .tuned
+            .as_ref()
+            .and_then(|dir| Some(dir.join(graph.file_name()?)))
+            .filter(|f| f.is_file());
+        let set_files: Vec<PathBuf> = tuned.into_iter().chain(setup.set_files.clone()).collect();
         let mut overrides = Vec::new();
-        for file in &setup.set_files {
+        for file in &set_files {
             overrides.extend(Override::from_file(file).map_err(anyhow::Error::msg)?);
         }
         for s in &setup.sets {
             overrides.push(Override::parse(s).map_err(anyhow::Error::msg)?);
         }
+        // Checked as it will run: on a trial of the dataset (its streams name the ports).
+        let first = labelled_trials(dataset)?.remove(0);
+        overrides.push(
+            Override::parse(&format!("source.path={}", toml_string(&first)))
+                .map_err(anyhow::Error::msg)?,
+        );
         let loaded = segflow::graph::load_file(graph, &overrides, &crate::registry(), Links::Trust)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let name = graph.display();
@@ -266,6 +322,7 @@ impl Method {
             stages: stages.iter().map(|n| n.id.clone()).collect(),
             muted: muted.iter().map(|n| n.id.clone()).collect(),
             dataset_sets,
+            set_files,
         })
     }
 
@@ -288,7 +345,7 @@ impl Method {
         let exe = std::env::current_exe().context("cannot find the segflow executable")?;
         let mut cmd = Command::new(exe);
         cmd.arg("run").arg(&self.graph);
-        for file in &setup.set_files {
+        for file in &self.set_files {
             cmd.arg("--set-file").arg(file);
         }
         for set in self.dataset_sets.iter().chain(&setup.sets).chain(extra) {
@@ -404,11 +461,11 @@ fn read_stage(path: &Path) -> anyhow::Result<StageOutput> {
             rows.map(|(line, f)| {
                 let end = f.get(1).and_then(|v| v.parse().ok());
                 let end = end.ok_or_else(|| bad(line, "the second field"))?;
-                Ok((
-                    time(line, f.first())?,
+                Ok(StageSegment {
+                    start: time(line, f.first())?,
                     end,
-                    f.get(4).unwrap_or(&"").to_string(),
-                ))
+                    label: f.get(4).unwrap_or(&"").to_string(),
+                })
             })
             .collect::<anyhow::Result<_>>()?,
         )),
@@ -513,6 +570,11 @@ pub fn summarise(method: &Method, dataset: &Path, trials: Vec<TrialResult>) -> R
     Report {
         graph: method.graph.display().to_string(),
         method: method.name.clone(),
+        settings: method
+            .set_files
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect(),
         dataset: dataset.display().to_string(),
         points: (!point_scores.is_empty()).then(|| summarise_points(&point_scores)),
         cues: summarise_cues(&cue_scores),
@@ -548,6 +610,9 @@ pub fn evaluate(graphs: &[PathBuf], dataset: &Path, setup: &Setup) -> anyhow::Re
 /// One method's report as the papers' tables show it.
 pub fn table(report: &Report) -> String {
     let mut s = format!("{} on {}\n", report.graph, report.dataset);
+    for file in &report.settings {
+        s.push_str(&format!("settings from {file}\n"));
+    }
     if let Some(p) = &report.points {
         let points = p.detection_rate.len();
         s.push_str(&format!("\n{:<12}", "trial"));

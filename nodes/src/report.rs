@@ -11,7 +11,7 @@ use std::path::Path;
 use anyhow::Context;
 
 use crate::dataset::Trial;
-use crate::eval::{Report, StageOutput, TrialResult};
+use crate::eval::{Report, StageOutput, StageSegment, TrialResult};
 
 /// Colours of the methods, in order (colour-blind safe, Okabe-Ito).
 const COLOURS: [&str; 8] = [
@@ -64,6 +64,23 @@ impl Page {
     /// The tables, charts and trial figures of an evaluation.
     pub fn add_evaluation(&mut self, reports: &[Report]) {
         let names: Vec<String> = reports.iter().map(|r| r.method.clone()).collect();
+        let mut methods = String::from("<ul>");
+        for r in reports {
+            let settings = if r.settings.is_empty() {
+                String::new()
+            } else {
+                format!(", settings from {}", r.settings.join(", "))
+            };
+            let _ = write!(
+                methods,
+                "<li><b>{}</b>: {}{}</li>",
+                escape(&r.method),
+                escape(&r.graph),
+                escape(&settings)
+            );
+        }
+        methods.push_str("</ul>");
+        self.push(methods);
         let point_reports: Vec<&Report> = reports.iter().filter(|r| r.points.is_some()).collect();
         if !point_reports.is_empty() {
             self.section(
@@ -547,7 +564,7 @@ fn trial_figure(results: &[(&str, &TrialResult)]) -> anyhow::Result<String> {
             .flat_map(|p| p.channels.iter().flat_map(|c| c.1.iter().map(|q| q.0))),
     );
     let (left, right, panel_h, band_h) = (60.0, 20.0, 110.0, 16.0);
-    let bands: Vec<(usize, &String, &Vec<(f64, f64, String)>)> = results
+    let bands: Vec<(usize, &String, &Vec<StageSegment>)> = results
         .iter()
         .enumerate()
         .flat_map(|(m, r)| {
@@ -660,7 +677,15 @@ fn trial_figure(results: &[(&str, &TrialResult)]) -> anyhow::Result<String> {
             y + band_h - 5.0,
             escape(node)
         );
-        for (i, (a, e, label)) in segments.iter().enumerate() {
+        for (
+            i,
+            StageSegment {
+                start: a,
+                end: e,
+                label,
+            },
+        ) in segments.iter().enumerate()
+        {
             let _ = write!(
                 svg,
                 "<rect x=\"{:.1}\" y=\"{y:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"{}\" \

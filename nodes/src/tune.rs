@@ -187,10 +187,7 @@ pub fn tune(options: &Options, setup: &Setup) -> anyhow::Result<Tuning> {
         }
         (None, None) => (all, Vec::new()),
     };
-    let metric = match options.metric {
-        Some(m) => m,
-        None => Metric::default_for(&train)?,
-    };
+    let metric = Metric::for_trials(options.metric, &train)?;
     let method = Method::prepare(&options.graph, &options.dataset, setup)?;
     let combos = combinations(&axes);
     let sets_of = |combo: &[usize]| -> Vec<String> {
