@@ -343,7 +343,7 @@ fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
     assert_eq!(scored["f_score"], 1.0);
     let html = std::fs::read_to_string(&report).unwrap();
     assert!(
-        html.contains("Metrics over detector.lambda"),
+        html.contains("f_score over detector.lambda"),
         "the sweep is drawn"
     );
     assert!(html.contains("The best setting on the test trials"));

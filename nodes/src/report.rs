@@ -324,7 +324,7 @@ fn bar_chart(title: &str, labels: &[String], values: &[f64]) -> String {
 
 fn line_chart(title: &str, x_label: &str, log_x: bool, series: &[Series]) -> String {
     let height = 300.0;
-    let (left, bottom, top, right) = (60.0, 50.0, 30.0, 160.0);
+    let (left, bottom, top, right) = (60.0, 50.0, 30.0, 40.0);
     let (x0, x1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
     let (y0, y1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
     let log_x = log_x && x0 > 0.0;
@@ -378,12 +378,17 @@ fn line_chart(title: &str, x_label: &str, log_x: bool, series: &[Series]) -> Str
         }
         let _ = write!(
             svg,
-            "<path d=\"{d}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"1.5\"/>\
-             <text x=\"{:.1}\" y=\"{:.1}\" fill=\"{colour}\">{}</text>",
-            WIDTH - right + 10.0,
-            top + 16.0 * (i as f64 + 1.0),
-            escape(&s.name)
+            "<path d=\"{d}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"1.5\"/>"
         );
+        if series.len() > 1 {
+            let _ = write!(
+                svg,
+                "<text x=\"{:.1}\" y=\"{:.1}\" fill=\"{colour}\">{}</text>",
+                left + 10.0,
+                top + 16.0 * (i as f64 + 1.0),
+                escape(&s.name)
+            );
+        }
     }
     svg.push_str("</svg>");
     svg

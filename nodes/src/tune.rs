@@ -405,7 +405,7 @@ pub fn page(tuning: &Tuning) -> crate::report::Page {
         vec![Metric::TimingError, Metric::Borders, Metric::Undetected]
     };
     let series_name = |m: Metric| match m {
-        Metric::Recall => "recall (1 − false negatives per point)".to_owned(),
+        Metric::Recall => "recall (1 − false negatives per labelled point)".to_owned(),
         m => m.name().to_owned(),
     };
     if let [axis] = tuning.axes.as_slice() {
@@ -435,12 +435,15 @@ pub fn page(tuning: &Tuning) -> crate::report::Page {
                     .collect(),
             })
             .collect();
-        page.add_sweep(
-            &format!("Metrics over {}.{}", axis.node, axis.param),
-            &format!("{}.{}", axis.node, axis.param),
-            lo > 0.0 && hi / lo >= 100.0,
-            &series,
-        );
+        // One chart per metric: counts and rates do not share a scale.
+        for s in &series {
+            page.add_sweep(
+                &format!("{} over {}.{}", s.name, axis.node, axis.param),
+                &format!("{}.{}", axis.node, axis.param),
+                lo > 0.0 && hi / lo >= 100.0,
+                std::slice::from_ref(s),
+            );
+        }
     } else {
         let series: Vec<Series> = shown
             .iter()
@@ -454,15 +457,18 @@ pub fn page(tuning: &Tuning) -> crate::report::Page {
                     .collect(),
             })
             .collect();
-        page.add_sweep(
-            &format!(
-                "Metrics over the settings, ranked by {}",
-                tuning.metric.name()
-            ),
-            "rank of the setting",
-            false,
-            &series,
-        );
+        for s in &series {
+            page.add_sweep(
+                &format!(
+                    "{} over the settings, ranked by {}",
+                    s.name,
+                    tuning.metric.name()
+                ),
+                "rank of the setting",
+                false,
+                std::slice::from_ref(s),
+            );
+        }
     }
     page.section("Ranking", "Every setting, best first.");
     page.add_table(&ranking_rows(tuning, usize::MAX));
