@@ -4,7 +4,7 @@
 
 mod support;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use support::{output, text};
@@ -51,17 +51,21 @@ path = "unset.csv"
 input = "detector.out"
 "#;
 
-fn eval(graph: &Path, dataset: &Path, extra: &[&str]) -> (bool, String, String) {
+/// `segflow COMMAND ARGS...`: success, stdout, stderr.
+fn segflow(command: &str, args: &[&std::ffi::OsStr]) -> (bool, String, String) {
     let out = output(
         Command::new(env!("CARGO_BIN_EXE_segflow"))
-            .arg("eval")
-            .arg(graph)
-            .arg("--dataset")
-            .arg(dataset)
-            .args(extra),
+            .arg(command)
+            .args(args),
     );
     let (stdout, stderr) = text(&out);
     (out.status.success(), stdout, stderr)
+}
+
+fn eval(graph: &Path, dataset: &Path, extra: &[&str]) -> (bool, String, String) {
+    let mut args = vec![graph.as_os_str(), "--dataset".as_ref(), dataset.as_os_str()];
+    args.extend(extra.iter().map(std::ffi::OsStr::new));
+    segflow("eval", &args)
 }
 
 #[test]
@@ -223,20 +227,20 @@ fn several_methods_side_by_side_with_a_report_and_tuned_settings() {
     std::fs::create_dir_all(&tuned).unwrap();
     std::fs::write(tuned.join("noisy.toml"), "[detector]\nlambda = 1.5\n").unwrap();
     let report = dir.path().join("report/eval.html");
-    let out = output(
-        Command::new(env!("CARGO_BIN_EXE_segflow"))
-            .arg("eval")
-            .args([&good, &noisy])
-            .arg("--dataset")
-            .arg(&data)
-            .arg("--tuned")
-            .arg(&tuned)
-            .arg("--report")
-            .arg(&report)
-            .arg("--json"),
-    );
-    let (stdout, stderr) = text(&out);
-    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let both = |extra: &[&std::ffi::OsStr]| {
+        let mut args = vec![
+            good.as_os_str(),
+            noisy.as_os_str(),
+            "--dataset".as_ref(),
+            data.as_os_str(),
+            "--tuned".as_ref(),
+            tuned.as_os_str(),
+        ];
+        args.extend(extra);
+        segflow("eval", &args)
+    };
+    let (ok, stdout, stderr) = both(&["--report".as_ref(), report.as_os_str(), "--json".as_ref()]);
+    assert!(ok, "{stdout}\n{stderr}");
     let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     let methods = json["methods"].as_array().expect("one report per graph");
     assert_eq!(methods.len(), 2);
@@ -262,38 +266,29 @@ fn several_methods_side_by_side_with_a_report_and_tuned_settings() {
     );
     assert!(stderr.contains(&format!("wrote the report to {}", report.display())));
     // The text output compares them.
-    let out = output(
-        Command::new(env!("CARGO_BIN_EXE_segflow"))
-            .arg("eval")
-            .args([&good, &noisy])
-            .arg("--dataset")
-            .arg(&data)
-            .arg("--tuned")
-            .arg(&tuned),
-    );
-    let (stdout, _) = text(&out);
+    let (_, stdout, _) = both(&[]);
     assert!(stdout.contains("method"), "{stdout}");
     assert!(stdout.contains("settings from"), "{stdout}");
 }
 
 fn tune(args: &[&std::ffi::OsStr]) -> (bool, String, String) {
-    let out = output(
-        Command::new(env!("CARGO_BIN_EXE_segflow"))
-            .arg("tune")
-            .args(args),
-    );
-    let (stdout, stderr) = text(&out);
-    (out.status.success(), stdout, stderr)
+    segflow("tune", args)
+}
+
+/// A folder with `trials` step trials, the step graph, and where the grid goes.
+fn tuning_fixture(trials: usize) -> (tempfile::TempDir, PathBuf, PathBuf, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    step_dataset(&data, trials);
+    let graph = dir.path().join("g.toml");
+    std::fs::write(&graph, GRAPH).unwrap();
+    let grid = dir.path().join("grid.toml");
+    (dir, data, graph, grid)
 }
 
 #[test]
 fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    step_dataset(&data, 4);
-    let graph = dir.path().join("g.toml");
-    std::fs::write(&graph, GRAPH).unwrap();
-    let grid = dir.path().join("grid.toml");
+    let (dir, data, graph, grid) = tuning_fixture(4);
     // λ = 1.5 finds nothing (the MAP run length never grows to halve); 100 finds the steps.
     std::fs::write(&grid, "[detector]\nlambda = [1.5, 100.0]\n").unwrap();
     let best = dir.path().join("best.toml");
@@ -367,12 +362,7 @@ fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
 
 #[test]
 fn tuning_mistakes_are_named() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    step_dataset(&data, 2);
-    let graph = dir.path().join("g.toml");
-    std::fs::write(&graph, GRAPH).unwrap();
-    let grid = dir.path().join("grid.toml");
+    let (_dir, data, graph, grid) = tuning_fixture(2);
     let refused = |grid_text: &str, extra: &[&str], fragments: &[&str]| {
         std::fs::write(&grid, grid_text).unwrap();
         let mut args: Vec<&std::ffi::OsStr> = vec![

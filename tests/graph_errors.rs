@@ -577,6 +577,9 @@ input = "lpf.out"
     assert_eq!(graph.name, "method", "the name is the including file's");
 }
 
+/// Graph files by name.
+type Files<'a> = Vec<(&'a str, String)>;
+
 #[test]
 fn include_mistakes_name_the_file_and_line() {
     let with = |include: &str| {
@@ -584,65 +587,58 @@ fn include_mistakes_name_the_file_and_line() {
             "[graph]\ninclude = {include}\n\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"o.csv\"\ninput = \"lpf.out\"\n"
         )
     };
-    let one = |files: &[(&str, &str)]| {
-        let (_dir, loaded) = load_with_includes(files);
+    let shared = |from: &str, to: &str| SHARED.replace(from, to);
+    let cases: [(Files, &[&str]); 5] = [
+        (
+            vec![("m.toml", with("[\"nope.toml\"]"))],
+            &["m.toml:2:12: cannot read included graph file", "nope.toml"],
+        ),
+        (
+            vec![
+                ("m.toml", with("\"shared.toml\"")),
+                ("shared.toml", SHARED.into()),
+            ],
+            &["m.toml:2:11: `include` must list graph files"],
+        ),
+        (
+            vec![
+                ("m.toml", with("[\"a.toml\"]")),
+                ("a.toml", "[graph]\ninclude = [\"m.toml\"]\n".into()),
+            ],
+            &["a.toml:2:12:", "includes itself"],
+        ),
+        (
+            vec![
+                ("m.toml", with("[\"shared.toml\"]")),
+                (
+                    "shared.toml",
+                    shared("description", "queue_size = 4\ndescription"),
+                ),
+            ],
+            &["shared.toml:3:1: `graph.queue_size` in an included file would be ignored"],
+        ),
+        // A mistake inside an included node is located in the included file.
+        (
+            vec![
+                ("m.toml", with("[\"shared.toml\"]")),
+                ("shared.toml", shared("cutoff_hz = 8.0", "cutof_hz = 8.0")),
+            ],
+            &["shared.toml:11:1: node `lpf` (signal.lowpass): unknown parameter `cutof_hz`"],
+        ),
+    ];
+    for (files, fragments) in cases {
+        let files: Vec<(&str, &str)> = files.iter().map(|(n, t)| (*n, t.as_str())).collect();
+        let (_dir, loaded) = load_with_includes(&files);
         let Err(problems) = loaded else {
-            panic!("the graph was accepted")
+            panic!("accepted: {files:?}")
         };
         assert_eq!(problems.len(), 1, "{problems:#?}");
-        problems[0].clone()
-    };
-
-    let missing = one(&[("m.toml", &with("[\"nope.toml\"]"))]);
-    assert!(
-        missing.contains("m.toml:2:12: cannot read included graph file")
-            && missing.contains("nope.toml"),
-        "{missing}"
-    );
-
-    let wrong_type = one(&[
-        ("m.toml", &with("\"shared.toml\"")),
-        ("shared.toml", SHARED),
-    ]);
-    assert!(
-        wrong_type.contains("m.toml:2:11: `include` must list graph files"),
-        "{wrong_type}"
-    );
-
-    let cycle = one(&[
-        ("m.toml", &with("[\"a.toml\"]")),
-        ("a.toml", "[graph]\ninclude = [\"m.toml\"]\n"),
-    ]);
-    assert!(
-        cycle.contains("a.toml:2:12:") && cycle.contains("includes itself"),
-        "{cycle}"
-    );
-
-    let setting = one(&[
-        ("m.toml", &with("[\"shared.toml\"]")),
-        (
-            "shared.toml",
-            &SHARED.replace("description", "queue_size = 4\ndescription"),
-        ),
-    ]);
-    assert!(
-        setting
-            .contains("shared.toml:3:1: `graph.queue_size` in an included file would be ignored"),
-        "{setting}"
-    );
-
-    // A mistake inside an included node is located in the included file.
-    let inner = one(&[
-        ("m.toml", &with("[\"shared.toml\"]")),
-        (
-            "shared.toml",
-            &SHARED.replace("cutoff_hz = 8.0", "cutof_hz = 8.0"),
-        ),
-    ]);
-    assert!(
-        inner.contains(
-            "shared.toml:11:1: node `lpf` (signal.lowpass): unknown parameter `cutof_hz`"
-        ),
-        "{inner}"
-    );
+        for f in fragments {
+            assert!(
+                problems[0].contains(f),
+                "`{f}` missing from {}",
+                problems[0]
+            );
+        }
+    }
 }

@@ -354,21 +354,8 @@ fn line_chart(title: &str, x_label: &str, log_x: bool, series: &[Series]) -> Str
     );
     for (i, s) in series.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
-        let mut d = String::new();
-        let mut pen_down = false;
-        for &(px, py) in &s.points {
-            if !py.is_finite() {
-                pen_down = false;
-                continue;
-            }
-            let _ = write!(
-                d,
-                "{}{:.1},{:.1} ",
-                if pen_down { "L" } else { "M" },
-                x.px(px),
-                y.px(py)
-            );
-            pen_down = true;
+        let d = path_data(&s.points, &x, &y);
+        for &(px, py) in s.points.iter().filter(|p| p.1.is_finite()) {
             let _ = write!(
                 svg,
                 "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"2.5\" fill=\"{colour}\"/>",
@@ -392,6 +379,22 @@ fn line_chart(title: &str, x_label: &str, log_x: bool, series: &[Series]) -> Str
     }
     svg.push_str("</svg>");
     svg
+}
+
+/// An SVG path through the points, lifting the pen over NaN values.
+fn path_data(points: &[(f64, f64)], x: &Axis, y: &Axis) -> String {
+    let mut d = String::new();
+    let mut pen_down = false;
+    for &(px, py) in points {
+        if !py.is_finite() {
+            pen_down = false;
+            continue;
+        }
+        let pen = if pen_down { 'L' } else { 'M' };
+        let _ = write!(d, "{pen}{:.1},{:.1}", x.px(px), y.px(py));
+        pen_down = true;
+    }
+    d
 }
 
 fn svg_open(width: f64, height: f64, title: &str) -> String {
@@ -627,22 +630,7 @@ fn trial_figure(results: &[(&str, &TrialResult)]) -> anyhow::Result<String> {
             number(v0)
         );
         for (c, (_, points)) in panel.channels.iter().enumerate() {
-            let mut d = String::new();
-            let mut pen_down = false;
-            for &(t, v) in points {
-                if !v.is_finite() {
-                    pen_down = false;
-                    continue;
-                }
-                let _ = write!(
-                    d,
-                    "{}{:.1},{:.1}",
-                    if pen_down { "L" } else { "M" },
-                    x.px(t),
-                    y.px(v)
-                );
-                pen_down = true;
-            }
+            let d = path_data(points, &x, &y);
             let _ = write!(
                 svg,
                 "<path d=\"{d}\" fill=\"none\" stroke=\"hsl({}, 45%, 45%)\" stroke-width=\"0.8\"/>",
