@@ -340,11 +340,7 @@ pub fn ranking_rows(tuning: &Tuning, top: usize) -> Vec<Vec<String>> {
     let mut rows = vec![header];
     for (i, r) in tuning.ranking.iter().take(top).enumerate() {
         let mut row = vec![(i + 1).to_string()];
-        row.extend(
-            others
-                .iter()
-                .map(|m| number(m.of(&r.report).unwrap_or(f64::NAN))),
-        );
+        row.extend(others.iter().map(|m| number(m.of(&r.report).unwrap_or(f64::NAN))));
         row.extend(r.setting.iter().map(|(_, v)| v.to_string()));
         rows.push(row);
     }
@@ -404,9 +400,14 @@ pub fn page(tuning: &Tuning) -> crate::report::Page {
     } else {
         vec![Metric::TimingError, Metric::Borders, Metric::Undetected]
     };
+    // Paper 000 Fig. 12 plots the false negatives: recall's complement.
     let series_name = |m: Metric| match m {
-        Metric::Recall => "recall (1 − false negatives per labelled point)".to_owned(),
+        Metric::Recall => "false negatives per labelled point (1 − recall)".to_owned(),
         m => m.name().to_owned(),
+    };
+    let value = |m: Metric, r: &Report| {
+        let v = m.of(r).unwrap_or(f64::NAN);
+        if m == Metric::Recall { 1.0 - v } else { v }
     };
     if let [axis] = tuning.axes.as_slice() {
         let x_of = |r: &Ranked| {
@@ -431,7 +432,7 @@ pub fn page(tuning: &Tuning) -> crate::report::Page {
                 name: series_name(m),
                 points: ranked
                     .iter()
-                    .filter_map(|r| Some((x_of(r)?, m.of(&r.report).unwrap_or(f64::NAN))))
+                    .filter_map(|r| Some((x_of(r)?, value(m, &r.report))))
                     .collect(),
             })
             .collect();
@@ -453,7 +454,7 @@ pub fn page(tuning: &Tuning) -> crate::report::Page {
                     .ranking
                     .iter()
                     .enumerate()
-                    .map(|(i, r)| ((i + 1) as f64, m.of(&r.report).unwrap_or(f64::NAN)))
+                    .map(|(i, r)| ((i + 1) as f64, value(m, &r.report)))
                     .collect(),
             })
             .collect();
