@@ -253,12 +253,13 @@ pub fn tune(options: &Options, setup: &Setup) -> anyhow::Result<Tuning> {
             .iter()
             .map(|(k, v)| format!("{k}={v}"))
             .collect();
-        let m = test.len();
-        let results = run_jobs(setup.jobs, m, "test trials", |k| {
-            method.run(setup, &best, &test[k], scratch.path(), "test")
-        })?;
+        // A separate test dataset is normalised by its own statistics, as `eval` would.
         let dataset = options.test_dataset.as_deref().unwrap_or(&options.dataset);
-        let report = summarise(&method, dataset, results);
+        let tester = Method::prepare(&options.graph, dataset, setup)?;
+        let results = run_jobs(setup.jobs, test.len(), "test trials", |k| {
+            tester.run(setup, &best, &test[k], scratch.path(), "test")
+        })?;
+        let report = summarise(&tester, dataset, results);
         let score = metric.of(&report);
         (Some(report), score)
     };
@@ -340,7 +341,11 @@ pub fn ranking_rows(tuning: &Tuning, top: usize) -> Vec<Vec<String>> {
     let mut rows = vec![header];
     for (i, r) in tuning.ranking.iter().take(top).enumerate() {
         let mut row = vec![(i + 1).to_string()];
-        row.extend(others.iter().map(|m| number(m.of(&r.report).unwrap_or(f64::NAN))));
+        row.extend(
+            others
+                .iter()
+                .map(|m| number(m.of(&r.report).unwrap_or(f64::NAN))),
+        );
         row.extend(r.setting.iter().map(|(_, v)| v.to_string()));
         rows.push(row);
     }
