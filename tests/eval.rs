@@ -342,22 +342,33 @@ fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
         "the sweep is drawn"
     );
     assert!(html.contains("The best setting on the test trials"));
-    // The text ranking.
-    let (ok, stdout, _) = tune(&[
+    // The text ranking, tested on a separate dataset.
+    let other = dir.path().join("other");
+    step_dataset(&other, 3);
+    let (ok, stdout, stderr) = tune(&[
         graph.as_os_str(),
         "--dataset".as_ref(),
         data.as_os_str(),
+        "--test-dataset".as_ref(),
+        other.as_os_str(),
         "--grid".as_ref(),
         grid.as_os_str(),
         "--out".as_ref(),
         best.as_os_str(),
     ]);
-    assert!(ok);
+    assert!(ok, "{stderr}");
     assert!(
         stdout.contains("2 settings of detector.lambda on 4 training trials, by f_score"),
         "{stdout}"
     );
-    assert!(stdout.contains("detector.lambda"), "{stdout}");
+    assert!(
+        stdout.contains("the best setting on 3 test trials"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains(&format!("on {}", other.display())),
+        "{stdout}"
+    );
 }
 
 #[test]
