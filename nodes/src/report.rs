@@ -483,21 +483,24 @@ fn decimate(t: &[f64], v: &[f64], t0: f64, t1: f64) -> Vec<(f64, f64)> {
                 }
             }
             _ => {
-                if let Some((_, lo_t, lo, hi_t, hi)) = bucket {
-                    out.extend(if lo_t <= hi_t {
-                        [(lo_t, lo), (hi_t, hi)]
-                    } else {
-                        [(hi_t, hi), (lo_t, lo)]
-                    });
-                }
+                flush(&mut out, bucket);
                 bucket = Some((c, ti, vi, ti, vi));
             }
         }
     }
-    if let Some((_, lo_t, lo, hi_t, hi)) = bucket {
-        out.extend([(lo_t, lo), (hi_t, hi)]);
-    }
+    flush(&mut out, bucket);
     out
+}
+
+/// A column's minimum and maximum, in time order.
+fn flush(out: &mut Vec<(f64, f64)>, bucket: Option<(usize, f64, f64, f64, f64)>) {
+    if let Some((_, lo_t, lo, hi_t, hi)) = bucket {
+        out.extend(if lo_t <= hi_t {
+            [(lo_t, lo), (hi_t, hi)]
+        } else {
+            [(hi_t, hi), (lo_t, lo)]
+        });
+    }
 }
 
 /// The trial's CSV streams and its WAV streams (mono or the first channel).
