@@ -642,3 +642,15 @@ fn include_mistakes_name_the_file_and_line() {
         }
     }
 }
+
+#[test]
+fn a_misspelt_include_lists_the_graph_keys() {
+    let text = GOOD.replace("name = \"g\"", "name = \"g\"\nincludes = [\"x.toml\"]");
+    assert_one(
+        &text,
+        &[
+            "g.toml:3:1: in [graph]: unknown field `includes`",
+            "`include`",
+        ],
+    );
+}

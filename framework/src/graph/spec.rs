@@ -65,6 +65,10 @@ pub struct GraphSettings {
     /// What to do when a node on another machine vanishes mid-run.
     #[serde(default)]
     pub on_peer_loss: PeerLoss,
+    /// Graph files whose nodes this one starts from (merged while the files are read; here so
+    /// that the `[graph]` keys are listed and checked in one place).
+    #[serde(default)]
+    pub include: Vec<String>,
 }
 
 fn default_queue_size() -> usize {
@@ -272,8 +276,8 @@ pub fn is_key_chunk(id: &str) -> bool {
             .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
 }
 
-/// One graph file after its includes: its top-level tables other than `nodes` (with
-/// `graph.include` taken out), and the nodes of its includes with its own merged over them.
+/// One graph file after its includes: its top-level tables other than `nodes`, and the nodes
+/// of its includes with its own merged over them.
 struct Layer {
     root: toml::Table,
     nodes: Vec<(String, toml::Table)>,
@@ -345,10 +349,7 @@ fn read_layer(
     chain.push(std::fs::canonicalize(file_name).unwrap_or_else(|_| file_name.into()));
 
     let mut nodes: Vec<(String, toml::Table)> = Vec::new();
-    let includes = match root.get_mut("graph").and_then(|g| g.as_table_mut()) {
-        Some(graph) => graph.remove("include"),
-        None => None,
-    };
+    let includes = root.get("graph").and_then(|g| g.get("include")).cloned();
     let includes = match includes {
         None => Vec::new(),
         Some(toml::Value::Array(list)) if list.iter().all(|v| v.is_str()) => list
@@ -363,6 +364,10 @@ fn read_layer(
                 )
                 .expected("an array of paths relative to this file, e.g. [\"common.toml\"]"),
             );
+            // Reported here, with the example; not again as a [graph] type error.
+            if let Some(graph) = root.get_mut("graph").and_then(|g| g.as_table_mut()) {
+                graph.remove("include");
+            }
             Vec::new()
         }
     };
@@ -398,7 +403,10 @@ fn read_layer(
     chain.pop();
 
     if included {
-        for (table, allowed) in [("graph", &["description"][..]), ("zenoh", &[][..])] {
+        for (table, allowed) in [
+            ("graph", &["description", "include"][..]),
+            ("zenoh", &[][..]),
+        ] {
             let Some(toml::Value::Table(t)) = root.get(table) else {
                 continue;
             };
