@@ -365,3 +365,188 @@ inputs = ["sim.pose"]
     assert!(stderr.contains("cannot read the trial folder"), "{stderr}");
     assert!(stderr.contains("1 problem found"), "{stderr}");
 }
+
+/// A trial folder with one stream `x` of `n` samples every 10 ms, starting at `t0`.
+fn tiny_trial(dir: &Path, n: usize, t0: f64) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut csv = String::from("t,x[m]\n");
+    for k in 0..n {
+        csv.push_str(&format!("{:.2},{k}\n", t0 + k as f64 * 0.01));
+    }
+    std::fs::write(dir.join("x.csv"), csv).unwrap();
+}
+
+#[test]
+fn replay_dataset_plays_the_trials_one_after_another_on_one_clock() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny_trial(&dir.path().join("b"), 100, 0.0);
+    tiny_trial(&dir.path().join("a"), 50, 0.5);
+    std::fs::create_dir_all(dir.path().join("empty")).unwrap();
+    let params = format!(
+        "path = {:?}\nspacing_s = 2.0\nbatch = 16",
+        dir.path().display().to_string()
+    );
+    let (messages, ports) = play("replay.dataset", &params);
+    // Trial `a` (times 0.5 .. 0.99) first, then `b` 2 s after a's last sample.
+    let mut times: Vec<i64> = Vec::new();
+    let mut trials = Vec::new();
+    let mut gaps = Vec::new();
+    for (m, port) in messages.iter().zip(&ports) {
+        match (&m.body, port) {
+            (Body::Samples(s), 0) => times.extend(&s.timestamps_ns),
+            (Body::Gap(g), 0) => gaps.push((g.from_ns, g.to_ns, g.reason.clone())),
+            (Body::Segment(s), 1) => trials.push((s.label.clone(), s.start_ns, s.end_ns)),
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(times.len(), 150);
+    assert_eq!(times[0], 500_000_000);
+    assert_eq!(times[49], 990_000_000);
+    assert_eq!(times[50], 2_990_000_000, "b starts 2 s after a ends");
+    assert!(times.windows(2).all(|w| w[0] < w[1]), "one clock, in order");
+    assert_eq!(
+        trials,
+        vec![
+            ("a".to_owned(), 0, 990_000_000),
+            ("b".to_owned(), 2_990_000_000, 2_990_000_000 + 990_000_000)
+        ]
+    );
+    assert_eq!(gaps.len(), 1, "{gaps:?}");
+    assert_eq!((gaps[0].0, gaps[0].1), (990_000_000, 2_990_000_000));
+    assert!(gaps[0].2.contains("a ended, b starts"), "{:?}", gaps[0]);
+    // The gap comes between the trials' samples, and each trial's span after its samples.
+    let gap_at = messages.iter().position(|m| matches!(m.body, Body::Gap(_)));
+    let first_b = messages
+        .iter()
+        .position(|m| matches!(&m.body, Body::Samples(s) if s.timestamps_ns[0] >= 2_990_000_000));
+    assert!(gap_at < first_b);
+    // Choosing trials.
+    let (messages, _) = play("replay.dataset", &format!("{params}\ntrials = [\"b\"]"));
+    let spans: Vec<_> = messages
+        .iter()
+        .filter_map(|m| match &m.body {
+            Body::Segment(s) => Some(s.label.clone()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(spans, vec!["b"]);
+}
+
+#[test]
+fn replay_dataset_refuses_what_it_cannot_play() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny_trial(&dir.path().join("t1"), 10, 0.0);
+    tiny_trial(&dir.path().join("t2"), 10, 0.0);
+    std::fs::write(dir.path().join("t2/y.csv"), "t,y\n0,1\n").unwrap();
+    let path = dir.path().display().to_string();
+    let nothing = tempfile::tempdir().unwrap();
+    for (params, expected) in [
+        (
+            format!("path = {path:?}\nstreams = [\"y\"]"),
+            "streams: trial ",
+        ),
+        (format!("path = {path:?}\ntrials = [\"t3\"]"), "trials: "),
+        (format!("path = {path:?}\nspacing_s = -1.0"), "spacing_s: "),
+        (
+            format!("path = {:?}", nothing.path().display().to_string()),
+            "holds no trial folder",
+        ),
+        (
+            "path = \"/nonexistent/set\"".to_owned(),
+            "cannot read the dataset folder",
+        ),
+    ] {
+        let e = match support::started_node("replay.dataset", &params, &[]) {
+            Ok(_) => panic!("accepted {params}"),
+            Err(e) => e,
+        };
+        assert!(e.contains(expected), "{params}: {e}");
+    }
+    // The missing stream is named, with the trial that lacks it.
+    let e = support::started_node(
+        "replay.dataset",
+        &format!("path = {path:?}\nstreams = [\"y\"]"),
+        &[],
+    )
+    .err()
+    .unwrap();
+    assert!(e.contains("t1") && e.contains("no stream `y`"), "{e}");
+    let e = support::started_node(
+        "replay.dataset",
+        &format!("path = {path:?}\ntrials = [\"t3\"]"),
+        &[],
+    )
+    .err()
+    .unwrap();
+    assert!(e.contains("no trial `t3`; it has: t1, t2"), "{e}");
+}
+
+#[test]
+fn labelled_phases_round_trip_and_malformed_ones_are_located() {
+    let dir = tempfile::tempdir().unwrap();
+    let trial_dir = dir.path().join("t");
+    tiny_trial(&trial_dir, 10, 0.0);
+    let labels = "[[point]]\nname = \"p\"\nt = 0.5\nbefore = 0.1\nafter = 0.1\n\n\
+                  [[phase]]\nstart = 0.0\nend = 0.5\nname = \"reach\"\n\n\
+                  [[phase]]\nstart = 0.5\nend = 2.0\nname = \"grate\"\n";
+    std::fs::write(trial_dir.join("labels.toml"), labels).unwrap();
+    let mut trial = Trial::load(&trial_dir).unwrap();
+    assert_eq!(trial.labels.phase.len(), 2);
+    assert_eq!(trial.labels.phase_at(0.2), Some("reach"));
+    assert_eq!(trial.labels.phase_at(0.5), Some("grate"));
+    assert_eq!(trial.labels.phase_at(2.0), None, "end is exclusive");
+    // Written and read back unchanged.
+    let copy = dir.path().join("copy");
+    trial.dir = copy.clone();
+    trial.save_metadata().unwrap();
+    assert_eq!(Trial::load(&copy).unwrap().labels, trial.labels);
+    for (table, expected) in [
+        (
+            "[[phase]]\nstart = 0.0\nend = 0.5\nname = \"a\"\n\n[[phase]]\nstart = 1.0\nend = 0.9\nname = \"b\"\n",
+            "labels.toml line 6: phase `b`: `start` and `end` must be times in seconds with start < end",
+        ),
+        (
+            "[[phase]]\nstart = 0.0\nend = 0.5\nname = \"a\"\n\n[[phase]]\nstart = 0.4\nend = 0.9\nname = \"b\"\n",
+            "labels.toml line 6: phase `b` starts at 0.4 s, before the phase above it ends (0.5 s)",
+        ),
+        (
+            "[[phase]]\nstart = 0.0\nend = 0.5\nname = \" \"\n",
+            "labels.toml line 1: phase from 0 s to 0.5 s: `name` (its action class) is empty",
+        ),
+        (
+            "[[phase]]\nstart = 0.0\nend = 0.5\n",
+            "labels.toml line 1: missing field `name`",
+        ),
+        (
+            "[[phase]]\nstart = 0.0\nend = 0.5\nname = \"a\"\nclass = 3\n",
+            "labels.toml line 5: unknown field `class`",
+        ),
+    ] {
+        std::fs::write(trial_dir.join("labels.toml"), table).unwrap();
+        let e = format!("{:#}", Trial::load(&trial_dir).unwrap_err());
+        assert!(e.contains(expected), "{table}\n{e}");
+    }
+}
+
+/// The real demonstrations in the workspace's `shared/` folder (kept out of the repository by
+/// their licence): every trial's phases load. Skipped, and said so, where that folder is absent.
+#[test]
+fn the_real_datasets_phases_load() {
+    let real = support::workspace().join("../shared/data/real");
+    if !real.is_dir() {
+        eprintln!(
+            "skipped: {} is absent (the real datasets are not in the repository)",
+            real.display()
+        );
+        return;
+    }
+    let mut phases = 0;
+    for set in ["peeling", "grating"] {
+        for dir in std::fs::read_dir(real.join(set)).unwrap() {
+            let trial = Trial::load(&dir.unwrap().path()).unwrap();
+            assert!(!trial.labels.phase.is_empty(), "{}", trial.dir.display());
+            phases += trial.labels.phase.len();
+        }
+    }
+    assert!(phases > 40, "{phases}");
+}

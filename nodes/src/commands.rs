@@ -210,7 +210,9 @@ impl DatasetArgs {
 #[derive(Debug, Args)]
 struct EvalArgs {
     /// The graphs, one per method: node `source` reads a trial folder (`path`), node `sink`
-    /// writes change points (`path`, a CSV `t,index`).
+    /// writes change points (`path`, a CSV `t,index`). Or dataset graphs: `source` is a
+    /// replay.dataset, `sink` writes cluster labels and `trials` the trials' spans; the
+    /// classes are scored against the labelled phases.
     #[arg(required = true, num_args = 1..)]
     graphs: Vec<PathBuf>,
     #[command(flatten)]
@@ -247,7 +249,23 @@ fn run_eval(matches: &clap::ArgMatches) -> Result<(), CliError> {
         }
         setup.tuned = Some(dir.clone());
     }
-    let reports = crate::eval::evaluate(&args.graphs, &args.dataset.dataset, &setup)?;
+    let dataset = &args.dataset.dataset;
+    let dataset_graphs = args
+        .graphs
+        .iter()
+        .filter(|g| crate::eval::dataset::is_dataset_graph(g))
+        .count();
+    if dataset_graphs > 0 {
+        if dataset_graphs < args.graphs.len() {
+            return Err(CliError::Usage(
+                "give either trial graphs (node `source` a replay.trial) or dataset graphs \
+                 (node `source` a replay.dataset), not both in one evaluation"
+                    .into(),
+            ));
+        }
+        return eval_datasets(&args, &setup);
+    }
+    let reports = crate::eval::evaluate(&args.graphs, dataset, &setup)?;
     if args.json {
         let json = match reports.as_slice() {
             [one] => serde_json::to_value(one),
@@ -268,6 +286,32 @@ fn run_eval(matches: &clap::ArgMatches) -> Result<(), CliError> {
     }
     if let Some(path) = &args.dataset.report {
         crate::report::write(path, &crate::report::Page::evaluation(&reports))?;
+        eprintln!("wrote the report to {}", path.display());
+    }
+    Ok(())
+}
+
+/// `eval` of dataset graphs: one run over the whole dataset each, classes scored.
+fn eval_datasets(args: &EvalArgs, setup: &crate::eval::Setup) -> Result<(), CliError> {
+    use crate::eval::dataset;
+    let reports = dataset::evaluate(&args.graphs, &args.dataset.dataset, setup)?;
+    if args.json {
+        let json = match reports.as_slice() {
+            [one] => serde_json::to_value(one),
+            all => serde_json::to_value(serde_json::json!({ "methods": all })),
+        }
+        .map_err(anyhow::Error::from)?;
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json).map_err(anyhow::Error::from)?
+        );
+    } else {
+        for r in &reports {
+            println!("{}", dataset::table(r));
+        }
+    }
+    if let Some(path) = &args.dataset.report {
+        crate::report::write(path, &crate::report::Page::dataset_evaluation(&reports)?)?;
         eprintln!("wrote the report to {}", path.display());
     }
     Ok(())
@@ -318,6 +362,13 @@ fn run_tune(matches: &clap::ArgMatches) -> Result<(), CliError> {
     use crate::tune::{self, Options};
     let args = TuneArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
     let setup = args.dataset.setup()?;
+    if crate::eval::dataset::is_dataset_graph(&args.graph) {
+        return Err(CliError::Usage(format!(
+            "{}: `tune` searches the settings of trial graphs (node `source` a replay.trial); \
+             a dataset graph is scored by `segflow eval` with --set or --set-file",
+            args.graph.display()
+        )));
+    }
     let tuning = tune::tune(
         &Options {
             graph: args.graph.clone(),

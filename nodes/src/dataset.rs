@@ -154,6 +154,31 @@ pub struct Labels {
     /// Cues (paper 001 §4.1).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cue: Vec<Cue>,
+    /// Labelled phases: the action class of each stretch of the trial, the ground truth that
+    /// cluster labels are scored against.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub phase: Vec<Phase>,
+}
+
+/// A labelled phase `[start, end)` of a trial and its action class.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Phase {
+    /// Trial time of the phase's start, seconds.
+    pub start: f64,
+    /// Trial time of its end, seconds, after `start`.
+    pub end: f64,
+    /// The action class; the same name for the same kind of action in every trial.
+    pub name: String,
+}
+
+impl Labels {
+    /// The class of the phase that holds trial time `t` (seconds), if any.
+    pub fn phase_at(&self, t: f64) -> Option<&str> {
+        let after = self.phase.partition_point(|p| p.start <= t);
+        let phase = self.phase.get(after.checked_sub(1)?)?;
+        (t < phase.end).then_some(phase.name.as_str())
+    }
 }
 
 /// A labelled point: a detection counts within `[t − before, t + after]`.
@@ -216,27 +241,9 @@ impl Trial {
         csv_streams.sort();
         wav_streams.sort();
         let info = read_trial_info(dir)?.unwrap_or_default();
-        let labels: Labels = read_optional_toml(&dir.join("labels.toml"))?.unwrap_or_default();
         let labels_path = dir.join("labels.toml");
-        for p in &labels.point {
-            if !(p.t.is_finite() && p.before >= 0.0 && p.after >= 0.0) {
-                anyhow::bail!(
-                    "{}: point `{}`: `t` must be a time and `before`, `after` tolerances ≥ 0 (seconds)",
-                    labels_path.display(),
-                    p.name
-                );
-            }
-        }
-        for c in &labels.cue {
-            if !c.beeps.windows(2).all(|w| w[0] <= w[1]) || !c.beeps.iter().all(|b| b.is_finite()) {
-                anyhow::bail!(
-                    "{}: cue `{}`: `beeps` must be four ascending times (c1 ≤ c2 ≤ c3 ≤ c4), found {:?}",
-                    labels_path.display(),
-                    c.name,
-                    c.beeps
-                );
-            }
-        }
+        let labels: Labels = read_optional_toml(&labels_path)?.unwrap_or_default();
+        check_labels(&labels, &labels_path)?;
         let trial_path = dir.join("trial.toml");
         if let Some(name) = info.streams.keys().find(|s| !wav_streams.contains(s)) {
             anyhow::bail!(
@@ -277,6 +284,75 @@ impl Trial {
         }
         Ok(())
     }
+}
+
+/// Refuses labels that parse but make no sense, naming the file, the line of the offending
+/// table and what was expected.
+fn check_labels(labels: &Labels, path: &Path) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let at = |table: &str, n: usize| match table_line(&text, table, n) {
+        Some(line) => format!("{} line {line}", path.display()),
+        None => path.display().to_string(),
+    };
+    for (n, p) in labels.point.iter().enumerate() {
+        if !(p.t.is_finite() && p.before >= 0.0 && p.after >= 0.0) {
+            anyhow::bail!(
+                "{}: point `{}`: `t` must be a time and `before`, `after` tolerances ≥ 0 (seconds)",
+                at("point", n),
+                p.name
+            );
+        }
+    }
+    for (n, c) in labels.cue.iter().enumerate() {
+        if !c.beeps.windows(2).all(|w| w[0] <= w[1]) || !c.beeps.iter().all(|b| b.is_finite()) {
+            anyhow::bail!(
+                "{}: cue `{}`: `beeps` must be four ascending times (c1 ≤ c2 ≤ c3 ≤ c4), found {:?}",
+                at("cue", n),
+                c.name,
+                c.beeps
+            );
+        }
+    }
+    let mut previous_end = f64::NEG_INFINITY;
+    for (n, p) in labels.phase.iter().enumerate() {
+        if !(p.start.is_finite() && p.end.is_finite() && p.start < p.end) {
+            anyhow::bail!(
+                "{}: phase `{}`: `start` and `end` must be times in seconds with start < end, found start = {}, end = {}",
+                at("phase", n),
+                p.name,
+                p.start,
+                p.end
+            );
+        }
+        if p.name.trim().is_empty() {
+            anyhow::bail!(
+                "{}: phase from {} s to {} s: `name` (its action class) is empty",
+                at("phase", n),
+                p.start,
+                p.end
+            );
+        }
+        if p.start < previous_end {
+            anyhow::bail!(
+                "{}: phase `{}` starts at {} s, before the phase above it ends ({previous_end} s); phases must be in time order and must not overlap",
+                at("phase", n),
+                p.name,
+                p.start
+            );
+        }
+        previous_end = p.end;
+    }
+    Ok(())
+}
+
+/// The 1-based line of the `n`-th `[[table]]` header of a TOML text.
+fn table_line(text: &str, table: &str, n: usize) -> Option<usize> {
+    let header = format!("[[{table}]]");
+    text.lines()
+        .enumerate()
+        .filter(|(_, line)| line.trim() == header)
+        .nth(n)
+        .map(|(i, _)| i + 1)
 }
 
 /// A trial's `trial.toml`, if it has one.

@@ -4,6 +4,7 @@
 pub mod audio;
 mod batch;
 pub mod changepoint;
+pub mod cluster;
 pub mod commands;
 pub mod dataset;
 mod drivers;
@@ -11,6 +12,7 @@ pub mod eval;
 pub mod features;
 pub mod mask;
 pub mod maths;
+pub mod plan;
 pub mod protocol;
 pub mod replay;
 pub mod report;
@@ -34,6 +36,7 @@ pub fn registry() -> Registry {
         .register::<replay::csv::ReplayCsv>()
         .register::<replay::wav::ReplayWav>()
         .register::<replay::trial::ReplayTrial>()
+        .register::<replay::dataset::ReplayDataset>()
         .register::<sim::peg_in_hole::Node>()
         .register::<sim::bottle_lid::Node>()
         .register::<sim::bimanual_bottle::Node>()
@@ -49,6 +52,8 @@ pub fn registry() -> Registry {
         .register::<changepoint::bocpd::BocpdNode>()
         .register::<changepoint::fearnhead::FearnheadNode>()
         .register::<changepoint::zvc::ZvcNode>()
+        .register::<cluster::dbscan::DbscanNode>()
+        .register::<plan::scurve::ScurveNode>()
         .register::<sinks::csv::SinkCsv>()
         .register::<sinks::jsonl::SinkJsonl>()
         .register::<sinks::console::SinkConsole>();

@@ -154,6 +154,14 @@ impl NodeKind for BocpdNode {
 }
 
 impl BocpdNode {
+    /// After a gap the run-length posterior starts afresh: a run never bridges a hole in the
+    /// stream (nor two trials of a dataset).
+    fn restart(&mut self) {
+        self.detector = None;
+        self.recent.clear();
+        self.scored = 0;
+    }
+
     /// Scores one finite sample, number `index` in the stream.
     fn detect(&mut self, index: u64, t: i64, row: &[f64], out: &mut Outputs) {
         let params = &self.params;
@@ -194,6 +202,13 @@ impl BocpdNode {
 
 impl Node for BocpdNode {
     fn process(&mut self, _input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+        if let Body::Gap(_) = &msg.body {
+            match &mut self.offline {
+                Some(rec) => rec.mark_gap(),
+                None => self.restart(),
+            }
+            return Ok(());
+        }
         let Body::Samples(s) = &msg.body else {
             return Ok(());
         };
@@ -222,8 +237,12 @@ impl Node for BocpdNode {
         };
         let width = rec.channels.unwrap_or(1);
         standardize(&mut rec.values, width);
-        for (k, row) in rec.values.chunks_exact(width).enumerate() {
-            self.detect(rec.indices[k], rec.timestamps_ns[k], row, out);
+        for run in rec.runs() {
+            self.restart();
+            for k in run {
+                let row = &rec.values[k * width..(k + 1) * width];
+                self.detect(rec.indices[k], rec.timestamps_ns[k], row, out);
+            }
         }
         self.seen = rec.seen;
         self.skipped = rec.skipped;

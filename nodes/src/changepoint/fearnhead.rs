@@ -102,6 +102,7 @@ pub struct FearnheadNode {
 
 const OUT: usize = 0;
 const SEGMENTS: usize = 1;
+const SAMPLES: usize = 0;
 const WITHIN: usize = 1;
 
 impl NodeKind for FearnheadNode {
@@ -255,6 +256,7 @@ impl Node for FearnheadNode {
         match (&msg.body, input) {
             (Body::Samples(s), _) => self.samples.push(&self.id, &msg.stream, s)?,
             (Body::Segment(seg), WITHIN) => self.within.push(seg.clone()),
+            (Body::Gap(_), SAMPLES) => self.samples.mark_gap(),
             _ => {}
         }
         Ok(())
@@ -262,7 +264,9 @@ impl Node for FearnheadNode {
 
     fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
         if self.within.is_empty() {
-            self.segment_range(0..self.samples.len(), None, out);
+            for run in self.samples.runs() {
+                self.segment_range(run, None, out);
+            }
             return Ok(());
         }
         for seg in std::mem::take(&mut self.within) {

@@ -23,9 +23,32 @@ pub(crate) struct Recorded {
     pub indices: Vec<u64>,
     pub seen: u64,
     pub skipped: u64,
+    /// Kept-sample positions where the stream had a gap: a run ends there, and nothing is
+    /// segmented across it.
+    pub breaks: Vec<usize>,
 }
 
 impl Recorded {
+    /// A gap arrived: the samples after it start a new run.
+    pub fn mark_gap(&mut self) {
+        let at = self.len();
+        if at > 0 && self.breaks.last() != Some(&at) {
+            self.breaks.push(at);
+        }
+    }
+
+    /// The kept samples between gaps, in order; empty runs left out.
+    pub fn runs(&self) -> Vec<std::ops::Range<usize>> {
+        let mut starts = vec![0];
+        starts.extend(&self.breaks);
+        starts.push(self.len());
+        starts
+            .windows(2)
+            .filter(|w| w[0] < w[1])
+            .map(|w| w[0]..w[1])
+            .collect()
+    }
+
     /// Keeps the finite rows of a batch; refuses a change of channel count.
     pub fn push(&mut self, node: &str, stream: &str, s: &Samples) -> Result<(), NodeError> {
         let width = s.channels.len();

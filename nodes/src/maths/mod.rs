@@ -3,10 +3,12 @@
 
 pub mod align;
 pub mod changepoint;
+pub mod cluster;
 pub mod decimate;
 pub mod derivative;
 pub mod dft;
 pub mod evaluate;
 pub mod lowpass;
+pub mod scurve;
 pub mod simulate;
 pub mod tcpd;

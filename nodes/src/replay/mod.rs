@@ -1,6 +1,7 @@
 //! Sources that play recordings.
 
 pub mod csv;
+pub mod dataset;
 pub mod trial;
 pub mod wav;
 

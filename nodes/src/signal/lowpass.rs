@@ -22,6 +22,7 @@ pub struct Params {
 
 /// The `signal.lowpass` node.
 pub struct LowPassNode {
+    params: Params,
     filter: LowPass,
 }
 
@@ -52,6 +53,7 @@ impl NodeKind for LowPassNode {
         }
         Ok(LowPassNode {
             filter: LowPass::new(params.cutoff_hz, params.initial),
+            params,
         })
     }
 }
@@ -63,9 +65,14 @@ impl Node for LowPassNode {
         mut msg: Message,
         out: &mut Outputs,
     ) -> Result<(), NodeError> {
-        if let Body::Samples(s) = &mut msg.body {
-            let width = s.channels.len();
-            self.filter.run(&s.timestamps_ns, &mut s.values, width);
+        match &mut msg.body {
+            Body::Samples(s) => {
+                let width = s.channels.len();
+                self.filter.run(&s.timestamps_ns, &mut s.values, width);
+            }
+            // What comes after a hole starts afresh rather than decaying from before it.
+            Body::Gap(_) => self.filter = LowPass::new(self.params.cutoff_hz, self.params.initial),
+            _ => {}
         }
         out.send(OUT, msg);
         Ok(())

@@ -14,7 +14,7 @@
 use std::f64::consts::PI;
 
 use super::{Audio, Demonstrator, Random, SimTrial, Stream};
-use crate::dataset::{Cue, Labels};
+use crate::dataset::{Cue, Labels, Phase};
 use crate::protocol::cyberglove::SENSORS_22;
 
 /// Fingertip sensor rate, Hz.
@@ -224,6 +224,7 @@ pub fn simulate(who: &Demonstrator, rng: &mut Random) -> SimTrial {
                 beeps: BEEPS.map(|b| ((e + b) * 1000.0).round() / 1000.0),
             })
             .collect(),
+        phase: phases(&spans),
     };
     let fsr = fingertips(&spans, end, who, rng);
     let (left, right) = gloves(&spans, end, rng);
@@ -234,6 +235,44 @@ pub fn simulate(who: &Demonstrator, rng: &mut Random) -> SimTrial {
         streams: vec![fsr, left, right],
         audio: vec![audio],
         labels,
+    }
+}
+
+/// The action classes over the trial, one phase per span (ms-rounded like the cues), the
+/// ground truth of action classes: the activity and, where it matters, which hands hold the
+/// bottle. Opening and fastening the cap are one class (`twist`): the same motion.
+fn phases(spans: &[Span]) -> Vec<Phase> {
+    let ms = |t: f64| (t * 1000.0).round() / 1000.0;
+    spans
+        .iter()
+        .filter(|s| ms(s.from) < ms(s.to))
+        .map(|s| Phase {
+            start: ms(s.from),
+            end: ms(s.to),
+            name: s.what.class().to_owned(),
+        })
+        .collect()
+}
+
+impl Activity {
+    /// The action class this activity is labelled with.
+    fn class(&self) -> &'static str {
+        match self {
+            Activity::Rest => "rest",
+            Activity::PickUp {
+                hands: Hands::Both, ..
+            } => "pick up",
+            Activity::PickUp { .. } => "pick up right",
+            Activity::Shake { .. } => "shake",
+            Activity::Hold { hands: Hands::Both } => "hold",
+            Activity::Hold { .. } => "hold right",
+            Activity::PutDown {
+                hands: Hands::Both, ..
+            } => "put down",
+            Activity::PutDown { .. } => "put down right",
+            Activity::Twist { .. } => "twist",
+            Activity::Pour => "pour",
+        }
     }
 }
 

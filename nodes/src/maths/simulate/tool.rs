@@ -312,7 +312,7 @@ pub fn labelled_trial(
         audio: Vec::new(),
         labels: Labels {
             point,
-            cue: Vec::new(),
+            ..Labels::default()
         },
     }
 }

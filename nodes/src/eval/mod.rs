@@ -13,6 +13,8 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use anyhow::Context;
 use segflow::graph::{Links, Override};
 
+pub mod dataset;
+
 use crate::dataset::Trial;
 use crate::maths::evaluate::{
     CueScore, CueSummary, PointScore, PointSummary, score_cues, score_points, summarise_cues,
@@ -58,6 +60,33 @@ pub enum StageOutput {
     ChangePoints(Vec<f64>),
     /// Segments.
     Segments(Vec<StageSegment>),
+    /// Cluster labels.
+    ClusterLabels(Vec<StageCluster>),
+    /// Samples: the channel headers, then one row per sample, time first (s).
+    Samples(Vec<String>, Vec<Vec<f64>>),
+}
+
+impl StageOutput {
+    /// What it holds, for error messages.
+    pub fn what(&self) -> &'static str {
+        match self {
+            StageOutput::ChangePoints(_) => "change points",
+            StageOutput::Segments(_) => "segments",
+            StageOutput::ClusterLabels(_) => "cluster labels",
+            StageOutput::Samples(..) => "samples",
+        }
+    }
+}
+
+/// One cluster label a stage sink wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StageCluster {
+    /// The segment's first sample's time, s.
+    pub start: f64,
+    /// Its last sample's time, s.
+    pub end: f64,
+    /// The cluster.
+    pub cluster: i64,
 }
 
 /// One segment a stage sink wrote.
@@ -250,19 +279,7 @@ impl Method {
     /// the dataset's own `stats.toml` (paper 000 normalises by the deviations over all
     /// trials), unless the user set that node's `stats` themselves.
     pub fn prepare(graph: &Path, dataset: &Path, setup: &Setup) -> anyhow::Result<Method> {
-        let tuned = setup
-            .tuned
-            .as_ref()
-            .and_then(|dir| Some(dir.join(graph.file_name()?)))
-            .filter(|f| f.is_file());
-        let set_files: Vec<PathBuf> = tuned.into_iter().chain(setup.set_files.clone()).collect();
-        let mut overrides = Vec::new();
-        for file in &set_files {
-            overrides.extend(Override::from_file(file).map_err(anyhow::Error::msg)?);
-        }
-        for s in &setup.sets {
-            overrides.push(Override::parse(s).map_err(anyhow::Error::msg)?);
-        }
+        let (mut overrides, set_files) = overrides(graph, setup)?;
         // Checked as it will run: on a trial of the dataset (its streams name the ports).
         let first = labelled_trials(dataset)?.remove(0);
         overrides.push(
@@ -290,32 +307,7 @@ impl Method {
             n.id != "sink" && n.kind.starts_with("sink.") && n.params.contains_key("path")
         });
         let (stages, muted): (Vec<_>, Vec<_>) = sinks.partition(|n| n.kind == "sink.csv");
-        let user_set = |id: &str| overrides.iter().any(|o| o.node == id && o.field == "stats");
-        let stats_file = if dataset.join("labels.toml").is_file() {
-            dataset
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join("stats.toml")
-        } else {
-            dataset.join("stats.toml")
-        };
-        let mut dataset_sets = Vec::new();
-        for n in loaded.nodes.iter().filter(|n| {
-            n.kind == "signal.normalize" && n.params.contains_key("stats") && !user_set(&n.id)
-        }) {
-            if !stats_file.is_file() {
-                anyhow::bail!(
-                    "node `{}` of {name} normalises by a dataset's statistics, and {} does not \
-                     exist: run `segflow stats {} --streams ft,pose` (the streams it \
-                     normalises), or give the file with --set {}.stats=FILE",
-                    n.id,
-                    stats_file.display(),
-                    dataset.display(),
-                    n.id
-                );
-            }
-            dataset_sets.push(format!("{}.stats={}", n.id, toml_string(&stats_file)));
-        }
+        let dataset_sets = dataset_stats_sets(&loaded, &overrides, dataset)?;
         Ok(Method {
             graph: graph.to_owned(),
             name: loaded.name.clone(),
@@ -375,10 +367,11 @@ impl Method {
         }
         let change_points = match read_stage(&out("sink"))? {
             StageOutput::ChangePoints(c) => c,
-            StageOutput::Segments(_) => anyhow::bail!(
-                "{}: expected change points (header `t,index`), found segments: wire node \
-                 `sink` to a detector's `out`",
-                out("sink").display()
+            other => anyhow::bail!(
+                "{}: expected change points (header `t,index`), found {}: wire node `sink` \
+                 to a detector's `out`",
+                out("sink").display(),
+                other.what()
             ),
         };
         let mut stages = Vec::new();
@@ -404,6 +397,63 @@ impl Method {
         }
         Ok(result)
     }
+}
+
+/// The overrides every run of `graph` takes: its tuned settings file, the shared settings
+/// files, then `--set`; and the settings files themselves.
+fn overrides(graph: &Path, setup: &Setup) -> anyhow::Result<(Vec<Override>, Vec<PathBuf>)> {
+    let tuned = setup
+        .tuned
+        .as_ref()
+        .and_then(|dir| Some(dir.join(graph.file_name()?)))
+        .filter(|f| f.is_file());
+    let set_files: Vec<PathBuf> = tuned.into_iter().chain(setup.set_files.clone()).collect();
+    let mut overrides = Vec::new();
+    for file in &set_files {
+        overrides.extend(Override::from_file(file).map_err(anyhow::Error::msg)?);
+    }
+    for s in &setup.sets {
+        overrides.push(Override::parse(s).map_err(anyhow::Error::msg)?);
+    }
+    Ok((overrides, set_files))
+}
+
+/// `--set` arguments that point every `signal.normalize` reading a statistics file at the
+/// dataset's own `stats.toml` (paper 000 normalises by the deviations over all trials),
+/// unless the user set that node's `stats` themselves.
+fn dataset_stats_sets(
+    loaded: &segflow::graph::Graph,
+    overrides: &[Override],
+    dataset: &Path,
+) -> anyhow::Result<Vec<String>> {
+    let user_set = |id: &str| overrides.iter().any(|o| o.node == id && o.field == "stats");
+    let stats_file = if dataset.join("labels.toml").is_file() {
+        dataset
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join("stats.toml")
+    } else {
+        dataset.join("stats.toml")
+    };
+    let mut sets = Vec::new();
+    for n in loaded.nodes.iter().filter(|n| {
+        n.kind == "signal.normalize" && n.params.contains_key("stats") && !user_set(&n.id)
+    }) {
+        if !stats_file.is_file() {
+            anyhow::bail!(
+                "node `{}` of graph `{}` normalises by a dataset's statistics, and {} does not \
+                 exist: run `segflow stats {} --streams ft,pose` (the streams it \
+                 normalises), or give the file with --set {}.stats=FILE",
+                n.id,
+                loaded.name,
+                stats_file.display(),
+                dataset.display(),
+                n.id
+            );
+        }
+        sets.push(format!("{}.stats={}", n.id, toml_string(&stats_file)));
+    }
+    Ok(sets)
 }
 
 /// A path as a TOML string, so that `--set` never reads it as something else.
@@ -469,6 +519,34 @@ fn read_stage(path: &Path) -> anyhow::Result<StageOutput> {
             })
             .collect::<anyhow::Result<_>>()?,
         )),
+        "start,end,cluster,label" => Ok(StageOutput::ClusterLabels(
+            rows.map(|(line, f)| {
+                let end = f.get(1).and_then(|v| v.parse().ok());
+                let cluster = f.get(2).and_then(|v| v.parse().ok());
+                Ok(StageCluster {
+                    start: time(line, f.first())?,
+                    end: end.ok_or_else(|| bad(line, "the second field"))?,
+                    cluster: cluster.ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "{}:{line}: the cluster is not a whole number",
+                            path.display()
+                        )
+                    })?,
+                })
+            })
+            .collect::<anyhow::Result<_>>()?,
+        )),
+        samples if samples.starts_with("t,") || samples.starts_with("t[s],") => {
+            let columns: Vec<String> = samples.split(',').skip(1).map(str::to_owned).collect();
+            let rows = rows
+                .map(|(line, f)| {
+                    f.iter()
+                        .map(|v| v.parse::<f64>().map_err(|_| bad(line, "a field")))
+                        .collect::<anyhow::Result<Vec<f64>>>()
+                })
+                .collect::<anyhow::Result<_>>()?;
+            Ok(StageOutput::Samples(columns, rows))
+        }
         other => anyhow::bail!(
             "{}: expected change points (header `t,index`) or segments, found `{other}`: wire \
              node `sink` to a change-point detector",

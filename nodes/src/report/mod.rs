@@ -13,6 +13,8 @@ use anyhow::Context;
 use crate::dataset::Trial;
 use crate::eval::{Report, StageOutput, StageSegment, TrialResult};
 
+mod structure;
+
 /// Colours of the methods, in order (colour-blind safe, Okabe-Ito).
 const COLOURS: [&str; 8] = [
     "#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000", "#F0E442",
@@ -581,7 +583,7 @@ fn trial_figure(results: &[(&str, &TrialResult)]) -> anyhow::Result<String> {
         .flat_map(|(m, r)| {
             r.1.stages.iter().filter_map(move |(node, s)| match s {
                 StageOutput::Segments(segs) => Some((m, node, segs)),
-                StageOutput::ChangePoints(_) => None,
+                _ => None,
             })
         })
         .collect();

@@ -1,0 +1,373 @@
+//! Clustering nodes: they gather the segments of many demonstrations and group them
+//! (`cluster.dbscan`: subgoals from where segments end; `cluster.omm`: action classes).
+//!
+//! What both share is here: from a feature stream, its segmentation (segments, or change
+//! points that cut each demonstration) and the demonstrations' spans (port `trials` of
+//! `replay.dataset`, else the gaps of the feature stream, else the whole stream), the pieces
+//! of the stream that are one segment of one demonstration.
+
+pub mod dbscan;
+
+use std::ops::Range;
+use std::sync::Arc;
+
+use segflow::message::{Body, Message};
+use segflow::{Channel, InputPort, MessageKind, NodeError};
+
+use crate::batch::check_width;
+
+/// The three inputs of a clustering node, in input-number order.
+pub(crate) const FEATURES: usize = 0;
+pub(crate) const SEGMENTATION: usize = 1;
+pub(crate) const TRIALS: usize = 2;
+
+/// The input ports of a clustering node.
+pub(crate) const INPUTS: &[InputPort] = &[
+    InputPort::new(
+        "input",
+        &[MessageKind::Samples],
+        "the feature stream the segments are cut from",
+    ),
+    InputPort::new(
+        "segments",
+        &[MessageKind::Segments, MessageKind::ChangePoints],
+        "the segmentation: segments, or change points that cut each demonstration into segments",
+    ),
+    InputPort {
+        name: "trials",
+        accepts: &[MessageKind::Segments],
+        multiple: false,
+        required: false,
+        doc: "the demonstrations' spans (replay.dataset's `trials`); without it the feature stream's gaps separate demonstrations",
+    },
+];
+
+/// One demonstration: its name and span on the stream's clock (both ends inclusive).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Demonstration {
+    pub name: String,
+    pub start_ns: i64,
+    pub end_ns: i64,
+}
+
+/// One segment of one demonstration, and the feature rows inside it.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Piece {
+    /// Index into the demonstrations.
+    pub demo: usize,
+    pub start_ns: i64,
+    /// Time of its last sample.
+    pub end_ns: i64,
+    pub rows: Range<usize>,
+}
+
+/// Everything a clustering node has been sent.
+#[derive(Debug, Default)]
+pub(crate) struct Gathered {
+    pub node: String,
+    pub stream: String,
+    pub channels: Option<Arc<[Channel]>>,
+    width: Option<usize>,
+    pub times: Vec<i64>,
+    /// Row-major feature values.
+    pub values: Vec<f64>,
+    /// Where the feature stream had gaps: (last time before, first time after).
+    gaps: Vec<(i64, i64)>,
+    trials: Vec<Demonstration>,
+    changes: Vec<i64>,
+    segments: Vec<(i64, i64)>,
+    /// Non-finite feature rows left out.
+    pub skipped: u64,
+}
+
+impl Gathered {
+    /// A gatherer for node `node`.
+    pub fn new(node: &str) -> Self {
+        Gathered {
+            node: node.to_owned(),
+            ..Gathered::default()
+        }
+    }
+
+    /// Keeps what a message says; refuses feature rows out of time order.
+    pub fn take(&mut self, input: usize, msg: &Message) -> Result<(), NodeError> {
+        match (&msg.body, input) {
+            (Body::Samples(s), FEATURES) => {
+                check_width(&mut self.width, &self.node, s.channels.len())?;
+                if self.channels.is_none() {
+                    self.channels = Some(s.channels.clone());
+                    self.stream = msg.stream.clone();
+                }
+                for (t, row) in s.rows() {
+                    if let Some(&last) = self.times.last()
+                        && t <= last
+                    {
+                        anyhow::bail!(
+                            "node `{}`: feature samples must arrive in time order; one at {t} ns follows one at {last} ns",
+                            self.node
+                        );
+                    }
+                    if row.iter().all(|v| v.is_finite()) {
+                        self.times.push(t);
+                        self.values.extend_from_slice(row);
+                    } else {
+                        self.skipped += 1;
+                    }
+                }
+            }
+            (Body::Gap(g), FEATURES) => self.gaps.push((g.from_ns, g.to_ns)),
+            (Body::ChangePoint(c), SEGMENTATION) => self.changes.push(c.t_ns),
+            (Body::Segment(s), SEGMENTATION) => self.segments.push((s.start_ns, s.end_ns)),
+            (Body::Segment(s), TRIALS) => self.trials.push(Demonstration {
+                name: s.label.clone(),
+                start_ns: s.start_ns,
+                end_ns: s.end_ns,
+            }),
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Feature columns, one value per channel.
+    pub fn width(&self) -> usize {
+        self.width.unwrap_or(0)
+    }
+
+    /// The feature values of row `i`.
+    pub fn row(&self, i: usize) -> &[f64] {
+        let w = self.width();
+        &self.values[i * w..(i + 1) * w]
+    }
+
+    /// The rows with times in `[from, to]`.
+    fn rows_between(&self, from: i64, to: i64) -> Range<usize> {
+        self.times.partition_point(|&t| t < from)..self.times.partition_point(|&t| t <= to)
+    }
+
+    /// The demonstrations known so far: the trials when they are wired, else the stretches
+    /// of the feature stream between gaps (the last one only once the stream has `ended`).
+    pub fn demonstrations(&self, ended: bool) -> Vec<Demonstration> {
+        if !self.trials.is_empty() {
+            return self.trials.clone();
+        }
+        let (Some(&first), Some(&last)) = (self.times.first(), self.times.last()) else {
+            return Vec::new();
+        };
+        let mut demos = Vec::new();
+        let mut start = first;
+        for &(before, after) in &self.gaps {
+            if before >= start && before <= last {
+                demos.push((start, before));
+                start = after;
+            }
+        }
+        if ended {
+            demos.push((start, last));
+        }
+        let name = if self.stream.is_empty() {
+            "stream"
+        } else {
+            &self.stream
+        };
+        let many = demos.len() > 1;
+        demos
+            .into_iter()
+            .enumerate()
+            .map(|(k, (start_ns, end_ns))| Demonstration {
+                name: if many {
+                    format!("{name} part {}", k + 1)
+                } else {
+                    name.to_owned()
+                },
+                start_ns,
+                end_ns,
+            })
+            .collect()
+    }
+
+    /// The pieces known so far, in time order: segments are clipped to the demonstration
+    /// their start falls in; change points cut each demonstration. A piece without feature
+    /// rows is left out (it is counted by [`Gathered::empty_pieces`]).
+    pub fn pieces(&self, ended: bool) -> Vec<Piece> {
+        self.spans(ended)
+            .into_iter()
+            .filter(|p| !p.rows.is_empty())
+            .collect()
+    }
+
+    /// How many segments hold no feature row.
+    pub fn empty_pieces(&self, ended: bool) -> usize {
+        self.spans(ended)
+            .iter()
+            .filter(|p| p.rows.is_empty())
+            .count()
+    }
+
+    fn spans(&self, ended: bool) -> Vec<Piece> {
+        let demos = self.demonstrations(ended);
+        let mut pieces = Vec::new();
+        let piece = |demo: usize, start_ns: i64, end_ns: i64| Piece {
+            demo,
+            start_ns,
+            end_ns,
+            rows: self.rows_between(start_ns, end_ns),
+        };
+        if self.segments.is_empty() {
+            let mut changes = self.changes.clone();
+            changes.sort_unstable();
+            for (d, demo) in demos.iter().enumerate() {
+                let mut start = demo.start_ns;
+                for &c in changes
+                    .iter()
+                    .filter(|&&c| c > demo.start_ns && c <= demo.end_ns)
+                {
+                    pieces.push(piece(d, start, c - 1));
+                    start = c;
+                }
+                pieces.push(piece(d, start, demo.end_ns));
+            }
+        } else {
+            let mut segments = self.segments.clone();
+            segments.sort_unstable();
+            for (start, end) in segments {
+                let Some(d) = demos
+                    .iter()
+                    .position(|demo| demo.start_ns <= start && start <= demo.end_ns)
+                else {
+                    continue;
+                };
+                pieces.push(piece(d, start, end.min(demos[d].end_ns)));
+            }
+        }
+        pieces
+    }
+
+    /// The first feature row of demonstration `demo`, if it has one.
+    pub fn first_row_of(&self, demo: &Demonstration) -> Option<usize> {
+        let range = self.rows_between(demo.start_ns, demo.end_ns);
+        (!range.is_empty()).then_some(range.start)
+    }
+
+    /// The indices of the named channels (all of them when `names` is `None`); an unknown
+    /// name is an error listing the stream's channels.
+    pub fn select(&self, names: Option<&[String]>) -> Result<Vec<usize>, NodeError> {
+        let channels = self.channels.as_deref().unwrap_or(&[]);
+        let Some(names) = names else {
+            return Ok((0..channels.len()).collect());
+        };
+        names
+            .iter()
+            .map(|name| {
+                channels.iter().position(|c| &c.name == name).ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "node `{}`: parameter `channels`: the stream has no channel `{name}`; it has: {}",
+                        self.node,
+                        channels
+                            .iter()
+                            .map(|c| c.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                })
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use segflow::Samples;
+    use segflow::message::{ChangePoint, Gap, Segment};
+
+    fn samples(times: &[i64]) -> Message {
+        Message::new(
+            "pose",
+            Body::Samples(Samples {
+                recv_time_ns: 0,
+                channels: vec![Channel::new("x", "m")].into(),
+                timestamps_ns: times.to_vec(),
+                values: times.iter().map(|&t| t as f64).collect(),
+            }),
+        )
+    }
+
+    fn change(t_ns: i64) -> Message {
+        Message::new(
+            "pose",
+            Body::ChangePoint(ChangePoint {
+                t_ns,
+                index: 0,
+                score: 0.0,
+                probability: f64::NAN,
+            }),
+        )
+    }
+
+    fn segment(start_ns: i64, end_ns: i64, label: &str) -> Message {
+        Message::new(
+            "pose",
+            Body::Segment(Segment {
+                start_ns,
+                end_ns,
+                start_index: 0,
+                end_index: 0,
+                label: label.into(),
+            }),
+        )
+    }
+
+    #[test]
+    fn change_points_cut_each_demonstration_and_gaps_separate_them() {
+        let mut g = Gathered::new("c");
+        g.take(FEATURES, &samples(&[0, 10, 20, 30])).unwrap();
+        g.take(
+            FEATURES,
+            &Message::new(
+                "pose",
+                Body::Gap(Gap {
+                    from_ns: 30,
+                    to_ns: 100,
+                    reason: String::new(),
+                }),
+            ),
+        )
+        .unwrap();
+        g.take(FEATURES, &samples(&[100, 110, 120])).unwrap();
+        for t in [20, 110] {
+            g.take(SEGMENTATION, &change(t)).unwrap();
+        }
+        // Before the end the last demonstration is still open.
+        assert_eq!(g.demonstrations(false).len(), 1);
+        let pieces = g.pieces(true);
+        let spans: Vec<_> = pieces.iter().map(|p| (p.demo, p.rows.clone())).collect();
+        assert_eq!(spans, vec![(0, 0..2), (0, 2..4), (1, 4..5), (1, 5..7)]);
+        assert_eq!(g.demonstrations(true)[1].name, "pose part 2");
+    }
+
+    #[test]
+    fn segments_are_clipped_to_the_trial_they_start_in() {
+        let mut g = Gathered::new("c");
+        g.take(FEATURES, &samples(&[0, 10, 20, 30, 40, 50]))
+            .unwrap();
+        g.take(TRIALS, &segment(0, 20, "a")).unwrap();
+        g.take(TRIALS, &segment(30, 50, "b")).unwrap();
+        g.take(SEGMENTATION, &segment(0, 30, "x")).unwrap();
+        g.take(SEGMENTATION, &segment(40, 50, "y")).unwrap();
+        let pieces = g.pieces(true);
+        assert_eq!(pieces.len(), 2);
+        assert_eq!((pieces[0].demo, pieces[0].rows.clone()), (0, 0..3));
+        assert_eq!((pieces[1].demo, pieces[1].rows.clone()), (1, 4..6));
+    }
+
+    #[test]
+    fn out_of_order_features_are_refused_naming_the_node() {
+        let mut g = Gathered::new("omm");
+        g.take(FEATURES, &samples(&[0, 10])).unwrap();
+        let err = g.take(FEATURES, &samples(&[5])).unwrap_err().to_string();
+        assert!(
+            err.contains("node `omm`") && err.contains("time order"),
+            "{err}"
+        );
+    }
+}

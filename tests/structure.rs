@@ -1,0 +1,368 @@
+//! From segments to task structure end to end: a dataset of demonstrations whose position
+//! steps between known places, segmented by BOCPD, clustered into subgoals by `cluster.dbscan`,
+//! joined by `plan.scurve` within its limits at every sample; `segflow eval` scoring cluster
+//! labels against labelled phases with numbers worked out by hand; and each user mistake.
+
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use support::{output, text};
+
+fn segflow(args: &[&std::ffi::OsStr]) -> (bool, String, String) {
+    let out = output(Command::new(env!("CARGO_BIN_EXE_segflow")).args(args));
+    let (stdout, stderr) = text(&out);
+    (out.status.success(), stdout, stderr)
+}
+
+fn args<'a>(words: &'a [&'a str]) -> Vec<&'a std::ffi::OsStr> {
+    words.iter().map(std::ffi::OsStr::new).collect()
+}
+
+/// A demonstration: position `x` starts at `start` and steps by +1 m at 1 s and 2 s (3 s at
+/// 125 Hz, a small deterministic ripple); its labelled phases are `phases`.
+fn demonstration(dir: &Path, start: f64, phases: &str) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut csv = String::from("t,x[m]\n");
+    for k in 0..375 {
+        let t = k as f64 * 0.008;
+        let level = [1.0, 2.0].iter().filter(|&&s| t >= s).count() as f64;
+        let ripple = 0.005 * ((k * 7919 % 101) as f64 / 101.0 - 0.5);
+        csv.push_str(&format!("{t:.3},{}\n", start + level + ripple));
+    }
+    std::fs::write(dir.join("pose.csv"), csv).unwrap();
+    std::fs::write(dir.join("labels.toml"), phases).unwrap();
+}
+
+/// Phases that match the plateaus: `a` until 1 s, `b` until 2 s, `c` to the end.
+const PLATEAUS: &str = "[[phase]]\nstart = 0.0\nend = 1.0\nname = \"a\"\n\n\
+                        [[phase]]\nstart = 1.0\nend = 2.0\nname = \"b\"\n\n\
+                        [[phase]]\nstart = 2.0\nend = 3.0\nname = \"c\"\n";
+
+/// Three demonstrations started 10, 20 and 30 m apart.
+fn dataset(root: &Path, phases: &str) -> PathBuf {
+    let data = root.join("data");
+    for (k, start) in [10.0, 20.0, 30.0].iter().enumerate() {
+        demonstration(&data.join(format!("demo{k}")), *start, phases);
+    }
+    data
+}
+
+fn graph(root: &Path, out: &Path) -> PathBuf {
+    let text = format!(
+        r#"
+[graph]
+name = "structure"
+
+[nodes.source]
+kind = "replay.dataset"
+path = "unset"
+
+[nodes.detector]
+kind = "changepoint.bocpd"
+input = "source.pose"
+model = "normal_gamma"
+mu0 = 0.0
+k0 = 0.0001
+a0 = 1.0
+b0 = 0.0001
+lambda = 100.0
+
+[nodes.goals]
+kind = "cluster.dbscan"
+eps = 0.2
+min_samples = 2
+subgoals = {subgoals:?}
+input = "source.pose"
+segments = "detector.out"
+trials = "source.trials"
+
+[nodes.command]
+kind = "plan.scurve"
+velocity = 0.5
+acceleration = 1.0
+jerk = 4.0
+period_s = 0.005
+subgoals = "goals.subgoals"
+
+[nodes.sink]
+kind = "sink.csv"
+path = {labels:?}
+input = "goals.out"
+
+[nodes.trials]
+kind = "sink.csv"
+path = {trials:?}
+input = "source.trials"
+
+[nodes.trajectory]
+kind = "sink.csv"
+path = {trajectory:?}
+input = "command.out"
+"#,
+        subgoals = out.join("subgoals.toml").display().to_string(),
+        labels = out.join("labels.csv").display().to_string(),
+        trials = out.join("trials.csv").display().to_string(),
+        trajectory = out.join("trajectory.csv").display().to_string(),
+    );
+    let path = root.join("structure.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn rows(path: &Path) -> Vec<Vec<f64>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|f| f.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn demonstrations_become_ordered_subgoals_and_a_trajectory_within_its_limits() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), PLATEAUS);
+    let out = dir.path().join("out");
+    let graph = graph(dir.path(), &out);
+    let (ok, stdout, stderr) = segflow(&args(&[
+        "run",
+        graph.to_str().unwrap(),
+        "--set",
+        &format!("source.path={:?}", data.display().to_string()),
+    ]));
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("9 segments of 3 demonstrations: 3 subgoals, 0 noise"),
+        "{stderr}"
+    );
+    // Each demonstration's segments end (relative to its start) at 0, 1 and 2 m.
+    let goals: toml::Table =
+        toml::from_str(&std::fs::read_to_string(out.join("subgoals.toml")).unwrap()).unwrap();
+    let centres: Vec<f64> = goals["subgoal"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g["centre"][0].as_float().unwrap())
+        .collect();
+    for (c, want) in centres.iter().zip([0.0, 1.0, 2.0]) {
+        assert!((c - want).abs() < 0.01, "{centres:?}");
+    }
+    assert_eq!(
+        goals["transitions"]["sequence"].as_array().unwrap().len(),
+        3
+    );
+    let start: Vec<f64> = goals["transitions"]["start"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_float().unwrap())
+        .collect();
+    assert_eq!(start, vec![1.0, 0.0, 0.0]);
+    assert_eq!(
+        goals["transitions"]["matrix"].to_string(),
+        "[[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]]"
+    );
+    // One label per segment, three per demonstration, on the dataset clock.
+    let labels = rows(&out.join("labels.csv"));
+    assert_eq!(
+        labels.iter().map(|r| r[2] as i64).collect::<Vec<_>>(),
+        vec![0, 1, 2, 0, 1, 2, 0, 1, 2]
+    );
+    // The command: from the origin through 0, 1 and 2 m, never beyond its limits.
+    let trajectory = rows(&out.join("trajectory.csv"));
+    let (p, v, a) = (1, 2, 3);
+    for r in &trajectory {
+        assert!(
+            r[v].abs() <= 0.5 + 1e-9 && r[a].abs() <= 1.0 + 1e-9,
+            "{r:?}"
+        );
+    }
+    for w in trajectory.windows(2) {
+        let jerk = (w[1][a] - w[0][a]) / (w[1][0] - w[0][0]);
+        assert!(jerk.abs() <= 4.0 * (1.0 + 1e-6), "{w:?}");
+    }
+    let last = trajectory.last().unwrap();
+    assert!((last[p] - centres[2]).abs() < 1e-9 && last[v] == 0.0, "{last:?}");
+    // Rest to rest: it comes to a stop at the 1 m subgoal on the way (between two samples;
+    // within one period of rest the speed is below J·dt²/2 = 5e-5 m/s).
+    assert!(
+        trajectory
+            .iter()
+            .any(|r| (r[p] - centres[1]).abs() < 1e-6 && r[v].abs() < 5e-5)
+    );
+    // The same command from the subgoals file.
+    let from_file = dir.path().join("from_file.toml");
+    std::fs::write(
+        &from_file,
+        format!(
+            "[nodes.command]\nkind = \"plan.scurve\"\nfile = {:?}\nvelocity = 0.5\nacceleration = 1.0\njerk = 4.0\nperiod_s = 0.005\n\
+             [nodes.sink]\nkind = \"sink.csv\"\npath = {:?}\ninput = \"command.out\"\n",
+            out.join("subgoals.toml").display().to_string(),
+            out.join("again.csv").display().to_string()
+        ),
+    )
+    .unwrap();
+    let (ok, _, stderr) = segflow(&args(&["run", from_file.to_str().unwrap()]));
+    assert!(ok, "{stderr}");
+    assert_eq!(rows(&out.join("again.csv")), trajectory);
+}
+
+#[test]
+fn eval_scores_cluster_labels_against_the_labelled_phases() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), PLATEAUS);
+    let out = dir.path().join("out");
+    let graph = graph(dir.path(), &out);
+    let eval = |extra: &[&str]| {
+        let mut words = vec![
+            "eval",
+            graph.to_str().unwrap(),
+            "--dataset",
+            data.to_str().unwrap(),
+            "--json",
+        ];
+        words.extend(extra);
+        let (ok, stdout, stderr) = segflow(&args(&words));
+        assert!(ok, "{stdout}\n{stderr}");
+        serde_json::from_str::<serde_json::Value>(&stdout).unwrap()
+    };
+    // Clusters are the phases: every score is 1.
+    let report = eval(&[]);
+    for key in ["ari", "nmi", "purity"] {
+        assert_eq!(report["classes"][key], 1.0, "{key}: {report}");
+    }
+    assert_eq!(report["trials"].as_array().unwrap().len(), 3);
+    // The trial's 3 s span, scored every 10 ms: samples 0 to 299.
+    assert_eq!(report["trials"][0]["scored_samples"], 300, "{report}");
+    // One cluster for everything (a radius wider than the demonstrations): the partition
+    // says nothing, ARI and NMI are 0, and purity is the largest phase's share, 100 of 300.
+    let report = eval(&["--set", "goals.eps=5.0"]);
+    assert_eq!(report["classes"]["ari"], 0.0, "{report}");
+    assert_eq!(report["classes"]["nmi"], 0.0, "{report}");
+    let purity = report["classes"]["purity"].as_f64().unwrap();
+    assert!((purity - 100.0 / 300.0).abs() < 1e-12, "{report}");
+    // The table and the report.
+    let html = dir.path().join("r.html");
+    let (ok, stdout, stderr) = segflow(&args(&[
+        "eval",
+        graph.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+        "--report",
+        html.to_str().unwrap(),
+    ]));
+    assert!(ok, "{stderr}");
+    assert!(stdout.contains("dataset"), "{stdout}");
+    assert!(
+        stdout.contains("3 subgoals over x[m], in the most probable order"),
+        "{stdout}"
+    );
+    let page = std::fs::read_to_string(&html).unwrap();
+    assert!(page.contains("Subgoals: structure") && page.contains("labelled phases"));
+    // The user's own output files were not touched by the evaluation.
+    assert!(!out.exists(), "eval wrote into the graph's own paths");
+}
+
+#[test]
+fn structure_mistakes_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), PLATEAUS);
+    let out = dir.path().join("out");
+    let graph = graph(dir.path(), &out);
+    let run = |extra: &[&str]| {
+        let mut words = vec![
+            "run".to_owned(),
+            graph.display().to_string(),
+            "--set".into(),
+            format!("source.path={:?}", data.display().to_string()),
+        ];
+        for e in extra {
+            words.push("--set".into());
+            words.push((*e).to_owned());
+        }
+        let words: Vec<&str> = words.iter().map(String::as_str).collect();
+        segflow(&args(&words))
+    };
+    for (set, expected) in [
+        ("goals.eps=-1.0", "eps"),
+        ("goals.min_samples=0", "min_samples"),
+        (
+            "goals.channels=[\"y\"]",
+            "node `goals`: parameter `channels`: the stream has no channel `y`; it has: x",
+        ),
+        (
+            "command.file=\"x.toml\"",
+            "give the subgoals either as a file or through input `subgoals`, not both",
+        ),
+        (
+            "command.velocity=[1.0, 2.0]",
+            "node `command`: parameter `velocity` gives 2 limits for the 1 axes x",
+        ),
+        ("command.jerk=0.0", "0 is not a positive limit"),
+        (
+            "command.origin=[0.0, 1.0]",
+            "parameter `origin` has 2 coordinates for the 1 axes x",
+        ),
+    ] {
+        let (ok, _, stderr) = run(&[set]);
+        assert!(!ok && stderr.contains(expected), "{set}: {stderr}");
+    }
+    // A subgoals file that is not one.
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "axes = []\n").unwrap();
+    let alone = dir.path().join("alone.toml");
+    std::fs::write(
+        &alone,
+        format!(
+            "[nodes.command]\nkind = \"plan.scurve\"\nfile = {:?}\nvelocity = 1.0\nacceleration = 1.0\njerk = 1.0\n\
+             [nodes.sink]\nkind = \"sink.csv\"\npath = {:?}\ninput = \"command.out\"\n",
+            bad.display().to_string(),
+            dir.path().join("x.csv").display().to_string()
+        ),
+    )
+    .unwrap();
+    let (ok, _, stderr) = segflow(&args(&["run", alone.to_str().unwrap()]));
+    assert!(
+        !ok && stderr.contains("node `command`") && stderr.contains("bad.toml"),
+        "{stderr}"
+    );
+    // eval of a dataset graph without the trials sink, and tune of one.
+    let untrialled = dir.path().join("untrialled.toml");
+    std::fs::write(
+        &untrialled,
+        std::fs::read_to_string(&graph)
+            .unwrap()
+            .replace("[nodes.trials]", "[nodes.spans]"),
+    )
+    .unwrap();
+    let (ok, _, stderr) = segflow(&args(&[
+        "eval",
+        untrialled.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+    ]));
+    assert!(
+        !ok && stderr.contains("needs a node `trials` of kind sink.csv wired to `source.trials`"),
+        "{stderr}"
+    );
+    let grid = dir.path().join("grid.toml");
+    std::fs::write(&grid, "[goals]\neps = [0.1, 0.2]\n").unwrap();
+    let (ok, _, stderr) = segflow(&args(&[
+        "tune",
+        graph.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+        "--grid",
+        grid.to_str().unwrap(),
+    ]));
+    assert!(
+        !ok && stderr.contains("a dataset graph is scored by `segflow eval`"),
+        "{stderr}"
+    );
+}
