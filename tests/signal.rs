@@ -560,6 +560,41 @@ fn mask_sets_an_idle_hands_channels_once_the_segments_are_known() {
         .send(0, batch("glove", &["gl", "gr"], &[0], &[1.0, 2.0]))
         .unwrap_err();
     assert!(e.contains("no channel `gx`"), "{e}");
+    // A trailing `*` names every channel with that prefix.
+    let mut h = Harness::new("mask.inactive", "hands = [[\"l_*\"], [\"r_*\"]]", inputs);
+    h.send(
+        0,
+        batch("g", &["l_a", "l_b", "r_a"], &[0], &[1.0, 2.0, 3.0]),
+    )
+    .unwrap();
+    h.send(1, segment("lR", 0, 0)).unwrap();
+    let (out, _) = rows(&h.finish());
+    assert_eq!(out[0].1, vec![0.0, 0.0, 3.0]);
+    let mut h = Harness::new("mask.inactive", "hands = [[\"l_*\"], [\"x_*\"]]", inputs);
+    let e = h
+        .send(0, batch("g", &["l_a", "r_a"], &[0], &[1.0, 2.0]))
+        .unwrap_err();
+    assert!(
+        e.contains("no channel matching `x_*`; it has: l_a, r_a"),
+        "{e}"
+    );
+}
+
+#[test]
+fn select_puts_a_prefix_before_every_channel() {
+    let mut h = Harness::new(
+        "stream.select",
+        "prefix = \"left_\"\nrename = { a = \"z\" }",
+        SAMPLES,
+    );
+    h.send(0, batch("g", &["a", "b"], &[0], &[1.0, 2.0]))
+        .unwrap();
+    let sent = h.out.take(0);
+    let Body::Samples(s) = &sent[0].body else {
+        panic!("samples expected")
+    };
+    let names: Vec<&str> = s.channels.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(names, vec!["left_z", "left_b"]);
 }
 
 #[test]

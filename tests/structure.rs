@@ -188,7 +188,10 @@ fn demonstrations_become_ordered_subgoals_and_a_trajectory_within_its_limits() {
         assert!(jerk.abs() <= 4.0 * (1.0 + 1e-6), "{w:?}");
     }
     let last = trajectory.last().unwrap();
-    assert!((last[p] - centres[2]).abs() < 1e-9 && last[v] == 0.0, "{last:?}");
+    assert!(
+        (last[p] - centres[2]).abs() < 1e-9 && last[v] == 0.0,
+        "{last:?}"
+    );
     // Rest to rest: it comes to a stop at the 1 m subgoal on the way (between two samples;
     // within one period of rest the speed is below J·dt²/2 = 5e-5 m/s).
     assert!(
@@ -365,4 +368,170 @@ fn structure_mistakes_are_named() {
         !ok && stderr.contains("a dataset graph is scored by `segflow eval`"),
         "{stderr}"
     );
+}
+
+/// A graph that segments each demonstration by BOCPD and classes the segments with k-OMMs,
+/// `classes` holding the node's own settings (`k = …` to fit, `model = …` to classify).
+fn omm_graph(root: &Path, name: &str, classes: &str, labels: &Path) -> PathBuf {
+    let text = format!(
+        r#"
+[graph]
+name = "omm"
+
+[nodes.source]
+kind = "replay.dataset"
+path = "unset"
+
+[nodes.detector]
+kind = "changepoint.bocpd"
+input = "source.pose"
+model = "normal_gamma"
+mu0 = 0.0
+k0 = 0.0001
+a0 = 1.0
+b0 = 0.0001
+lambda = 100.0
+
+[nodes.classes]
+kind = "cluster.omm"
+{classes}
+states = 5
+variance = 0.5
+input = "source.pose"
+segments = "detector.out"
+trials = "source.trials"
+
+[nodes.sink]
+kind = "sink.csv"
+path = {labels:?}
+input = "classes.out"
+
+[nodes.trials]
+kind = "sink.csv"
+path = "unused.csv"
+input = "source.trials"
+"#,
+        labels = labels.display().to_string()
+    );
+    let path = root.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn k_omms_fits_classes_that_match_the_phases_and_classifies_with_the_saved_models() {
+    let dir = tempfile::tempdir().unwrap();
+    // Demonstrations that all start at 0 m: the plateaus 0, 1, 2 m are the three classes.
+    let data = dir.path().join("data");
+    for k in 0..3 {
+        demonstration(&data.join(format!("demo{k}")), 0.0, PLATEAUS);
+    }
+    let models = dir.path().join("models.toml");
+    let fitted = dir.path().join("fitted.csv");
+    let fit = omm_graph(
+        dir.path(),
+        "fit.toml",
+        &format!("k = 3\nsave = {:?}", models.display().to_string()),
+        &fitted,
+    );
+    let data_set = format!("source.path={:?}", data.display().to_string());
+    let trials_set = format!(
+        "trials.path={:?}",
+        dir.path().join("trials.csv").display().to_string()
+    );
+    let (ok, stdout, stderr) = segflow(&args(&[
+        "eval",
+        fit.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+        "--json",
+    ]));
+    assert!(ok, "{stdout}\n{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    for key in ["ari", "nmi", "purity"] {
+        assert_eq!(report["classes"][key], 1.0, "{key}: {report}");
+    }
+    // Run for real: the models are saved, and classifying the same data with them gives the
+    // labels the fit gave, each sent as its segment closes.
+    let (ok, _, stderr) = segflow(&args(&[
+        "run",
+        fit.to_str().unwrap(),
+        "--set",
+        &data_set,
+        "--set",
+        &trials_set,
+    ]));
+    assert!(ok, "{stderr}");
+    assert!(
+        stderr.contains("9 segments of 3 demonstrations in 3 classes"),
+        "{stderr}"
+    );
+    let saved = std::fs::read_to_string(&models).unwrap();
+    assert!(
+        saved.contains("channels = [\"x\"]") && saved.contains("segflow-omm"),
+        "{saved}"
+    );
+    let classified = dir.path().join("classified.csv");
+    let classify = omm_graph(
+        dir.path(),
+        "classify.toml",
+        &format!("model = {:?}", models.display().to_string()),
+        &classified,
+    );
+    let (ok, _, stderr) = segflow(&args(&[
+        "run",
+        classify.to_str().unwrap(),
+        "--set",
+        &data_set,
+        "--set",
+        &trials_set,
+    ]));
+    assert!(ok, "{stderr}");
+    assert!(stderr.contains("9 segments classified"), "{stderr}");
+    let labels = |path: &Path| -> Vec<Vec<f64>> {
+        rows(path).into_iter().map(|r| r[..3].to_vec()).collect()
+    };
+    assert_eq!(labels(&classified), labels(&fitted));
+    // Mistakes: both modes or neither, a file that is no model, a stream without the
+    // models' channels, more classes than segments.
+    let run = |graph: &Path, extra: &str| {
+        segflow(&args(&[
+            "run",
+            graph.to_str().unwrap(),
+            "--set",
+            &data_set,
+            "--set",
+            &trials_set,
+            "--set",
+            extra,
+        ]))
+    };
+    let (ok, _, stderr) = run(&classify, "classes.k=2");
+    assert!(
+        !ok && stderr.contains("give `k` to fit models, or `model` to classify"),
+        "{stderr}"
+    );
+    std::fs::write(dir.path().join("junk.toml"), "channels = 3\n").unwrap();
+    let (ok, _, stderr) = run(
+        &classify,
+        &format!(
+            "classes.model={:?}",
+            dir.path().join("junk.toml").display().to_string()
+        ),
+    );
+    assert!(!ok && stderr.contains("junk.toml"), "{stderr}");
+    let (ok, _, stderr) = run(&fit, "classes.k=20");
+    assert!(
+        !ok && stderr.contains("9 segments with at least 3 samples, fewer than the k = 20 classes"),
+        "{stderr}"
+    );
+    let renamed = saved.replace("channels = [\"x\"]", "channels = [\"y\"]");
+    std::fs::write(&models, renamed).unwrap();
+    let (ok, _, stderr) = run(&classify, "classes.min_frames=3");
+    assert!(
+        !ok && stderr.contains("no channel `y`; it has: x"),
+        "{stderr}"
+    );
+    let (ok, _, stderr) = run(&fit, "classes.variance=0.0");
+    assert!(!ok && stderr.contains("variance"), "{stderr}");
 }

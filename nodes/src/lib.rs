@@ -53,6 +53,7 @@ pub fn registry() -> Registry {
         .register::<changepoint::fearnhead::FearnheadNode>()
         .register::<changepoint::zvc::ZvcNode>()
         .register::<cluster::dbscan::DbscanNode>()
+        .register::<cluster::omm::OmmNode>()
         .register::<plan::scurve::ScurveNode>()
         .register::<sinks::csv::SinkCsv>()
         .register::<sinks::jsonl::SinkJsonl>()

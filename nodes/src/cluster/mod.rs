@@ -7,6 +7,7 @@
 //! of the stream that are one segment of one demonstration.
 
 pub mod dbscan;
+pub mod omm;
 
 use std::ops::Range;
 use std::sync::Arc;
@@ -48,6 +49,8 @@ pub(crate) struct Demonstration {
     pub name: String,
     pub start_ns: i64,
     pub end_ns: i64,
+    /// Still being recorded: `end_ns` is the latest sample so far.
+    pub open: bool,
 }
 
 /// One segment of one demonstration, and the feature rows inside it.
@@ -59,6 +62,9 @@ pub(crate) struct Piece {
     /// Time of its last sample.
     pub end_ns: i64,
     pub rows: Range<usize>,
+    /// Whether it can change no more: its end is a change point, or its demonstration has
+    /// ended and the segmentation has moved past it; and its samples have all arrived.
+    pub closed: bool,
 }
 
 /// Everything a clustering node has been sent.
@@ -76,6 +82,9 @@ pub(crate) struct Gathered {
     trials: Vec<Demonstration>,
     changes: Vec<i64>,
     segments: Vec<(i64, i64)>,
+    /// The latest time the segmentation has spoken of: a demonstration that ended before it
+    /// will get no more change points (detectors report in time order).
+    reach_ns: i64,
     /// Non-finite feature rows left out.
     pub skipped: u64,
 }
@@ -85,6 +94,7 @@ impl Gathered {
     pub fn new(node: &str) -> Self {
         Gathered {
             node: node.to_owned(),
+            reach_ns: i64::MIN,
             ..Gathered::default()
         }
     }
@@ -116,12 +126,19 @@ impl Gathered {
                 }
             }
             (Body::Gap(g), FEATURES) => self.gaps.push((g.from_ns, g.to_ns)),
-            (Body::ChangePoint(c), SEGMENTATION) => self.changes.push(c.t_ns),
-            (Body::Segment(s), SEGMENTATION) => self.segments.push((s.start_ns, s.end_ns)),
+            (Body::ChangePoint(c), SEGMENTATION) => {
+                self.changes.push(c.t_ns);
+                self.reach_ns = self.reach_ns.max(c.t_ns);
+            }
+            (Body::Segment(s), SEGMENTATION) => {
+                self.segments.push((s.start_ns, s.end_ns));
+                self.reach_ns = self.reach_ns.max(s.end_ns);
+            }
             (Body::Segment(s), TRIALS) => self.trials.push(Demonstration {
                 name: s.label.clone(),
                 start_ns: s.start_ns,
                 end_ns: s.end_ns,
+                open: false,
             }),
             _ => {}
         }
@@ -145,44 +162,56 @@ impl Gathered {
     }
 
     /// The demonstrations known so far: the trials when they are wired, else the stretches
-    /// of the feature stream between gaps (the last one only once the stream has `ended`).
+    /// of the feature stream between gaps; then, until the stream has `ended`, the one being
+    /// recorded.
     pub fn demonstrations(&self, ended: bool) -> Vec<Demonstration> {
-        if !self.trials.is_empty() {
-            return self.trials.clone();
-        }
-        let (Some(&first), Some(&last)) = (self.times.first(), self.times.last()) else {
-            return Vec::new();
-        };
-        let mut demos = Vec::new();
-        let mut start = first;
-        for &(before, after) in &self.gaps {
-            if before >= start && before <= last {
-                demos.push((start, before));
-                start = after;
-            }
-        }
-        if ended {
-            demos.push((start, last));
-        }
         let name = if self.stream.is_empty() {
             "stream"
         } else {
             &self.stream
         };
-        let many = demos.len() > 1;
-        demos
-            .into_iter()
-            .enumerate()
-            .map(|(k, (start_ns, end_ns))| Demonstration {
-                name: if many {
-                    format!("{name} part {}", k + 1)
-                } else {
-                    name.to_owned()
-                },
+        let mut demos = self.trials.clone();
+        if self.trials.is_empty()
+            && let (Some(&first), Some(&last)) = (self.times.first(), self.times.last())
+        {
+            let mut start = first;
+            for &(before, after) in &self.gaps {
+                if before >= start && before <= last {
+                    demos.push(Demonstration {
+                        name: format!("{name} part {}", demos.len() + 1),
+                        start_ns: start,
+                        end_ns: before,
+                        open: false,
+                    });
+                    start = after;
+                }
+            }
+            if ended {
+                demos.push(Demonstration {
+                    name: format!("{name} part {}", demos.len() + 1),
+                    start_ns: start,
+                    end_ns: last,
+                    open: false,
+                });
+                if demos.len() == 1 {
+                    demos[0].name = name.to_owned();
+                }
+                return demos;
+            }
+        }
+        let after = demos.last().map_or(i64::MIN, |d| d.end_ns);
+        let pending = self.times.partition_point(|&t| t <= after);
+        if !ended
+            && let (Some(&start_ns), Some(&end_ns)) = (self.times.get(pending), self.times.last())
+        {
+            demos.push(Demonstration {
+                name: format!("{name} (being recorded)"),
                 start_ns,
                 end_ns,
-            })
-            .collect()
+                open: true,
+            });
+        }
+        demos
     }
 
     /// The pieces known so far, in time order: segments are clipped to the demonstration
@@ -205,12 +234,14 @@ impl Gathered {
 
     fn spans(&self, ended: bool) -> Vec<Piece> {
         let demos = self.demonstrations(ended);
+        let latest = self.times.last().copied().unwrap_or(i64::MIN);
         let mut pieces = Vec::new();
-        let piece = |demo: usize, start_ns: i64, end_ns: i64| Piece {
+        let piece = |demo: usize, start_ns: i64, end_ns: i64, closed: bool| Piece {
             demo,
             start_ns,
             end_ns,
             rows: self.rows_between(start_ns, end_ns),
+            closed: closed && (ended || latest >= end_ns),
         };
         if self.segments.is_empty() {
             let mut changes = self.changes.clone();
@@ -221,10 +252,11 @@ impl Gathered {
                     .iter()
                     .filter(|&&c| c > demo.start_ns && c <= demo.end_ns)
                 {
-                    pieces.push(piece(d, start, c - 1));
+                    pieces.push(piece(d, start, c - 1, true));
                     start = c;
                 }
-                pieces.push(piece(d, start, demo.end_ns));
+                let told = ended || self.reach_ns > demo.end_ns;
+                pieces.push(piece(d, start, demo.end_ns, !demo.open && told));
             }
         } else {
             let mut segments = self.segments.clone();
@@ -236,7 +268,9 @@ impl Gathered {
                 else {
                     continue;
                 };
-                pieces.push(piece(d, start, end.min(demos[d].end_ns)));
+                let demo = &demos[d];
+                let end = if demo.open { end } else { end.min(demo.end_ns) };
+                pieces.push(piece(d, start, end, true));
             }
         }
         pieces
@@ -337,8 +371,15 @@ mod tests {
         for t in [20, 110] {
             g.take(SEGMENTATION, &change(t)).unwrap();
         }
-        // Before the end the last demonstration is still open.
-        assert_eq!(g.demonstrations(false).len(), 1);
+        // Before the end the last demonstration is still being recorded, and its last
+        // piece may grow.
+        let open = g.demonstrations(false);
+        assert_eq!((open.len(), open[1].open), (2, true));
+        let pieces = g.pieces(false);
+        assert_eq!(
+            pieces.iter().map(|p| p.closed).collect::<Vec<_>>(),
+            vec![true, true, true, false]
+        );
         let pieces = g.pieces(true);
         let spans: Vec<_> = pieces.iter().map(|p| (p.demo, p.rows.clone())).collect();
         assert_eq!(spans, vec![(0, 0..2), (0, 2..4), (1, 4..5), (1, 5..7)]);

@@ -20,7 +20,8 @@ use crate::maths::changepoint::threshold::parse_pattern;
 #[serde(deny_unknown_fields)]
 pub struct Params {
     /// The channels of each hand, by name, hands in the order of the contact models (left,
-    /// right for two hands), e.g. `[["glove_l1", "fsr_l1"], ["glove_r1", "fsr_r1"]]`.
+    /// right for two hands), e.g. `[["glove_l1", "fsr_l1"], ["glove_r1", "fsr_r1"]]`; a name
+    /// ending in `*` stands for every channel that starts with the rest (`"left_*"`).
     pub hands: Vec<Vec<String>>,
     /// The constant an inactive hand's channels take; default 0.
     #[serde(default)]
@@ -102,23 +103,29 @@ impl NodeKind for MaskInactiveNode {
 impl MaskInactiveNode {
     fn resolve_hands(&self, channels: &[Channel]) -> Result<Vec<Vec<usize>>, NodeError> {
         let names: Vec<&str> = channels.iter().map(|c| c.name.as_str()).collect();
-        self.params
-            .hands
-            .iter()
-            .map(|hand| {
-                hand.iter()
-                    .map(|name| {
-                        names.iter().position(|n| n == name).ok_or_else(|| {
-                            anyhow::anyhow!(
-                                "node `{}`: parameter `hands`: the stream has no channel `{name}`; it has: {}",
-                                self.id,
-                                names.join(", ")
-                            )
-                        })
-                    })
-                    .collect()
-            })
-            .collect()
+        let mut hands = Vec::new();
+        for hand in &self.params.hands {
+            let mut columns = Vec::new();
+            for name in hand {
+                let matching: Vec<usize> = match name.strip_suffix('*') {
+                    Some(prefix) => (0..names.len())
+                        .filter(|&i| names[i].starts_with(prefix))
+                        .collect(),
+                    None => names.iter().position(|n| n == name).into_iter().collect(),
+                };
+                if matching.is_empty() {
+                    anyhow::bail!(
+                        "node `{}`: parameter `hands`: the stream has no channel {}`{name}`; it has: {}",
+                        self.id,
+                        if name.ends_with('*') { "matching " } else { "" },
+                        names.join(", ")
+                    );
+                }
+                columns.extend(matching);
+            }
+            hands.push(columns);
+        }
+        Ok(hands)
     }
 
     /// The contact flags at `t`: the segment that starts at or before `t` and before the

@@ -19,6 +19,10 @@ pub struct Params {
     /// New names: `{ old = "new" }`.
     #[serde(default)]
     pub rename: BTreeMap<String, String>,
+    /// Put before every output channel's name (after `rename`), e.g. `left_` to tell two
+    /// gloves' joints apart; default none.
+    #[serde(default)]
+    pub prefix: String,
     /// New stream name; default the incoming one.
     #[serde(default)]
     pub stream: Option<String>,
@@ -113,7 +117,7 @@ impl SelectNode {
             .map(|&i| {
                 let c = &input[i];
                 let name = self.params.rename.get(&c.name).unwrap_or(&c.name);
-                Channel::new(name.clone(), c.unit.clone())
+                Channel::new(format!("{}{name}", self.params.prefix), c.unit.clone())
             })
             .collect();
         if let Some(dup) = out

@@ -2,5 +2,6 @@
 //! and how well clusters match labelled classes.
 
 pub mod dbscan;
+pub mod omm;
 pub mod score;
 pub mod subgoals;
