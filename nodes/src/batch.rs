@@ -24,6 +24,38 @@ pub(crate) fn check_width(
     }
 }
 
+/// The columns that `patterns` name among `names`, in pattern order: an exact name, or
+/// `prefix*` for every name that starts with `prefix`. A pattern that matches nothing is an
+/// error (the text after "the stream has ") that lists the names there are.
+pub(crate) fn pick_channels(names: &[&str], patterns: &[String]) -> Result<Vec<usize>, String> {
+    let mut columns = Vec::new();
+    for pattern in patterns {
+        let matching: Vec<usize> = match pattern.strip_suffix('*') {
+            Some(prefix) => (0..names.len())
+                .filter(|&i| names[i].starts_with(prefix))
+                .collect(),
+            None => names
+                .iter()
+                .position(|n| n == pattern)
+                .into_iter()
+                .collect(),
+        };
+        if matching.is_empty() {
+            return Err(format!(
+                "no channel {}`{pattern}`; it has: {}",
+                if pattern.ends_with('*') {
+                    "matching "
+                } else {
+                    ""
+                },
+                names.join(", ")
+            ));
+        }
+        columns.extend(matching);
+    }
+    Ok(columns)
+}
+
 /// Rows emitted by a streaming step, sent as one batch.
 #[derive(Debug, Default)]
 pub(crate) struct Rows {

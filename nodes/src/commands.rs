@@ -267,15 +267,7 @@ fn run_eval(matches: &clap::ArgMatches) -> Result<(), CliError> {
     }
     let reports = crate::eval::evaluate(&args.graphs, dataset, &setup)?;
     if args.json {
-        let json = match reports.as_slice() {
-            [one] => serde_json::to_value(one),
-            all => serde_json::to_value(serde_json::json!({ "methods": all })),
-        }
-        .map_err(anyhow::Error::from)?;
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&json).map_err(anyhow::Error::from)?
-        );
+        print_json(&reports)?;
     } else {
         for r in &reports {
             println!("{}", crate::eval::table(r));
@@ -291,20 +283,26 @@ fn run_eval(matches: &clap::ArgMatches) -> Result<(), CliError> {
     Ok(())
 }
 
+/// One report as a JSON object, several as `{"methods": [...]}`.
+fn print_json<R: serde::Serialize>(reports: &[R]) -> Result<(), CliError> {
+    let json = match reports {
+        [one] => serde_json::to_value(one),
+        all => serde_json::to_value(serde_json::json!({ "methods": all })),
+    }
+    .map_err(anyhow::Error::from)?;
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&json).map_err(anyhow::Error::from)?
+    );
+    Ok(())
+}
+
 /// `eval` of dataset graphs: one run over the whole dataset each, classes scored.
 fn eval_datasets(args: &EvalArgs, setup: &crate::eval::Setup) -> Result<(), CliError> {
     use crate::eval::dataset;
     let reports = dataset::evaluate(&args.graphs, &args.dataset.dataset, setup)?;
     if args.json {
-        let json = match reports.as_slice() {
-            [one] => serde_json::to_value(one),
-            all => serde_json::to_value(serde_json::json!({ "methods": all })),
-        }
-        .map_err(anyhow::Error::from)?;
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&json).map_err(anyhow::Error::from)?
-        );
+        print_json(&reports)?;
     } else {
         for r in &reports {
             println!("{}", dataset::table(r));

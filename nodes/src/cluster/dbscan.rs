@@ -57,7 +57,8 @@ pub struct Params {
     /// places agree; default true.
     #[serde(default = "yes")]
     pub relative: bool,
-    /// The channels that make the feature, e.g. `["px", "py", "pz"]`; default every channel.
+    /// The channels that make the feature, e.g. `["px", "py", "pz"]` (`name*` for every
+    /// channel starting with `name`); default every channel.
     #[serde(default)]
     pub channels: Option<Vec<String>>,
     /// Where to write the subgoals (TOML) at the end of the stream; none by default.
@@ -229,17 +230,7 @@ impl Node for DbscanNode {
             let text = goals
                 .to_toml()
                 .map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;
-            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).map_err(|e| {
-                    anyhow::anyhow!("node `{id}`: cannot create {}: {e}", dir.display())
-                })?;
-            }
-            std::fs::write(path, text).map_err(|e| {
-                anyhow::anyhow!(
-                    "node `{id}`: cannot write the subgoals to {}: {e}",
-                    path.display()
-                )
-            })?;
+            super::write_file(&id, path, &text, "the subgoals")?;
             summary.push_str(&format!("; wrote {}", path.display()));
         }
         let empty = self.gathered.empty_pieces(true);

@@ -10,12 +10,13 @@ pub mod dbscan;
 pub mod omm;
 
 use std::ops::Range;
+use std::path::Path;
 use std::sync::Arc;
 
 use segflow::message::{Body, Message};
 use segflow::{Channel, InputPort, MessageKind, NodeError};
 
-use crate::batch::check_width;
+use crate::batch::{check_width, pick_channels};
 
 /// The three inputs of a clustering node, in input-number order.
 pub(crate) const FEATURES: usize = 0;
@@ -244,8 +245,10 @@ impl Gathered {
             closed: closed && (ended || latest >= end_ns),
         };
         if self.segments.is_empty() {
+            // A detector may report a change twice, or out of order (BOCPD's half-drop rule).
             let mut changes = self.changes.clone();
             changes.sort_unstable();
+            changes.dedup();
             for (d, demo) in demos.iter().enumerate() {
                 let mut start = demo.start_ns;
                 for &c in changes
@@ -282,30 +285,36 @@ impl Gathered {
         (!range.is_empty()).then_some(range.start)
     }
 
-    /// The indices of the named channels (all of them when `names` is `None`); an unknown
-    /// name is an error listing the stream's channels.
+    /// The columns the channel patterns name (all of them when `names` is `None`; see
+    /// [`pick_channels`]); an unknown name is an error listing the stream's channels.
     pub fn select(&self, names: Option<&[String]>) -> Result<Vec<usize>, NodeError> {
         let channels = self.channels.as_deref().unwrap_or(&[]);
-        let Some(names) = names else {
+        let Some(patterns) = names else {
             return Ok((0..channels.len()).collect());
         };
-        names
-            .iter()
-            .map(|name| {
-                channels.iter().position(|c| &c.name == name).ok_or_else(|| {
-                    anyhow::anyhow!(
-                        "node `{}`: parameter `channels`: the stream has no channel `{name}`; it has: {}",
-                        self.node,
-                        channels
-                            .iter()
-                            .map(|c| c.name.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    )
-                })
-            })
-            .collect()
+        let names: Vec<&str> = channels.iter().map(|c| c.name.as_str()).collect();
+        pick_channels(&names, patterns).map_err(|e| {
+            anyhow::anyhow!(
+                "node `{}`: parameter `channels`: the stream has {e}",
+                self.node
+            )
+        })
     }
+}
+
+/// Writes what a clustering node fitted to `path` (its folder made if missing); errors name
+/// the node, `what` and the path.
+pub(crate) fn write_file(node: &str, path: &Path, text: &str, what: &str) -> Result<(), NodeError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("node `{node}`: cannot create {}: {e}", dir.display()))?;
+    }
+    std::fs::write(path, text).map_err(|e| {
+        anyhow::anyhow!(
+            "node `{node}`: cannot write {what} to {}: {e}",
+            path.display()
+        )
+    })
 }
 
 #[cfg(test)]

@@ -25,7 +25,7 @@ use segflow::{
 
 use super::{Gathered, Piece};
 use crate::maths::cluster::omm::{
-    Alignment, Distance, KOmmsConfig, OmmConfig, OmmSet, Segment, Variance, k_omms,
+    Alignment, Distance, KOmmsConfig, KOmmsFit, OmmConfig, OmmSet, Segment, Variance, k_omms,
 };
 
 /// Parameters of `cluster.omm`.
@@ -63,13 +63,19 @@ pub struct Params {
     /// Fit: the seed of the k-means++ start; default 1.
     #[serde(default = "default_seed")]
     pub seed: u64,
+    /// Fit: k-OMMs runs from different starts (seeds `seed`, `seed + 1`, …), the one with the
+    /// lowest objective kept (k-means finds local optima); 1 to 100, default 10.
+    #[serde(default = "default_restarts")]
+    #[schemars(range(min = 1, max = 100))]
+    pub restarts: u64,
     /// Fit: where to write the models at the end of the stream; none by default.
     #[serde(default)]
     pub save: Option<PathBuf>,
     /// Fit: standardise each channel over the segments' samples; default true.
     #[serde(default = "yes")]
     pub standardize: bool,
-    /// The channels that make the feature; default every channel.
+    /// The channels that make the feature (`name*` for every channel starting with `name`);
+    /// default every channel.
     #[serde(default)]
     pub channels: Option<Vec<String>>,
     /// Segments with fewer samples than this are left out (and counted), ≥ 1; default 3.
@@ -109,6 +115,9 @@ fn default_iterations() -> usize {
 }
 fn default_seed() -> u64 {
     1
+}
+fn default_restarts() -> u64 {
+    10
 }
 fn yes() -> bool {
     true
@@ -235,6 +244,9 @@ impl NodeKind for OmmNode {
         }
         if !(params.variance.is_finite() && params.variance > 0.0) {
             return Err(ParamError::field("variance", "must be a positive number"));
+        }
+        if !(1..=100).contains(&params.restarts) {
+            return Err(ParamError::field("restarts", "must be 1 to 100"));
         }
         if params.states == 0 || params.iterations == 0 || params.min_frames == 0 {
             return Err(ParamError::field(
@@ -402,11 +414,19 @@ impl OmmNode {
             variance,
             distance: Distance::PerFrame,
         };
-        let config = KOmmsConfig {
-            max_iterations: self.params.iterations,
-            ..KOmmsConfig::new(k, model, self.params.seed)
-        };
-        let fit = k_omms(&segments, &config).map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;
+        let mut best: Option<KOmmsFit> = None;
+        for seed in self.params.seed..self.params.seed.saturating_add(self.params.restarts) {
+            let config = KOmmsConfig {
+                max_iterations: self.params.iterations,
+                ..KOmmsConfig::new(k, model, seed)
+            };
+            let fit =
+                k_omms(&segments, &config).map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;
+            if best.as_ref().is_none_or(|b| fit.objective < b.objective) {
+                best = Some(fit);
+            }
+        }
+        let fit = best.expect("at least one start");
         for (p, &label) in pieces.iter().zip(&fit.labels) {
             self.sent += 1;
             out.send(OUT, self.label(p, label));
@@ -418,9 +438,10 @@ impl OmmNode {
             .unwrap_or_else(|| vec![].into());
         let names: Vec<String> = columns.iter().map(|&c| channels[c].name.clone()).collect();
         self.summary = format!(
-            "{} segments of {} demonstrations in {k} classes, {} rounds ({}), mean distance {:.3}",
+            "{} segments of {} demonstrations in {k} classes (best of {} starts), {} rounds ({}), mean distance {:.3}",
             pieces.len(),
             self.gathered.demonstrations(true).len(),
+            self.params.restarts,
             fit.iterations,
             if fit.converged {
                 "converged"
@@ -439,17 +460,7 @@ impl OmmNode {
             let text = models
                 .to_toml()
                 .map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;
-            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).map_err(|e| {
-                    anyhow::anyhow!("node `{id}`: cannot create {}: {e}", dir.display())
-                })?;
-            }
-            std::fs::write(path, text).map_err(|e| {
-                anyhow::anyhow!(
-                    "node `{id}`: cannot write the models to {}: {e}",
-                    path.display()
-                )
-            })?;
+            super::write_file(&id, path, &text, "the models")?;
             self.summary
                 .push_str(&format!("; wrote {}", path.display()));
         }

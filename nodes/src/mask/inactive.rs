@@ -12,7 +12,7 @@ use segflow::{
     Outputs, ParamError,
 };
 
-use crate::batch::{Rows, check_width};
+use crate::batch::{Rows, check_width, pick_channels};
 use crate::maths::changepoint::threshold::parse_pattern;
 
 /// Parameters of `mask.inactive`.
@@ -103,29 +103,15 @@ impl NodeKind for MaskInactiveNode {
 impl MaskInactiveNode {
     fn resolve_hands(&self, channels: &[Channel]) -> Result<Vec<Vec<usize>>, NodeError> {
         let names: Vec<&str> = channels.iter().map(|c| c.name.as_str()).collect();
-        let mut hands = Vec::new();
-        for hand in &self.params.hands {
-            let mut columns = Vec::new();
-            for name in hand {
-                let matching: Vec<usize> = match name.strip_suffix('*') {
-                    Some(prefix) => (0..names.len())
-                        .filter(|&i| names[i].starts_with(prefix))
-                        .collect(),
-                    None => names.iter().position(|n| n == name).into_iter().collect(),
-                };
-                if matching.is_empty() {
-                    anyhow::bail!(
-                        "node `{}`: parameter `hands`: the stream has no channel {}`{name}`; it has: {}",
-                        self.id,
-                        if name.ends_with('*') { "matching " } else { "" },
-                        names.join(", ")
-                    );
-                }
-                columns.extend(matching);
-            }
-            hands.push(columns);
-        }
-        Ok(hands)
+        self.params
+            .hands
+            .iter()
+            .map(|hand| {
+                pick_channels(&names, hand).map_err(|e| {
+                    anyhow::anyhow!("node `{}`: parameter `hands`: the stream has {e}", self.id)
+                })
+            })
+            .collect()
     }
 
     /// The contact flags at `t`: the segment that starts at or before `t` and before the

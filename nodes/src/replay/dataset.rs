@@ -43,23 +43,17 @@ pub struct Params {
     #[schemars(range(min = 0.0, max = 3600.0))]
     pub spacing_s: f64,
     /// CSV samples per message, 1 to 1000000; default 64.
-    #[serde(default = "default_batch")]
+    #[serde(default = "replay_trial::default_batch")]
     #[schemars(range(min = 1, max = 1000000))]
     pub batch: usize,
     /// WAV frames per message, 1 to 1000000; default 1024.
-    #[serde(default = "default_audio_batch")]
+    #[serde(default = "replay_trial::default_audio_batch")]
     #[schemars(range(min = 1, max = 1000000))]
     pub audio_batch: usize,
 }
 
 fn default_spacing() -> f64 {
     1.0
-}
-fn default_batch() -> usize {
-    64
-}
-fn default_audio_batch() -> usize {
-    1024
 }
 
 /// The trial folders to play and the streams every one of them has.

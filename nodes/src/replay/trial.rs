@@ -40,10 +40,10 @@ pub struct Params {
     pub audio_batch: usize,
 }
 
-fn default_batch() -> usize {
+pub(super) fn default_batch() -> usize {
     64
 }
-fn default_audio_batch() -> usize {
+pub(super) fn default_audio_batch() -> usize {
     1024
 }
 

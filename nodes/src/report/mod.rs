@@ -621,9 +621,7 @@ fn trial_figure(results: &[(&str, &TrialResult)]) -> anyhow::Result<String> {
     for (k, panel) in panels.iter().enumerate() {
         let y_top = top + panel_h * k as f64 + 6.0;
         let y_bottom = top + panel_h * (k + 1) as f64 - 6.0;
-        let (v0, v1) = range(panel.channels.iter().flat_map(|c| c.1.iter().map(|q| q.1)));
-        let y = Axis::new(v0, v1, (y_bottom, y_top), false);
-        axis_line(&mut svg, left, y_bottom, y_top);
+        let (v0, v1) = panel_lines(&mut svg, panel, &x, left, y_top, y_bottom);
         let _ = write!(
             svg,
             "<text x=\"{left}\" y=\"{:.1}\" dx=\"4\" font-weight=\"bold\">{}</text>\
@@ -634,14 +632,6 @@ fn trial_figure(results: &[(&str, &TrialResult)]) -> anyhow::Result<String> {
             number(v1),
             number(v0)
         );
-        for (c, (_, points)) in panel.channels.iter().enumerate() {
-            let d = path_data(points, &x, &y);
-            let _ = write!(
-                svg,
-                "<path d=\"{d}\" fill=\"none\" stroke=\"hsl({}, 45%, 45%)\" stroke-width=\"0.8\"/>",
-                (c * 47) % 360
-            );
-        }
     }
     for (m, (method, r)) in results.iter().enumerate() {
         let colour = COLOURS[m % COLOURS.len()];
@@ -706,18 +696,45 @@ fn trial_figure(results: &[(&str, &TrialResult)]) -> anyhow::Result<String> {
             }
         }
     }
-    let _ = write!(
-        svg,
-        "<text x=\"{left}\" y=\"{:.1}\">{} s</text><text x=\"{:.1}\" y=\"{:.1}\" \
-         text-anchor=\"end\">{} s</text>",
-        height - 6.0,
-        number(t0),
-        WIDTH - right,
-        height - 6.0,
-        number(t1)
-    );
+    time_labels(&mut svg, (left, WIDTH - right), height - 6.0, (t0, t1));
     svg.push_str("</svg>");
     Ok(svg)
+}
+
+/// The first and last time under a time axis from `x.0` to `x.1`.
+fn time_labels(svg: &mut String, x: (f64, f64), y: f64, (t0, t1): (f64, f64)) {
+    let _ = write!(
+        svg,
+        "<text x=\"{:.1}\" y=\"{y:.1}\">{} s</text><text x=\"{:.1}\" y=\"{y:.1}\" \
+         text-anchor=\"end\">{} s</text>",
+        x.0,
+        number(t0),
+        x.1,
+        number(t1)
+    );
+}
+
+/// One panel's channels between `y_top` and `y_bottom`, each its own hue, with its axis line.
+fn panel_lines(
+    svg: &mut String,
+    panel: &Panel,
+    x: &Axis,
+    left: f64,
+    y_top: f64,
+    y_bottom: f64,
+) -> (f64, f64) {
+    let (v0, v1) = range(panel.channels.iter().flat_map(|c| c.1.iter().map(|q| q.1)));
+    let y = Axis::new(v0, v1, (y_bottom, y_top), false);
+    axis_line(svg, left, y_bottom, y_top);
+    for (c, (_, points)) in panel.channels.iter().enumerate() {
+        let _ = write!(
+            svg,
+            "<path d=\"{}\" fill=\"none\" stroke=\"hsl({}, 45%, 45%)\" stroke-width=\"0.8\"/>",
+            path_data(points, x, &y),
+            (c * 47) % 360
+        );
+    }
+    (v0, v1)
 }
 
 #[cfg(test)]

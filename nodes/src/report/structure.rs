@@ -7,7 +7,8 @@ use anyhow::Context;
 use std::fmt::Write as _;
 
 use super::{
-    Axis, COLOURS, Page, WIDTH, axis_line, escape, number, panels, path_data, range, svg_open,
+    Axis, COLOURS, Page, WIDTH, axis_line, escape, number, panel_lines, panels, path_data, range,
+    svg_open, time_labels,
 };
 use crate::dataset::Trial;
 use crate::eval::StageOutput;
@@ -375,23 +376,13 @@ fn class_figure(result: &DatasetTrial) -> anyhow::Result<String> {
     for (k, panel) in panels.iter().enumerate() {
         let y_top = top + panel_h * k as f64 + 6.0;
         let y_bottom = top + panel_h * (k + 1) as f64 - 6.0;
-        let (v0, v1) = range(panel.channels.iter().flat_map(|c| c.1.iter().map(|q| q.1)));
-        let y = Axis::new(v0, v1, (y_bottom, y_top), false);
-        axis_line(&mut svg, left, y_bottom, y_top);
+        panel_lines(&mut svg, panel, &x, left, y_top, y_bottom);
         let _ = write!(
             svg,
             "<text x=\"{left}\" y=\"{:.1}\" text-anchor=\"end\" dx=\"-4\" font-weight=\"bold\">{}</text>",
             (y_top + y_bottom) / 2.0,
             escape(&panel.name)
         );
-        for (c, (_, points)) in panel.channels.iter().enumerate() {
-            let _ = write!(
-                svg,
-                "<path d=\"{}\" fill=\"none\" stroke=\"hsl({}, 45%, 45%)\" stroke-width=\"0.7\"/>",
-                path_data(points, &x, &y),
-                (c * 47) % 360
-            );
-        }
     }
     let band = |svg: &mut String,
                 row: usize,
@@ -458,16 +449,7 @@ fn class_figure(result: &DatasetTrial) -> anyhow::Result<String> {
         })
         .collect();
     band(&mut svg, 1, "labelled phases", phases);
-    let _ = write!(
-        svg,
-        "<text x=\"{left}\" y=\"{:.1}\">{} s</text><text x=\"{:.1}\" y=\"{:.1}\" \
-         text-anchor=\"end\">{} s</text>",
-        height - 6.0,
-        number(t0),
-        WIDTH - right,
-        height - 6.0,
-        number(t1)
-    );
+    time_labels(&mut svg, (left, WIDTH - right), height - 6.0, (t0, t1));
     svg.push_str("</svg>");
     Ok(svg)
 }
