@@ -535,3 +535,56 @@ fn k_omms_fits_classes_that_match_the_phases_and_classifies_with_the_saved_model
     let (ok, _, stderr) = run(&fit, "classes.variance=0.0");
     assert!(!ok && stderr.contains("variance"), "{stderr}");
 }
+
+/// `segflow eval GRAPH --dataset DIR --json`, run in the workspace root.
+fn eval_shipped(graph: &str, dataset: &Path) -> serde_json::Value {
+    let out = output(
+        Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .current_dir(support::workspace())
+            .args(["eval", graph, "--dataset"])
+            .arg(dataset)
+            .arg("--json"),
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{graph}: {stdout}\n{stderr}");
+    serde_json::from_str(&stdout).unwrap()
+}
+
+#[test]
+fn the_shipped_structure_graphs_run_on_the_demo_data() {
+    let demo = support::workspace().join("data/demo");
+    let report = eval_shipped(
+        "graphs/subgoals/peg_in_hole.toml",
+        &demo.join("peg_in_hole"),
+    );
+    let goals = &report["subgoals"];
+    assert!(!goals["subgoal"].as_array().unwrap().is_empty(), "{report}");
+    assert_eq!(goals["demonstrations"], 3);
+    let report = eval_shipped(
+        "graphs/bimanual/classes.toml",
+        &demo.join("bimanual_bottle"),
+    );
+    let ari = report["classes"]["ari"].as_f64().unwrap();
+    assert!(ari > 0.0 && ari <= 1.0, "{report}");
+    assert_eq!(report["trials"].as_array().unwrap().len(), 2);
+}
+
+/// The real peeling demonstrations beside the repository (their licence keeps them out of it):
+/// the classes graph runs on them. Skipped, and said so, where they are absent.
+#[test]
+fn the_peeling_classes_graph_runs_on_the_real_demonstrations() {
+    let real = support::workspace().join("../shared/data/real/peeling");
+    if !real.is_dir() {
+        eprintln!(
+            "skipped: {} is absent (the real datasets are not in the repository)",
+            real.display()
+        );
+        return;
+    }
+    let report = eval_shipped("graphs/real/peeling_classes.toml", &real);
+    assert_eq!(report["trials"].as_array().unwrap().len(), 2, "{report}");
+    assert!(
+        report["classes"]["purity"].as_f64().unwrap() > 0.0,
+        "{report}"
+    );
+}
