@@ -192,14 +192,6 @@ impl KindInfo {
     pub fn input(&self, name: &str) -> Option<&InputPort> {
         self.inputs.iter().find(|p| p.name == name)
     }
-
-    /// The output port named `name`, with its number.
-    pub fn output(&self, name: &str) -> Option<(usize, &OutputPort)> {
-        self.outputs
-            .iter()
-            .enumerate()
-            .find(|(_, p)| p.name == name)
-    }
 }
 
 impl std::fmt::Debug for KindInfo {
