@@ -1,6 +1,7 @@
 //! `kind = "external"`: a Python node (eclipse-zenoh + examples/python) between Rust nodes, in
 //! one process and across two, a failing program with and without restarts, and a program
-//! that cannot start. Needs `python3` with `eclipse-zenoh==1.10.2` (installed by `.ci/run`).
+//! that cannot start. Needs `python3`; where it lacks `eclipse-zenoh==1.10.2` the tests make a virtual environment
+//! with it under `target/` (see `support::python_bin`).
 
 mod support;
 
@@ -13,6 +14,7 @@ use support::{ChildGuard, output, text, workspace};
 fn segflow_plus() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_segflow-plus"));
     c.current_dir(workspace()).env_remove("RUST_LOG");
+    support::with_python(&mut c);
     c
 }
 

@@ -122,3 +122,81 @@ pub fn demo_rows() -> usize {
         .count()
         - 1
 }
+
+/// The folder of a `python3` that has the packages of `examples/python/requirements.txt`
+/// (eclipse-zenoh), to put first on `PATH`: `None` when the system's `python3` has them, else
+/// a virtual environment under `target/` made on first use (one process at a time, behind a
+/// lock file), so that the tests run on a machine where nobody installed anything by hand.
+pub fn python_bin() -> Option<PathBuf> {
+    static BIN: std::sync::OnceLock<Option<PathBuf>> = std::sync::OnceLock::new();
+    BIN.get_or_init(|| {
+        let has_zenoh = |python: &Path| {
+            Command::new(python)
+                .args(["-c", "import zenoh"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        };
+        if has_zenoh(Path::new("python3")) {
+            return None;
+        }
+        let venv = workspace().join("target/test-python");
+        let bin = venv.join("bin");
+        std::fs::create_dir_all(workspace().join("target")).expect("target/ can be made");
+        let lock = std::fs::File::create(workspace().join("target/test-python.lock"))
+            .expect("the lock file can be made");
+        // SAFETY: flock on a file descriptor this function owns for the whole block.
+        unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&lock), libc::LOCK_EX) };
+        if !has_zenoh(&bin.join("python3")) {
+            eprintln!(
+                "python3 lacks eclipse-zenoh: making {} from examples/python/requirements.txt",
+                venv.display()
+            );
+            let made = Command::new("python3")
+                .args(["-m", "venv"])
+                .arg(&venv)
+                .status()
+                .is_ok_and(|s| s.success());
+            assert!(
+                made,
+                "python3 -m venv {} failed: is python3 (with venv) installed?",
+                venv.display()
+            );
+            let installed = Command::new(bin.join("python3"))
+                .args([
+                    "-m",
+                    "pip",
+                    "install",
+                    "--quiet",
+                    "--disable-pip-version-check",
+                    "-r",
+                ])
+                .arg(workspace().join("examples/python/requirements.txt"))
+                .status()
+                .is_ok_and(|s| s.success());
+            assert!(
+                installed,
+                "pip could not install examples/python/requirements.txt into {}",
+                venv.display()
+            );
+        }
+        Some(bin)
+    })
+    .clone()
+}
+
+/// `cmd` with [`python_bin`] first on its `PATH`, so that the `python3` it runs has
+/// eclipse-zenoh.
+pub fn with_python(cmd: &mut Command) -> &mut Command {
+    if let Some(bin) = python_bin() {
+        let path = std::env::var_os("PATH").unwrap_or_default();
+        let mut dirs = vec![bin];
+        dirs.extend(std::env::split_paths(&path));
+        cmd.env(
+            "PATH",
+            std::env::join_paths(dirs).expect("PATH entries join"),
+        );
+    }
+    cmd
+}

@@ -160,7 +160,7 @@ except w.WireError as e:
     print("error:", e)
 "#;
     let out = output(
-        Command::new("python3")
+        support::with_python(&mut Command::new("python3"))
             .arg("-c")
             .arg(script)
             .arg(workspace().join("examples/python"))
