@@ -469,7 +469,12 @@ fn a_graph_runs_across_two_hosts_in_network_namespaces() {
     let hosts = match TwoHosts::create() {
         Ok(h) => h,
         Err(why) => {
-            println!("skipped: network namespaces cannot be made here ({why})");
+            // CI runs as root with iproute2 installed (.ci/run): there it must not be skipped.
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "network namespaces cannot be made under CI: {why}"
+            );
+            eprintln!("skipped: network namespaces cannot be made here ({why})");
             return;
         }
     };

@@ -12,23 +12,29 @@ use std::time::{Duration, Instant};
 use support::{output, text};
 
 /// Chromium: `SEGFLOW_CHROMIUM`, or Debian's (`.ci/run` installs the `chromium` package).
-fn chromium() -> PathBuf {
+/// Where there is none the screenshot is skipped and said so, except under CI, which must
+/// have it.
+fn chromium() -> Option<PathBuf> {
     let path = std::env::var_os("SEGFLOW_CHROMIUM")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from("/usr/bin/chromium"));
-    assert!(
-        path.is_file(),
+    if path.is_file() {
+        return Some(path);
+    }
+    let why = format!(
         "{} not found: install Debian's chromium package (.ci/run does) or set SEGFLOW_CHROMIUM",
         path.display()
     );
-    path
+    assert!(std::env::var_os("CI").is_none(), "{why}");
+    eprintln!("skipped the screenshot: {why}");
+    None
 }
 
 /// Screenshots `page` at 1000 × `height` px; Chromium and its helpers run in their own
 /// process group, which is killed afterwards whatever happens.
-fn screenshot(page: &Path, height: u32, dir: &Path) -> png::OutputInfo {
+fn screenshot(page: &Path, height: u32, dir: &Path) -> Option<png::OutputInfo> {
     let shot = dir.join("shot.png");
-    let mut child = Command::new(chromium())
+    let mut child = Command::new(chromium()?)
         .args([
             "--headless",
             "--no-sandbox",
@@ -95,7 +101,7 @@ fn screenshot(page: &Path, height: u32, dir: &Path) -> png::OutputInfo {
         "only {} colours: no charts drawn",
         colours.len()
     );
-    info
+    Some(info)
 }
 
 fn eval_report(graphs: &[&str], dataset: &str, report: &Path) {
@@ -126,8 +132,9 @@ fn the_methods_report_of_the_demo_renders_in_chromium() {
     );
     let html = std::fs::read_to_string(&report).unwrap();
     assert!(html.contains("Detection rates") && html.contains("<td>proposed</td>"));
-    let info = screenshot(&report, 1600, dir.path());
-    assert_eq!((info.width, info.height), (1000, 1600));
+    if let Some(info) = screenshot(&report, 1600, dir.path()) {
+        assert_eq!((info.width, info.height), (1000, 1600));
+    }
 }
 
 #[test]
@@ -148,4 +155,32 @@ fn the_two_stage_report_draws_both_stages_and_renders() {
     }
     assert!(html.contains("Mean timing error [s]") && html.contains("Borders per cue window"));
     screenshot(&report, 1400, dir.path());
+}
+
+#[test]
+fn the_task_structure_reports_draw_paper_000_fig_16_and_paper_001_fig_6_and_render() {
+    let dir = tempfile::tempdir().unwrap();
+    let subgoals = dir.path().join("subgoals.html");
+    eval_report(
+        &["graphs/subgoals/peg_in_hole.toml"],
+        "data/demo/peg_in_hole",
+        &subgoals,
+    );
+    let html = std::fs::read_to_string(&subgoals).unwrap();
+    assert!(html.contains("Subgoals: subgoals") && html.contains("subgoals and command"));
+    assert!(html.contains("px[m] command"), "the command over time");
+    screenshot(&subgoals, 700, dir.path());
+    let classes = dir.path().join("classes.html");
+    eval_report(
+        &["graphs/bimanual/classes.toml"],
+        "data/demo/bimanual_bottle",
+        &classes,
+    );
+    let html = std::fs::read_to_string(&classes).unwrap();
+    assert!(html.contains("<h2>Classes</h2>") && html.contains("labelled phases"));
+    assert!(
+        html.contains("<title>pour</title>"),
+        "the phases band names the phases"
+    );
+    screenshot(&classes, 1400, dir.path());
 }
