@@ -724,3 +724,76 @@ fn the_audio_chain_reports_its_artefacts() {
     assert_eq!(header.split(',').count(), 11, "{header}");
     assert!(text.lines().count() > 5);
 }
+
+/// A trial boundary seen by both inputs of `stream.align`: one gap comes out, after every
+/// row before it and before every row after it, however the inputs' messages interleave.
+#[test]
+fn align_sends_a_hole_both_inputs_have_once_and_in_time_order() {
+    let gap = |from_ns: i64, to_ns: i64| {
+        Message::new(
+            "s",
+            Body::Gap(Gap {
+                from_ns,
+                to_ns,
+                reason: "trial boundary".into(),
+            }),
+        )
+    };
+    let inputs = &[MessageKind::Samples, MessageKind::Samples];
+    let ms = 1_000_000;
+    let before: Vec<i64> = (0..10).map(|k| k * 10 * ms).collect();
+    let after: Vec<i64> = (0..10).map(|k| 1000 * ms + k * 10 * ms).collect();
+    let ones = vec![1.0; 10];
+    for order in [[0, 1], [1, 0]] {
+        let mut h = Harness::new("stream.align", "rate_hz = 100.0\nmethod = \"hold\"", inputs);
+        for &i in &order {
+            h.send(
+                i,
+                batch(
+                    if i == 0 { "a" } else { "b" },
+                    &[if i == 0 { "x" } else { "y" }],
+                    &before,
+                    &ones,
+                ),
+            )
+            .unwrap();
+        }
+        for &i in &order {
+            h.send(i, gap(90 * ms, 1000 * ms)).unwrap();
+        }
+        for &i in &order {
+            h.send(
+                i,
+                batch(
+                    if i == 0 { "a" } else { "b" },
+                    &[if i == 0 { "x" } else { "y" }],
+                    &after,
+                    &ones,
+                ),
+            )
+            .unwrap();
+        }
+        let sent = h.finish();
+        let kinds: Vec<&str> = sent
+            .iter()
+            .filter_map(|m| match &m.body {
+                Body::Samples(s) if s.timestamps_ns.last() <= Some(&(90 * ms)) => Some("before"),
+                Body::Samples(_) => Some("after"),
+                Body::Gap(_) => Some("gap"),
+                _ => None,
+            })
+            .collect();
+        // (The rows inside the hole are NaN: `max_gap_s` is 0.1 s.)
+        let gap_at = kinds.iter().position(|k| *k == "gap").expect("a gap");
+        assert_eq!(
+            kinds.iter().filter(|k| **k == "gap").count(),
+            1,
+            "{kinds:?}"
+        );
+        assert!(kinds[..gap_at].iter().all(|k| *k == "before"), "{kinds:?}");
+        assert!(
+            kinds[gap_at + 1..].iter().all(|k| *k == "after"),
+            "{kinds:?}"
+        );
+    }
+}

@@ -10,7 +10,8 @@
 //! segmentation it is given. `segflow eval` scores the OMM classes officially; then
 //! `nodes/benches/peers/class_baselines.py` clusters the very segments the OMM labelled, on
 //! the same standardised features, with k-means on each segment's mean frame and with a
-//! Gaussian HMM (each segment takes its most frequent Viterbi state), and scores all three on
+//! Gaussian HMM (each segment takes its most frequent Viterbi state; the most likely of 10
+//! fits), and scores all three on
 //! `eval`'s 10 ms grid against the labelled phases. Its k-OMMs numbers must equal `eval`'s: a
 //! mismatch fails the bench. Whether k-OMMs is ahead is reported, not required.
 
@@ -77,7 +78,10 @@ impl Scores {
 
 /// What the baselines script said, or why it did not run.
 struct Baselines {
+    /// k-OMMs on the bench run's segments, those the baselines cluster.
     omm: Scores,
+    /// k-OMMs on `segflow eval`'s own run, scored by the script: must equal `eval`'s scores.
+    omm_eval: Option<(Scores, u64)>,
     kmeans: Scores,
     hmm: Scores,
     /// Each segment labelled with its majority phase: the best these segments allow.
@@ -99,8 +103,11 @@ struct Row {
     cut: usize,
     segments: usize,
     k: i64,
+    /// `segflow eval`'s scores, and its scored grid samples.
     omm: Scores,
     eval_samples: u64,
+    /// Whether `eval`'s run labelled the same segments with the same classes as the bench's.
+    same_run: Result<(), String>,
     run_s: f64,
     eval_s: f64,
     baselines: Result<Baselines, String>,
@@ -304,10 +311,10 @@ fn csv_rows(path: &Path) -> Result<usize, String> {
         .count())
 }
 
+/// The baselines script on what the bench run wrote into `out` (features.csv, sink.csv,
+/// trials.csv) and eval's report (eval.json).
 fn baselines(
-    features: &Path,
-    labels: &Path,
-    trials: &Path,
+    out: &Path,
     dataset: &Path,
     k: i64,
     seed: i64,
@@ -316,14 +323,16 @@ fn baselines(
     let mut cmd = Command::new("python3");
     cmd.arg(workspace().join("nodes/benches/peers/class_baselines.py"))
         .arg("--features")
-        .arg(features)
+        .arg(out.join("features.csv"))
         .arg("--labels")
-        .arg(labels)
+        .arg(out.join("sink.csv"))
         .arg("--trials")
-        .arg(trials)
+        .arg(out.join("trials.csv"))
         .arg("--dataset")
         .arg(dataset)
-        .args(["--k", &k.to_string(), "--seed", &seed.to_string()]);
+        .args(["--k", &k.to_string(), "--seed", &seed.to_string()])
+        .arg("--eval-json")
+        .arg(out.join("eval.json"));
     if let Some(c) = channels {
         cmd.args(["--channels", &c]);
     }
@@ -336,6 +345,8 @@ fn baselines(
     let int = |key: &str| v[key].as_u64().unwrap_or(0);
     Ok(Baselines {
         omm: scores("omm")?,
+        omm_eval: Scores::from_json(&v["omm_eval"])
+            .map(|s| (s, v["omm_eval"]["samples"].as_u64().unwrap_or(0))),
         kmeans: scores("kmeans")?,
         hmm: scores("hmm")?,
         ceiling: Scores::from_json(&v["ceiling"]),
@@ -345,7 +356,9 @@ fn baselines(
         kmeans_s: v["kmeans"]["seconds"].as_f64().unwrap_or(f64::NAN),
         hmm_s: v["hmm"]["seconds"].as_f64().unwrap_or(f64::NAN),
         hmm_note: format!(
-            "{} EM iterations{}",
+            "best of {} starts (seed {}), {} EM iterations{}",
+            v["hmm"]["restarts"].as_u64().unwrap_or(1),
+            v["hmm"]["best_seed"].as_u64().unwrap_or(0),
             v["hmm"]["iterations"].as_u64().unwrap_or(0),
             if v["hmm"]["converged"].as_bool() == Some(true) {
                 ", converged"
@@ -456,29 +469,13 @@ fn compare(set: &DataSet, segflow: &Path, dataset: &Path, scratch: &Path) -> Res
         .iter()
         .map(|t| t["scored_samples"].as_u64().unwrap_or(0))
         .sum();
-    let eval_segments: usize = eval_trials
-        .iter()
-        .map(|t| t["segments"].as_array().map_or(0, Vec::len))
-        .sum();
+    std::fs::write(out.join("eval.json"), &eval.stdout).map_err(|e| format!("{e}"))?;
 
     let labels = out.join("sink.csv");
     let trials = out.join("trials.csv");
     let segments = csv_rows(&labels)?;
-    if eval_segments != segments {
-        eprintln!(
-            "note: {}: eval scored {eval_segments} segments, the bench run labelled {segments}",
-            set.name
-        );
-    }
-    let baselines = baselines(
-        &out.join("features.csv"),
-        &labels,
-        &trials,
-        &dataset,
-        k,
-        seed,
-        channels,
-    );
+    let same_run = same_segments(&labels, &eval_trials)?;
+    let baselines = baselines(&out, &dataset, k, seed, channels);
     let trials = csv_rows(&trials)?;
     // Segments, or change points that cut each trial (one segment more than its cuts; a
     // sink sent nothing writes no file).
@@ -498,17 +495,77 @@ fn compare(set: &DataSet, segflow: &Path, dataset: &Path, scratch: &Path) -> Res
         k,
         omm,
         eval_samples,
+        same_run,
         run_s,
         eval_s,
         baselines,
     })
 }
 
+/// Whether `eval`'s report has the segments and classes of the bench run's labels: the graph
+/// gives the same answer twice.
+fn same_segments(
+    labels: &Path,
+    eval_trials: &[serde_json::Value],
+) -> Result<Result<(), String>, String> {
+    let text = std::fs::read_to_string(labels).map_err(|e| format!("{}: {e}", labels.display()))?;
+    let ours: Vec<(f64, i64)> = text
+        .lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').map(str::trim).collect();
+            let start = f.first().and_then(|v| v.parse().ok()).unwrap_or(f64::NAN);
+            (start, f.get(2).and_then(|v| v.parse().ok()).unwrap_or(-1))
+        })
+        .collect();
+    let theirs: Vec<(f64, i64)> = eval_trials
+        .iter()
+        .flat_map(|t| {
+            let offset = t["offset"].as_f64().unwrap_or(f64::NAN);
+            t["segments"]
+                .as_array()
+                .cloned()
+                .unwrap_or_default()
+                .into_iter()
+                .map(move |s| {
+                    (
+                        s["start"].as_f64().unwrap_or(f64::NAN) + offset,
+                        s["cluster"].as_i64().unwrap_or(-1),
+                    )
+                })
+        })
+        .collect();
+    if ours.len() != theirs.len() {
+        return Ok(Err(format!(
+            "the bench run labelled {} segments, eval's run {}",
+            ours.len(),
+            theirs.len()
+        )));
+    }
+    let starts = ours
+        .iter()
+        .zip(&theirs)
+        .filter(|(a, b)| (a.0 - b.0).abs() > 1e-6)
+        .count();
+    let classes = ours.iter().zip(&theirs).filter(|(a, b)| a.1 != b.1).count();
+    if starts + classes > 0 {
+        return Ok(Err(format!(
+            "{} segments, {starts} start elsewhere and {classes} have another class in eval's run",
+            ours.len()
+        )));
+    }
+    Ok(Ok(()))
+}
+
+/// How a reason to skip a data set begins (any other error fails the bench).
+const SKIP: &str = "skip: ";
+
 /// The data set of `set`, or why it is skipped.
 fn dataset_of(set: &DataSet, segflow: &Path, scratch: &Path) -> Result<PathBuf, String> {
     let root = workspace();
     if !root.join(set.graph).is_file() {
-        return Err(format!("{} does not exist (yet)", set.graph));
+        return Err(format!("{SKIP}{} does not exist (yet)", set.graph));
     }
     if set.graph.starts_with("graphs/bimanual") {
         let trials = std::env::var("SEGFLOW_CLASSES_TRIALS")
@@ -530,7 +587,7 @@ fn dataset_of(set: &DataSet, segflow: &Path, scratch: &Path) -> Result<PathBuf, 
     } else {
         let peeling = root.join("../shared/data/real/peeling");
         if !peeling.is_dir() {
-            return Err(format!("{} is absent", peeling.display()));
+            return Err(format!("{SKIP}{} is absent", peeling.display()));
         }
         Ok(peeling.canonicalize().unwrap_or(peeling))
     }
@@ -556,7 +613,10 @@ fn main() {
     println!(
         "Machine: {} cores, {cpu}. Each data set's classes graph runs once (release segflow); \
          the baselines cluster the same segments, on the same standardised features, with the \
-         same k and seed. Scores: every 10 ms of trial time in a segment and a labelled phase, \
+         same k and seed: k-means on each segment's mean frame (best of 10 starts), a Gaussian HMM \
+         with diagonal covariances on the frame sequences (best likelihood of 10 starts; each \
+         segment takes its most frequent Viterbi state); k-OMMs keeps the best of its `restarts` \
+         starts. Scores: every 10 ms of trial time in a segment and a labelled phase, \
          pooled over the trials, as `segflow eval`.\n",
         std::thread::available_parallelism().map_or(0, |n| n.get())
     );
@@ -569,10 +629,13 @@ fn main() {
             .and_then(|d| compare(set, &segflow, &d, scratch.path()));
         match result {
             Ok(row) => rows.push(row),
-            Err(e) => {
-                failed |= !e.contains("does not exist") && !e.contains("is absent");
-                skipped.push(format!("{}: not run: {e}", set.name));
-            }
+            Err(e) => match e.strip_prefix(SKIP) {
+                Some(why) => skipped.push(format!("{}: skipped: {why}", set.name)),
+                None => {
+                    failed = true;
+                    skipped.push(format!("{}: FAILED: {e}", set.name));
+                }
+            },
         }
     }
 
@@ -583,17 +646,16 @@ fn main() {
     for r in &rows {
         let (kmeans, hmm, ahead) = match &r.baselines {
             Ok(b) => {
+                // Against k-OMMs on the segments the baselines clustered (the bench run's).
+                let omm = b.omm.ari;
                 let behind = [("k-means", b.kmeans.ari), ("HMM", b.hmm.ari)];
-                let ahead = if behind.iter().all(|(_, a)| r.omm.ari > *a) {
-                    format!(
-                        "yes, by {:+.3} ARI",
-                        r.omm.ari - b.kmeans.ari.max(b.hmm.ari)
-                    )
+                let ahead = if behind.iter().all(|(_, a)| omm > *a) {
+                    format!("yes, by {:+.3} ARI", omm - b.kmeans.ari.max(b.hmm.ari))
                 } else {
                     let lost: Vec<String> = behind
                         .iter()
-                        .filter(|(_, a)| r.omm.ari <= *a)
-                        .map(|(n, a)| format!("{n} by {:.3}", a - r.omm.ari))
+                        .filter(|(_, a)| omm <= *a)
+                        .map(|(n, a)| format!("{n} by {:.3}", a - omm))
                         .collect();
                     format!("no: behind {}", lost.join(", "))
                 };
@@ -652,17 +714,33 @@ fn main() {
         for r in &rows {
             match &r.baselines {
                 Ok(b) => {
-                    let d = b.omm.max_difference(&r.omm);
-                    let same = d <= 1e-9 && b.samples == r.eval_samples;
-                    failed |= !same;
+                    let check = match b.omm_eval {
+                        Some((s, samples)) => {
+                            let d = s.max_difference(&r.omm);
+                            let same = d <= 1e-9 && samples == r.eval_samples;
+                            failed |= !same;
+                            format!(
+                                "the script scores eval's segments at {samples} grid samples (eval {}), largest difference {d:.1e}: {}",
+                                r.eval_samples,
+                                if same { "same" } else { "MISMATCH" }
+                            )
+                        }
+                        None => {
+                            failed = true;
+                            "the script did not score eval's segments: MISMATCH".to_owned()
+                        }
+                    };
+                    let run = match &r.same_run {
+                        Ok(()) => "the bench run and eval's run gave the same segments and classes"
+                            .to_owned(),
+                        Err(e) => format!(
+                            "NOT DETERMINISTIC: {e}; k-OMMs on the bench run's segments (those the baselines cluster): {}",
+                            b.omm.cells().replace(" | ", " / ")
+                        ),
+                    };
                     println!(
-                        "- {}: {} grid samples (eval {}), {} feature frames × {} channels; largest difference {d:.1e}: {}",
-                        r.name,
-                        b.samples,
-                        r.eval_samples,
-                        b.frames,
-                        b.channels,
-                        if same { "same" } else { "MISMATCH" }
+                        "- {}: {check}; {run}. Baselines on {} segments, {} feature frames × {} channels, {} grid samples.",
+                        r.name, r.segments, b.frames, b.channels, b.samples
                     );
                 }
                 Err(e) => println!("- {}: baselines not run: {e}", r.name),

@@ -3,7 +3,8 @@
 
 use std::sync::Arc;
 
-use segflow::{Channel, NodeError, Outputs, Samples};
+use segflow::message::Body;
+use segflow::{Channel, Message, NodeError, Outputs, Samples};
 
 /// The channel count of the first batch, checked against every later one.
 pub(crate) fn check_width(
@@ -56,11 +57,17 @@ pub(crate) fn pick_channels(names: &[&str], patterns: &[String]) -> Result<Vec<u
     Ok(columns)
 }
 
-/// Rows emitted by a streaming step, sent as one batch.
+/// Rows emitted by a streaming step, sent as one batch; and the gaps of a node that joins
+/// several inputs, each sent once, in time order among the rows.
 #[derive(Debug, Default)]
 pub(crate) struct Rows {
     timestamps_ns: Vec<i64>,
     values: Vec<f64>,
+    /// Gaps held until the rows before them have been sent, by start.
+    gaps: Vec<Message>,
+    /// The end of the latest gap sent: a gap within it (another input's view of the same
+    /// hole) is not sent again.
+    gaps_until: Option<i64>,
     /// Rows sent so far.
     pub sent: u64,
 }
@@ -71,7 +78,18 @@ impl Rows {
         self.values.extend_from_slice(row);
     }
 
-    /// Sends the gathered rows as one batch on `port`; nothing when there are none.
+    /// Holds a gap message until [`Rows::send`] has sent every row from before it: passed
+    /// on at once, it could overtake rows still being joined and land in a different place
+    /// from run to run.
+    pub fn hold_gap(&mut self, msg: Message) {
+        if let Body::Gap(_) = msg.body {
+            self.gaps.push(msg);
+            self.gaps.sort_by_key(gap_start);
+        }
+    }
+
+    /// Sends the gathered rows on `port`, each held gap that begins before a row just before
+    /// that row; nothing when there are none.
     pub fn send(
         &mut self,
         out: &mut Outputs,
@@ -80,16 +98,71 @@ impl Rows {
         channels: &Arc<[Channel]>,
         recv_time_ns: i64,
     ) {
-        if self.timestamps_ns.is_empty() {
+        let width = channels.len();
+        let mut from = 0;
+        while let Some(gap) = self.gaps.first() {
+            let start = gap_start(gap);
+            let cut = from + self.timestamps_ns[from..].partition_point(|&t| t <= start);
+            if cut == self.timestamps_ns.len() {
+                break;
+            }
+            self.send_range(out, port, stream, channels, recv_time_ns, from..cut, width);
+            from = cut;
+            self.send_gap(out, port);
+        }
+        let all = from..self.timestamps_ns.len();
+        self.send_range(out, port, stream, channels, recv_time_ns, all, width);
+        self.timestamps_ns.clear();
+        self.values.clear();
+    }
+
+    /// Sends every gap still held (the inputs have ended).
+    pub fn send_gaps(&mut self, out: &mut Outputs, port: usize) {
+        while !self.gaps.is_empty() {
+            self.send_gap(out, port);
+        }
+    }
+
+    fn send_gap(&mut self, out: &mut Outputs, port: usize) {
+        let msg = self.gaps.remove(0);
+        let Body::Gap(gap) = &msg.body else {
+            return;
+        };
+        if self.gaps_until.is_some_and(|until| gap.to_ns <= until) {
             return;
         }
-        self.sent += self.timestamps_ns.len() as u64;
+        self.gaps_until = Some(self.gaps_until.map_or(gap.to_ns, |u| u.max(gap.to_ns)));
+        out.send(port, msg);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn send_range(
+        &mut self,
+        out: &mut Outputs,
+        port: usize,
+        stream: &str,
+        channels: &Arc<[Channel]>,
+        recv_time_ns: i64,
+        range: std::ops::Range<usize>,
+        width: usize,
+    ) {
+        if range.is_empty() {
+            return;
+        }
+        self.sent += range.len() as u64;
         let samples = Samples {
             recv_time_ns,
             channels: channels.clone(),
-            timestamps_ns: std::mem::take(&mut self.timestamps_ns),
-            values: std::mem::take(&mut self.values),
+            timestamps_ns: self.timestamps_ns[range.clone()].to_vec(),
+            values: self.values[range.start * width..range.end * width].to_vec(),
         };
         out.send_samples(port, stream, samples);
+    }
+}
+
+fn gap_start(msg: &Message) -> i64 {
+    match &msg.body {
+        Body::Gap(g) => g.from_ns,
+        _ => i64::MIN,
     }
 }

@@ -198,7 +198,7 @@ def scores(predicted, truth):
         "ari": float(adjusted_rand_score(truth, predicted)),
         "nmi": float(normalized_mutual_info_score(truth, predicted)),
         "purity": sum(best.values()) / len(predicted),
-        "clusters": len(set(int(p) for p in predicted)),
+        "clusters": len(set(np.asarray(predicted).tolist())),
     }
 
 

@@ -137,7 +137,10 @@ impl NodeKind for AlignNode {
 impl Node for AlignNode {
     fn process(&mut self, input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
         let Body::Samples(s) = &msg.body else {
-            out.send(OUT, msg);
+            match msg.body {
+                Body::Gap(_) => self.rows.hold_gap(msg),
+                _ => out.send(OUT, msg),
+            }
             return Ok(());
         };
         self.inputs[input].note(&self.id, &msg.stream, s)?;
@@ -160,6 +163,11 @@ impl Node for AlignNode {
             self.aligner.drain(&mut |t, r| rows.push(t, r));
             rows.send(out, OUT, &self.params.stream, channels, s.recv_time_ns);
         }
+        Ok(())
+    }
+
+    fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        self.rows.send_gaps(out, OUT);
         Ok(())
     }
 

@@ -138,7 +138,10 @@ impl MergeNode {
 impl Node for MergeNode {
     fn process(&mut self, input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
         let Body::Samples(s) = &msg.body else {
-            out.send(OUT, msg);
+            match msg.body {
+                Body::Gap(_) => self.rows.hold_gap(msg),
+                _ => out.send(OUT, msg),
+            }
             return Ok(());
         };
         let q = &mut self.queues[input];
@@ -160,6 +163,7 @@ impl Node for MergeNode {
         }
         self.send(out, segflow::message::now_ns())?;
         self.drain();
+        self.rows.send_gaps(out, OUT);
         Ok(())
     }
 
