@@ -785,6 +785,7 @@ fn align_sends_a_hole_both_inputs_have_once_and_in_time_order() {
             .collect();
         // (The rows inside the hole are NaN: `max_gap_s` is 0.1 s.)
         let gap_at = kinds.iter().position(|k| *k == "gap").expect("a gap");
+        assert!(gap_at > 0, "rows before the gap come first: {kinds:?}");
         assert_eq!(
             kinds.iter().filter(|k| **k == "gap").count(),
             1,
