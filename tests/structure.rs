@@ -49,12 +49,8 @@ fn dataset(root: &Path, phases: &str) -> PathBuf {
     data
 }
 
-fn graph(root: &Path, out: &Path) -> PathBuf {
-    let text = format!(
-        r#"
-[graph]
-name = "structure"
-
+/// Every demonstration of a dataset, cut by BOCPD at its steps: nodes `source` and `detector`.
+const SEGMENTED: &str = r#"
 [nodes.source]
 kind = "replay.dataset"
 path = "unset"
@@ -68,6 +64,15 @@ k0 = 0.0001
 a0 = 1.0
 b0 = 0.0001
 lambda = 100.0
+"#;
+
+fn graph(root: &Path, out: &Path) -> PathBuf {
+    let text = format!(
+        r#"
+[graph]
+name = "structure"
+
+{SEGMENTED}
 
 [nodes.goals]
 kind = "cluster.dbscan"
@@ -378,19 +383,7 @@ fn omm_graph(root: &Path, name: &str, classes: &str, labels: &Path) -> PathBuf {
 [graph]
 name = "omm"
 
-[nodes.source]
-kind = "replay.dataset"
-path = "unset"
-
-[nodes.detector]
-kind = "changepoint.bocpd"
-input = "source.pose"
-model = "normal_gamma"
-mu0 = 0.0
-k0 = 0.0001
-a0 = 1.0
-b0 = 0.0001
-lambda = 100.0
+{SEGMENTED}
 
 [nodes.classes]
 kind = "cluster.omm"

@@ -234,18 +234,10 @@ fn main() {
     let wanted = |section: &str| only.as_deref().is_none_or(|o| o == section);
     let dir = tempfile::tempdir().expect("temp dir");
 
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
-        })
-        .unwrap_or_default();
-    println!("## Change-point engine (issue 4)\n");
+    println!("## Change-point engine\n");
     println!(
-        "Machine: {} cores, {cpu}. segflow: release build, one thread, median of {repeats} runs. Peers: one run each, wall time of the detection call only (data loading excluded).\n",
-        std::thread::available_parallelism().map_or(0, |n| n.get())
+        "Machine: {}. segflow: release build, one thread, median of {repeats} runs. Peers: one run each, wall time of the detection call only (data loading excluded).\n",
+        common::machine()
     );
 
     if wanted("online") {

@@ -15,6 +15,8 @@
 //! `eval`'s 10 ms grid against the labelled phases. Its k-OMMs numbers must equal `eval`'s: a
 //! mismatch fails the bench. Whether k-OMMs is ahead is reported, not required.
 
+mod common;
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -601,24 +603,16 @@ fn main() {
             std::process::exit(1);
         }
     };
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
-        })
-        .unwrap_or_default();
     println!("## Action classes: k-OMMs against k-means and a Gaussian HMM\n");
     println!(
-        "Machine: {} cores, {cpu}. Each data set's classes graph runs once (release segflow); \
+        "Machine: {}. Each data set's classes graph runs once (release segflow); \
          the baselines cluster the same segments, on the same standardised features, with the \
          same k and seed: k-means on each segment's mean frame (best of 10 starts), a Gaussian HMM \
          with diagonal covariances on the frame sequences (best likelihood of 10 starts; each \
          segment takes its most frequent Viterbi state); k-OMMs keeps the best of its `restarts` \
          starts. Scores: every 10 ms of trial time in a segment and a labelled phase, \
          pooled over the trials, as `segflow eval`.\n",
-        std::thread::available_parallelism().map_or(0, |n| n.get())
+        common::machine()
     );
     let mut rows = Vec::new();
     let mut skipped = Vec::new();

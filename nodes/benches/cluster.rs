@@ -410,7 +410,7 @@ fn omm_case(segments_n: usize, noise: f64, variance: f64) -> f64 {
 }
 
 fn omms() {
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let cores = common::machine();
     println!(
         "### k-OMMs, 500 segments of 200 frames × 20 dims, k = 8, K = 30 states, all {cores} cores\n"
     );
@@ -433,17 +433,9 @@ fn omms() {
 }
 
 fn main() {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
-        })
-        .unwrap_or_default();
     println!("## Clustering: DBSCAN and k-OMMs\n");
     println!(
-        "Machine: {} cores, {cpu}. Release build. Wall-clock times.\n",
+        "Machine: {}. Release build. Wall-clock times.\n",
         std::thread::available_parallelism().map_or(0, |n| n.get())
     );
     let dir = tempfile::tempdir().expect("temp dir");

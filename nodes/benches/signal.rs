@@ -126,7 +126,7 @@ fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let repeats = if quick { 3 } else { 7 };
     let duration = 30.0;
-    println!("## Signal and feature nodes (issue 5)\n");
+    println!("## Signal and feature nodes\n");
     println!(
         "Machine: {} cores, {}. Release build, one thread, median of {repeats} runs; every node runs through its `process` as in a graph, messages handed from node to node in memory.\n",
         std::thread::available_parallelism().map_or(0, |n| n.get()),

@@ -44,10 +44,9 @@ pub(crate) const INPUTS: &[InputPort] = &[
     },
 ];
 
-/// One demonstration: its name and span on the stream's clock (both ends inclusive).
+/// One demonstration's span on the stream's clock (both ends inclusive).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Demonstration {
-    pub name: String,
     pub start_ns: i64,
     pub end_ns: i64,
     /// Still being recorded: `end_ns` is the latest sample so far.
@@ -136,7 +135,6 @@ impl Gathered {
                 self.reach_ns = self.reach_ns.max(s.end_ns);
             }
             (Body::Segment(s), TRIALS) => self.trials.push(Demonstration {
-                name: s.label.clone(),
                 start_ns: s.start_ns,
                 end_ns: s.end_ns,
                 open: false,
@@ -166,11 +164,6 @@ impl Gathered {
     /// of the feature stream between gaps; then, until the stream has `ended`, the one being
     /// recorded.
     pub fn demonstrations(&self, ended: bool) -> Vec<Demonstration> {
-        let name = if self.stream.is_empty() {
-            "stream"
-        } else {
-            &self.stream
-        };
         let mut demos = self.trials.clone();
         if self.trials.is_empty()
             && let (Some(&first), Some(&last)) = (self.times.first(), self.times.last())
@@ -179,7 +172,6 @@ impl Gathered {
             for &(before, after) in &self.gaps {
                 if before >= start && before <= last {
                     demos.push(Demonstration {
-                        name: format!("{name} part {}", demos.len() + 1),
                         start_ns: start,
                         end_ns: before,
                         open: false,
@@ -189,14 +181,10 @@ impl Gathered {
             }
             if ended {
                 demos.push(Demonstration {
-                    name: format!("{name} part {}", demos.len() + 1),
                     start_ns: start,
                     end_ns: last,
                     open: false,
                 });
-                if demos.len() == 1 {
-                    demos[0].name = name.to_owned();
-                }
                 return demos;
             }
         }
@@ -206,7 +194,6 @@ impl Gathered {
             && let (Some(&start_ns), Some(&end_ns)) = (self.times.get(pending), self.times.last())
         {
             demos.push(Demonstration {
-                name: format!("{name} (being recorded)"),
                 start_ns,
                 end_ns,
                 open: true,
@@ -392,7 +379,11 @@ mod tests {
         let pieces = g.pieces(true);
         let spans: Vec<_> = pieces.iter().map(|p| (p.demo, p.rows.clone())).collect();
         assert_eq!(spans, vec![(0, 0..2), (0, 2..4), (1, 4..5), (1, 5..7)]);
-        assert_eq!(g.demonstrations(true)[1].name, "pose part 2");
+        let second = &g.demonstrations(true)[1];
+        assert_eq!(
+            (second.start_ns, second.end_ns, second.open),
+            (100, 120, false)
+        );
     }
 
     #[test]
