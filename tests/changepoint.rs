@@ -2,7 +2,7 @@
 //! library computes (NaN samples left out but counted), the two-stage scheme of paper 001, and
 //! bad parameters named.
 
-mod support;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,6 +1,6 @@
 //! The `segflow` command as a user runs it.
 
-mod support;
+use crate::support;
 
 use std::process::Command;
 

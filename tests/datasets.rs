@@ -3,7 +3,7 @@
 //! the command writes, `replay.trial` plays a folder's streams in time order on ports named
 //! after them; bad input is refused with a clear message.
 
-mod support;
+use crate::support;
 
 use std::path::Path;
 use std::process::Command;

@@ -3,8 +3,8 @@
 //! vanishing mid-stream (reconnection and a gap event, the rest of the graph running on), and
 //! a device that never answers (an error naming the port).
 
-mod emulators;
-mod support;
+use crate::emulators;
+use crate::support;
 
 use std::process::Command;
 use std::time::{Duration, Instant};

@@ -2,7 +2,7 @@
 //! windows or paper 001's cues, with numbers worked out by hand for signals whose change
 //! points are unmistakable; and the mistakes a user makes, refused clearly.
 
-mod support;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

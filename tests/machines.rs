@@ -2,7 +2,7 @@
 //! no loss when a machine starts late, a lost machine noticed within 2 s with every sink
 //! flushed, and a clear error when a peer never comes.
 
-mod support;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -2,7 +2,7 @@
 //! `segflow eval --report` (no network: the page fetches nothing) and takes a screenshot,
 //! which must show the figures, not a blank page.
 
-mod support;
+use crate::support;
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};

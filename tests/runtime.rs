@@ -6,11 +6,11 @@ use std::time::Duration;
 
 use segflow::graph::{Override, load_str, plan::plan};
 use segflow::message::{Body, Channel, now_ns};
-use segflow::runtime::{LocalEdges, RunError, RunOptions, RunReport, StopSignal, run};
 use segflow::{
     BuildContext, Flow, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
     Outputs, ParamError, Registry, Samples,
 };
+use segflow_runtime::runtime::{LocalEdges, RunError, RunOptions, RunReport, StopSignal, run};
 
 /// Emits `count` batches of one sample (`count = 0`: forever), each value its index.
 struct Counter {

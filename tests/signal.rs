@@ -3,7 +3,7 @@
 //! error that names the node for each kind of bad input. Then `segflow stats` and the
 //! preprocessing graphs from the CLI.
 
-mod support;
+use crate::support;
 
 use std::process::Command;
 

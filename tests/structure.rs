@@ -3,7 +3,7 @@
 //! joined by `plan.scurve` within its limits at every sample; `segflow eval` scoring cluster
 //! labels against labelled phases with numbers worked out by hand; and each user mistake.
 
-mod support;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,6 +1,6 @@
 //! Helpers for the end-to-end tests: captured output, and child processes that are always
-//! cleaned up. Each test file includes it with `mod support;`.
-#![allow(dead_code)] // each test file uses its own subset
+//! cleaned up. Both test binaries (the command's and the examples') include it.
+#![allow(dead_code)] // the examples' binary uses a subset
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -8,7 +8,8 @@ use std::process::{Child, Command, Output, Stdio};
 /// The workspace root.
 pub fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
+        .ancestors()
+        .find(|dir| dir.join("Cargo.lock").is_file())
         .expect("the package is in the workspace")
         .to_owned()
 }

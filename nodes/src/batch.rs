@@ -3,8 +3,7 @@
 
 use std::sync::Arc;
 
-use segflow::message::Body;
-use segflow::{Channel, Message, NodeError, Outputs, Samples};
+use segflow::prelude::*;
 
 /// The channel count of the first batch, checked against every later one.
 pub(crate) fn check_width(

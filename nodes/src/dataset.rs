@@ -9,8 +9,8 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use segflow::Channel;
 use segflow::message::seconds_to_ns;
+use segflow::prelude::*;
 
 /// A stream's CSV file, read a batch of rows at a time.
 pub struct StreamCsv {

@@ -5,23 +5,18 @@ pub mod audio;
 mod batch;
 pub mod changepoint;
 pub mod cluster;
-pub mod commands;
 pub mod dataset;
 mod drivers;
-pub mod eval;
 pub mod features;
 pub mod mask;
 pub mod maths;
 pub mod plan;
 pub mod protocol;
 pub mod replay;
-pub mod report;
 pub mod signal;
 pub mod sim;
 pub mod sinks;
 pub mod stream;
-pub mod tcpd;
-pub mod tune;
 
 use segflow::Registry;
 
@@ -33,13 +28,13 @@ pub fn registry() -> Registry {
         .register::<drivers::fsr::FsrNode>()
         .register::<drivers::natnet::NatNetNode>()
         .register::<drivers::audio::AudioNode>()
-        .register::<replay::csv::ReplayCsv>()
-        .register::<replay::wav::ReplayWav>()
-        .register::<replay::trial::ReplayTrial>()
-        .register::<replay::dataset::ReplayDataset>()
-        .register::<sim::peg_in_hole::Node>()
-        .register::<sim::bottle_lid::Node>()
-        .register::<sim::bimanual_bottle::Node>()
+        .register::<replay::csv::ReplayCsvNode>()
+        .register::<replay::wav::ReplayWavNode>()
+        .register::<replay::trial::ReplayTrialNode>()
+        .register::<replay::dataset::ReplayDatasetNode>()
+        .register::<sim::peg_in_hole::PegInHoleNode>()
+        .register::<sim::bottle_lid::BottleLidNode>()
+        .register::<sim::bimanual_bottle::BimanualBottleNode>()
         .register::<signal::lowpass::LowPassNode>()
         .register::<signal::derivative::DerivativeNode>()
         .register::<signal::normalize::NormalizeNode>()
@@ -55,8 +50,8 @@ pub fn registry() -> Registry {
         .register::<cluster::dbscan::DbscanNode>()
         .register::<cluster::omm::OmmNode>()
         .register::<plan::scurve::ScurveNode>()
-        .register::<sinks::csv::SinkCsv>()
-        .register::<sinks::jsonl::SinkJsonl>()
-        .register::<sinks::console::SinkConsole>();
+        .register::<sinks::csv::SinkCsvNode>()
+        .register::<sinks::jsonl::SinkJsonlNode>()
+        .register::<sinks::console::SinkConsoleNode>();
     r
 }

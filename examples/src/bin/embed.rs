@@ -4,7 +4,7 @@
 //! it with the third-party node and writes OUT.csv.
 
 use segflow::graph::{load_str, plan::plan};
-use segflow::runtime::{RunOptions, run};
+use segflow_runtime::runtime::{RunOptions, run};
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {

@@ -12,10 +12,7 @@
 use std::sync::Arc;
 
 use segflow::message::{Body, Gap, now_ns};
-use segflow::{
-    BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError, Samples,
-};
+use segflow::prelude::*;
 
 use crate::batch::check_width;
 use crate::maths::decimate::{Decimator, antialias_taps};

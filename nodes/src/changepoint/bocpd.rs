@@ -3,11 +3,7 @@
 
 use std::collections::VecDeque;
 
-use segflow::message::Body;
-use segflow::{
-    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError,
-};
+use segflow::prelude::*;
 
 use super::{Recorded, change, check_width, skipped_note};
 use crate::maths::changepoint::bocpd::{Bocpd, Rule};

@@ -3,10 +3,7 @@
 //! the audio inside each contact segment).
 
 use segflow::message::{Body, Segment};
-use segflow::{
-    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError,
-};
+use segflow::prelude::*;
 use serde::Deserialize as _;
 
 use super::{Recorded, change, skipped_note};

@@ -5,7 +5,7 @@ pub mod fearnhead;
 pub mod zvc;
 
 use segflow::message::{Body, ChangePoint, Samples};
-use segflow::{Message, NodeError};
+use segflow::prelude::*;
 
 pub(crate) use crate::batch::check_width;
 

@@ -1,10 +1,6 @@
 //! `changepoint.zvc`: the zero-velocity-crossing baseline of paper 000.
 
-use segflow::message::Body;
-use segflow::{
-    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError,
-};
+use segflow::prelude::*;
 
 use super::{change, check_width, skipped_note};
 use crate::maths::changepoint::zvc::Zvc;

@@ -9,10 +9,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use segflow::message::{Body, ClusterLabel, now_ns};
-use segflow::{
-    BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError, Samples,
-};
+use segflow::prelude::*;
 
 use super::{Gathered, Piece};
 use crate::maths::cluster::dbscan::{NOISE, dbscan};

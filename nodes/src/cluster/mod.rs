@@ -14,7 +14,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use segflow::message::{Body, Message};
-use segflow::{Channel, InputPort, MessageKind, NodeError};
+use segflow::prelude::*;
 
 use crate::batch::{check_width, pick_channels};
 

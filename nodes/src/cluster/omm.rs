@@ -18,10 +18,7 @@
 use std::path::PathBuf;
 
 use segflow::message::{Body, ClusterLabel};
-use segflow::{
-    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError,
-};
+use segflow::prelude::*;
 
 use super::{Gathered, Piece};
 use crate::maths::cluster::omm::{

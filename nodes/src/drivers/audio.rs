@@ -4,12 +4,10 @@
 
 use std::path::PathBuf;
 
-use segflow::{
-    BuildContext, Flow, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError,
-};
+use segflow::prelude::*;
 
 use crate::replay::Pace;
-use crate::replay::wav::{self, ReplayWav};
+use crate::replay::wav::{self, ReplayWavNode};
 
 /// Parameters of `driver.audio`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
@@ -64,7 +62,7 @@ fn default_stream() -> String {
 
 /// Where the audio comes from.
 enum Source {
-    File(Box<ReplayWav>),
+    File(Box<ReplayWavNode>),
     #[cfg(feature = "audio-device")]
     Device(Box<capture::Capture>),
 }
@@ -101,7 +99,7 @@ impl NodeKind for AudioNode {
                     pace: params.pace,
                     batch: params.batch,
                 };
-                Ok(AudioNode(Source::File(Box::new(ReplayWav::build(
+                Ok(AudioNode(Source::File(Box::new(ReplayWavNode::build(
                     replay, ctx,
                 )?))))
             }

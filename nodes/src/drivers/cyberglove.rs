@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use segflow::{BuildContext, Channel, MessageKind, NodeKind, OutputPort, ParamError};
+use segflow::prelude::*;
 
 use super::serial::{Poller, Port, Protocol, SerialSource, link, request_period};
 use crate::protocol::cyberglove::{

@@ -5,7 +5,7 @@
 use std::collections::VecDeque;
 use std::path::PathBuf;
 
-use segflow::{BuildContext, Channel, MessageKind, NodeKind, OutputPort, ParamError};
+use segflow::prelude::*;
 
 use super::serial::{Port, Protocol, SerialSource, link};
 use crate::protocol::fsr::{Calibration, Line, LineDecoder};

@@ -5,7 +5,7 @@
 use std::collections::VecDeque;
 use std::path::PathBuf;
 
-use segflow::{BuildContext, Channel, MessageKind, NodeKind, OutputPort, ParamError};
+use segflow::prelude::*;
 
 use super::serial::{Poller, Port, Protocol, SerialSource, link, request_period};
 use crate::protocol::leptrino::{Command, Decoder, Measurement, Status, parse_limits, request};

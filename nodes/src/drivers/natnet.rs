@@ -10,10 +10,7 @@ use anyhow::Context;
 use natnet::net::{CommandClient, DataClient, MIN_DATA_BUFFER, RawCommandClient};
 use natnet::{Decoder, FrameOfData, Message as NatMessage};
 use segflow::message::{Body, now_ns};
-use segflow::{
-    BuildContext, Channel, Flow, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError, Samples,
-};
+use segflow::prelude::*;
 
 use super::{READ_SLICE, Recovery, seconds};
 

@@ -11,7 +11,7 @@ use super::{READ_SLICE, Recovery, Stamper, seconds};
 
 use anyhow::Context;
 use segflow::message::{Body, now_ns};
-use segflow::{Channel, Flow, Message, Node, NodeError, Outputs, Samples};
+use segflow::prelude::*;
 
 /// An open serial port, named in every error.
 pub(crate) struct Port {

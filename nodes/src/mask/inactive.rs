@@ -7,10 +7,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use segflow::message::{Body, now_ns};
-use segflow::{
-    BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError,
-};
+use segflow::prelude::*;
 
 use crate::batch::{Rows, check_width, pick_channels};
 use crate::maths::changepoint::threshold::parse_pattern;

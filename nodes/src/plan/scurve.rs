@@ -7,10 +7,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use segflow::message::{Body, now_ns, seconds_to_ns};
-use segflow::{
-    BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError, Samples,
-};
+use segflow::prelude::*;
 
 use crate::maths::cluster::subgoals::Subgoals;
 use crate::maths::scurve::{AxisLimits, Limits, Path};

@@ -6,10 +6,7 @@ use segflow::message::now_ns;
 
 use super::{Pace, Pacer};
 use crate::dataset::StreamCsv;
-use segflow::{
-    BuildContext, Channel, Flow, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError, Samples,
-};
+use segflow::prelude::*;
 
 /// Parameters of `replay.csv`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
@@ -35,7 +32,7 @@ fn default_batch() -> usize {
 }
 
 /// The `replay.csv` node.
-pub struct ReplayCsv {
+pub struct ReplayCsvNode {
     params: Params,
     stream: String,
     reader: Option<StreamCsv>,
@@ -46,7 +43,7 @@ pub struct ReplayCsv {
 
 const OUT: usize = 0;
 
-impl NodeKind for ReplayCsv {
+impl NodeKind for ReplayCsvNode {
     type Params = Params;
     const KIND: &'static str = "replay.csv";
     const SUMMARY: &'static str = "Plays a CSV recording (t in seconds, channels named like fx[N]) fast or at recorded speed.";
@@ -68,7 +65,7 @@ impl NodeKind for ReplayCsv {
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_else(|| "csv".into())
         });
-        Ok(ReplayCsv {
+        Ok(ReplayCsvNode {
             params,
             stream,
             reader: None,
@@ -79,7 +76,7 @@ impl NodeKind for ReplayCsv {
     }
 }
 
-impl ReplayCsv {
+impl ReplayCsvNode {
     /// Reads up to `batch` rows; `None` at the end of the file.
     fn read_batch(&mut self) -> Result<Option<Samples>, NodeError> {
         let width = self.channels.len();
@@ -98,7 +95,7 @@ impl ReplayCsv {
     }
 }
 
-impl Node for ReplayCsv {
+impl Node for ReplayCsvNode {
     fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
         let reader = StreamCsv::open(&self.params.path)?;
         self.channels = reader.channels().into();

@@ -11,14 +11,10 @@
 use std::path::{Path, PathBuf};
 
 use segflow::message::{Body, Gap, Segment};
-use segflow::registry::DeclaredOutput;
-use segflow::{
-    BuildContext, Flow, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError,
-};
+use segflow::prelude::*;
 
 use super::Pace;
-use super::trial::{self as replay_trial, ReplayTrial};
+use super::trial::{self as replay_trial, ReplayTrialNode};
 use crate::dataset::Trial;
 
 /// Parameters of `replay.dataset`.
@@ -156,7 +152,7 @@ fn folder_name(dir: &Path) -> String {
 /// The trial being played.
 struct Playing {
     name: String,
-    node: ReplayTrial,
+    node: ReplayTrialNode,
     out: Outputs,
     /// Dataset time of the trial's time 0, ns.
     offset_ns: i64,
@@ -165,7 +161,7 @@ struct Playing {
 }
 
 /// The `replay.dataset` node.
-pub struct ReplayDataset {
+pub struct ReplayDatasetNode {
     params: Params,
     plan: Plan,
     ctx: BuildContext,
@@ -178,7 +174,7 @@ pub struct ReplayDataset {
     samples: u64,
 }
 
-impl ReplayDataset {
+impl ReplayDatasetNode {
     fn trials_port(&self) -> usize {
         self.plan.streams.len()
     }
@@ -193,8 +189,8 @@ impl ReplayDataset {
             batch: self.params.batch,
             audio_batch: self.params.audio_batch,
         };
-        let ports = ReplayTrial::outputs_for(&params).unwrap_or_default();
-        let mut node = ReplayTrial::build(params, &self.ctx)
+        let ports = ReplayTrialNode::outputs_for(&params).unwrap_or_default();
+        let mut node = ReplayTrialNode::build(params, &self.ctx)
             .map_err(|e| anyhow::anyhow!("trial {}: {e}", dir.display()))?;
         let mut trial_out = Outputs::collecting_declared(&ports);
         node.start(&mut trial_out)?;
@@ -247,7 +243,7 @@ impl ReplayDataset {
     }
 }
 
-impl NodeKind for ReplayDataset {
+impl NodeKind for ReplayDatasetNode {
     type Params = Params;
     const KIND: &'static str = "replay.dataset";
     const SUMMARY: &'static str = "Plays every trial of a dataset folder one after another on one clock, a gap between trials, and each trial's span on port `trials`.";
@@ -289,7 +285,7 @@ impl NodeKind for ReplayDataset {
                 ),
             ));
         }
-        Ok(ReplayDataset {
+        Ok(ReplayDatasetNode {
             params,
             plan,
             ctx: ctx.clone(),
@@ -302,7 +298,7 @@ impl NodeKind for ReplayDataset {
     }
 }
 
-impl Node for ReplayDataset {
+impl Node for ReplayDatasetNode {
     fn produce(&mut self, out: &mut Outputs) -> Result<Flow, NodeError> {
         if self.playing.is_none() {
             if self.next_trial == self.plan.trials.len() {

@@ -7,7 +7,7 @@ pub mod wav;
 
 use std::time::{Duration, Instant};
 
-use segflow::Samples;
+use segflow::prelude::*;
 
 /// How fast to play.
 #[derive(

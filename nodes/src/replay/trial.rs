@@ -5,15 +5,10 @@
 use std::collections::VecDeque;
 use std::path::PathBuf;
 
-use segflow::message::Body;
-use segflow::registry::DeclaredOutput;
-use segflow::{
-    BuildContext, Flow, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError,
-};
+use segflow::prelude::*;
 
-use super::csv::{self as replay_csv, ReplayCsv};
-use super::wav::{self as replay_wav, ReplayWav};
+use super::csv::{self as replay_csv, ReplayCsvNode};
+use super::wav::{self as replay_wav, ReplayWavNode};
 use super::{Pace, Pacer};
 use crate::dataset::Trial;
 
@@ -113,7 +108,7 @@ impl Player {
 }
 
 /// The `replay.trial` node.
-pub struct ReplayTrial {
+pub struct ReplayTrialNode {
     params: Params,
     players: Vec<Player>,
     pacer: Pacer,
@@ -122,7 +117,7 @@ pub struct ReplayTrial {
     sent: Vec<u64>,
 }
 
-impl NodeKind for ReplayTrial {
+impl NodeKind for ReplayTrialNode {
     type Params = Params;
     const KIND: &'static str = "replay.trial";
     const SUMMARY: &'static str = "Plays a trial folder, one output port per stream (ft, pose, audio, …), interleaved in time, fast or at recorded speed.";
@@ -166,8 +161,8 @@ impl NodeKind for ReplayTrial {
             };
             add(
                 &name,
-                Box::new(ReplayCsv::build(p, ctx)?),
-                ReplayCsv::OUTPUTS,
+                Box::new(ReplayCsvNode::build(p, ctx)?),
+                ReplayCsvNode::OUTPUTS,
             );
         }
         for name in wav {
@@ -180,8 +175,8 @@ impl NodeKind for ReplayTrial {
             };
             add(
                 &name,
-                Box::new(ReplayWav::build(p, ctx)?),
-                ReplayWav::OUTPUTS,
+                Box::new(ReplayWavNode::build(p, ctx)?),
+                ReplayWavNode::OUTPUTS,
             );
         }
         if players.is_empty() {
@@ -191,7 +186,7 @@ impl NodeKind for ReplayTrial {
             ));
         }
         let sent = vec![0; players.len()];
-        Ok(ReplayTrial {
+        Ok(ReplayTrialNode {
             params,
             players,
             pacer: Pacer::default(),
@@ -201,7 +196,7 @@ impl NodeKind for ReplayTrial {
     }
 }
 
-impl Node for ReplayTrial {
+impl Node for ReplayTrialNode {
     fn start(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
         for p in &mut self.players {
             p.node.start(out)?;

@@ -4,10 +4,7 @@
 use std::path::PathBuf;
 
 use segflow::message::now_ns;
-use segflow::{
-    BuildContext, Channel, Flow, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError, Samples,
-};
+use segflow::prelude::*;
 
 use super::{Pace, Pacer};
 use crate::dataset::TrialInfo;
@@ -40,7 +37,7 @@ fn default_batch() -> usize {
 }
 
 /// The `replay.wav` node.
-pub struct ReplayWav {
+pub struct ReplayWavNode {
     params: Params,
     stream: String,
     reader: Option<hound::WavReader<std::io::BufReader<std::fs::File>>>,
@@ -55,7 +52,7 @@ pub struct ReplayWav {
 
 const OUT: usize = 0;
 
-impl NodeKind for ReplayWav {
+impl NodeKind for ReplayWavNode {
     type Params = Params;
     const KIND: &'static str = "replay.wav";
     const SUMMARY: &'static str = "Plays a WAV recording on the trial clock (start from trial.toml), fast or at recorded speed.";
@@ -77,7 +74,7 @@ impl NodeKind for ReplayWav {
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_else(|| "audio".into())
         });
-        Ok(ReplayWav {
+        Ok(ReplayWavNode {
             params,
             stream,
             reader: None,
@@ -91,7 +88,7 @@ impl NodeKind for ReplayWav {
     }
 }
 
-impl ReplayWav {
+impl ReplayWavNode {
     /// The start time: the parameter, else the trial's `trial.toml`, else 0.
     fn start_s(&self) -> anyhow::Result<f64> {
         if let Some(start) = self.params.start_s {
@@ -148,7 +145,7 @@ impl ReplayWav {
     }
 }
 
-impl Node for ReplayWav {
+impl Node for ReplayWavNode {
     fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
         let path = &self.params.path;
         let reader = hound::WavReader::open(path)
@@ -205,8 +202,8 @@ mod tests {
             graph: "g".into(),
             inputs: Vec::new(),
         };
-        let mut node = ReplayWav::build(params, &ctx).map_err(|e| e.message)?;
-        let mut out = Outputs::collecting(ReplayWav::OUTPUTS);
+        let mut node = ReplayWavNode::build(params, &ctx).map_err(|e| e.message)?;
+        let mut out = Outputs::collecting(ReplayWavNode::OUTPUTS);
         node.start(&mut out).map_err(|e| format!("{e:#}"))?;
         while node.produce(&mut out).map_err(|e| format!("{e:#}"))? == Flow::Continue {}
         let mut rows = Vec::new();

@@ -1,10 +1,6 @@
 //! `signal.lowpass`: first-order low-pass per channel, the period taken from the timestamps.
 
-use segflow::message::Body;
-use segflow::{
-    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError,
-};
+use segflow::prelude::*;
 
 use crate::maths::lowpass::{Initial, LowPass};
 

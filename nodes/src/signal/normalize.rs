@@ -5,11 +5,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use segflow::message::Body;
-use segflow::{
-    BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError, Samples,
-};
+use segflow::prelude::*;
 
 use crate::batch::check_width;
 use crate::dataset::DatasetStats;

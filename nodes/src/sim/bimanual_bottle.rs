@@ -37,4 +37,4 @@ impl Task for Marker {
 }
 
 /// The `sim.bimanual_bottle` node.
-pub type Node = SimSource<Marker>;
+pub type BimanualBottleNode = SimSource<Marker>;

@@ -16,4 +16,4 @@ impl Task for Marker {
 }
 
 /// The `sim.bottle_lid` node.
-pub type Node = SimSource<Marker>;
+pub type BottleLidNode = SimSource<Marker>;

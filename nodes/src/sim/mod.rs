@@ -10,10 +10,7 @@ use std::collections::VecDeque;
 use std::marker::PhantomData;
 
 use segflow::message::{now_ns, seconds_to_ns};
-use segflow::{
-    BuildContext, Channel, Flow, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError,
-    Samples,
-};
+use segflow::prelude::*;
 
 use crate::maths::simulate::{self, Demonstrator};
 use crate::replay::{Pace, Pacer};

@@ -16,4 +16,4 @@ impl Task for Marker {
 }
 
 /// The `sim.peg_in_hole` node.
-pub type Node = SimSource<Marker>;
+pub type PegInHoleNode = SimSource<Marker>;

@@ -3,9 +3,7 @@
 use std::io::Write;
 
 use segflow::message::{Body, ns_to_seconds};
-use segflow::{
-    BuildContext, InputPort, Message, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError,
-};
+use segflow::prelude::*;
 
 /// Parameters of `sink.console`.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
@@ -16,12 +14,12 @@ pub struct Params {
 }
 
 /// The `sink.console` node.
-pub struct SinkConsole {
+pub struct SinkConsoleNode {
     every_sample: bool,
     lines: u64,
 }
 
-impl NodeKind for SinkConsole {
+impl NodeKind for SinkConsoleNode {
     type Params = Params;
     const KIND: &'static str = "sink.console";
     const SUMMARY: &'static str =
@@ -30,7 +28,7 @@ impl NodeKind for SinkConsole {
     const OUTPUTS: &'static [OutputPort] = &[];
 
     fn build(params: Params, _ctx: &BuildContext) -> Result<Self, ParamError> {
-        Ok(SinkConsole {
+        Ok(SinkConsoleNode {
             every_sample: params.every_sample,
             lines: 0,
         })
@@ -100,7 +98,7 @@ pub fn describe(msg: &Message, every_sample: bool) -> Vec<String> {
     }
 }
 
-impl Node for SinkConsole {
+impl Node for SinkConsoleNode {
     fn process(
         &mut self,
         _input: usize,

@@ -3,10 +3,7 @@
 use std::path::PathBuf;
 
 use segflow::message::{Body, Channel};
-use segflow::{
-    BuildContext, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort, Outputs,
-    ParamError,
-};
+use segflow::prelude::*;
 
 use super::{OutputFile, seconds};
 
@@ -30,7 +27,7 @@ enum Table {
 }
 
 /// The `sink.csv` node.
-pub struct SinkCsv {
+pub struct SinkCsvNode {
     path: PathBuf,
     file: Option<OutputFile>,
     table: Option<Table>,
@@ -38,7 +35,7 @@ pub struct SinkCsv {
     gaps: u64,
 }
 
-impl NodeKind for SinkCsv {
+impl NodeKind for SinkCsvNode {
     type Params = Params;
     const KIND: &'static str = "sink.csv";
     const SUMMARY: &'static str = "Writes what arrives to a CSV file, one row per sample or event.";
@@ -61,7 +58,7 @@ impl NodeKind for SinkCsv {
             Some(MessageKind::ClusterLabels) => Some(Table::ClusterLabels),
             Some(MessageKind::Samples) | None => None,
         };
-        Ok(SinkCsv {
+        Ok(SinkCsvNode {
             path: params.path,
             file: None,
             table,
@@ -92,7 +89,7 @@ fn field(text: &str) -> String {
     }
 }
 
-impl Node for SinkCsv {
+impl Node for SinkCsvNode {
     fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
         let mut file = OutputFile::create(&self.path)?;
         if let Some(table) = &self.table {

@@ -3,9 +3,7 @@
 use std::path::PathBuf;
 
 use segflow::message::{Body, ns_to_seconds};
-use segflow::{
-    BuildContext, InputPort, Message, Node, NodeError, NodeKind, OutputPort, Outputs, ParamError,
-};
+use segflow::prelude::*;
 use serde_json::{Map, Value, json};
 
 use super::OutputFile;
@@ -21,13 +19,13 @@ pub struct Params {
 }
 
 /// The `sink.jsonl` node.
-pub struct SinkJsonl {
+pub struct SinkJsonlNode {
     path: PathBuf,
     file: Option<OutputFile>,
     lines: u64,
 }
 
-impl NodeKind for SinkJsonl {
+impl NodeKind for SinkJsonlNode {
     type Params = Params;
     const KIND: &'static str = "sink.jsonl";
     const SUMMARY: &'static str = "Writes every sample and event as one JSON object per line.";
@@ -39,7 +37,7 @@ impl NodeKind for SinkJsonl {
         if params.path.as_os_str().is_empty() {
             return Err(ParamError::field("path", "must name the file to write"));
         }
-        Ok(SinkJsonl {
+        Ok(SinkJsonlNode {
             path: params.path,
             file: None,
             lines: 0,
@@ -99,7 +97,7 @@ pub fn to_json(msg: &Message) -> Vec<Value> {
     }
 }
 
-impl Node for SinkJsonl {
+impl Node for SinkJsonlNode {
     fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
         self.file = Some(OutputFile::create(&self.path)?);
         Ok(())

@@ -9,7 +9,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use segflow::NodeError;
+use segflow::prelude::*;
 
 /// A buffered output file that is flushed at least once a second, so a long live run loses
 /// at most a second of output if the process is killed.

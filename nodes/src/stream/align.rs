@@ -3,11 +3,7 @@
 
 use std::sync::Arc;
 
-use segflow::message::Body;
-use segflow::{
-    BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError,
-};
+use segflow::prelude::*;
 
 use super::{Seen, joined};
 use crate::batch::Rows;

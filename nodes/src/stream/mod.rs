@@ -6,7 +6,7 @@ pub mod select;
 
 use std::sync::Arc;
 
-use segflow::{Channel, NodeError, Samples};
+use segflow::prelude::*;
 
 use crate::batch::check_width;
 

@@ -3,11 +3,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use segflow::message::Body;
-use segflow::{
-    BuildContext, Channel, InputPort, Message, MessageKind, Node, NodeError, NodeKind, OutputPort,
-    Outputs, ParamError,
-};
+use segflow::prelude::*;
 
 /// Parameters of `stream.select`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]

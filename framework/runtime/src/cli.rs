@@ -1,0 +1,518 @@
+//! The framework's commands (`run`, `check`, `nodes`, `graph`), reusable by any program that
+//! brings its own registry: a third-party binary gets the same CLI for its own kinds.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use crate::runtime::{self, LocalEdges, RunOptions, StopSignal};
+use crate::status;
+use segflow::diagnostic::LoadError;
+use segflow::graph::{self, Deployment, Graph, Override};
+use segflow::registry::{KindInfo, Registry};
+
+/// Options shared by the commands that load a graph.
+#[derive(Debug, Clone, Args)]
+pub struct GraphArgs {
+    /// The graph file (TOML).
+    pub graph: PathBuf,
+    /// Override a parameter: NODE.PARAM=VALUE, VALUE in TOML syntax (a bare word is a string).
+    /// Repeatable.
+    #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
+    pub set: Vec<String>,
+    /// Overrides from a TOML file of `[NODE]` tables with `PARAM = VALUE` lines (`segflow
+    /// tune` writes one), applied before the `--set` ones. Repeatable.
+    #[arg(long = "set-file", value_name = "FILE")]
+    pub set_file: Vec<PathBuf>,
+    /// A Zenoh JSON5 configuration file replacing the hermetic defaults; the graph's
+    /// `[zenoh.<machine>]` settings apply on top, and links between machines are not verified.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+impl GraphArgs {
+    /// Loads and checks the graph with its overrides.
+    pub fn load(&self, registry: &Registry) -> Result<Graph, CliError> {
+        let mut overrides = Vec::new();
+        for file in &self.set_file {
+            overrides.extend(Override::from_file(file).map_err(CliError::Usage)?);
+        }
+        for s in &self.set {
+            overrides.push(Override::parse(s).map_err(CliError::Usage)?);
+        }
+        let links = match self.zenoh_config {
+            Some(_) => graph::Links::Trust,
+            None => graph::Links::Verify,
+        };
+        graph::load_file(&self.graph, &overrides, registry, links).map_err(CliError::Graph)
+    }
+}
+
+/// Output format of `segflow graph`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum DrawFormat {
+    /// Graphviz dot.
+    Dot,
+    /// Mermaid flowchart.
+    Mermaid,
+}
+
+/// The framework's subcommands; embed them in a larger CLI with `#[command(flatten)]`.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run a graph until its sources end (Ctrl-C stops the sources, drains and flushes).
+    Run {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// Run only the nodes placed on this machine; `*` runs the whole graph in this process
+        /// (with the hermetic Zenoh defaults).
+        #[arg(long, default_value = graph::DEFAULT_MACHINE)]
+        machine: String,
+        /// How edges between nodes of this process travel: `direct` hands messages over in
+        /// memory (still published on Zenoh when someone outside listens); `zenoh` encodes
+        /// and sends them through Zenoh.
+        #[arg(long, value_enum, default_value = "direct")]
+        local_edges: LocalEdges,
+        /// Seconds to wait at start-up for the nodes on other machines that this one
+        /// exchanges data with.
+        #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
+        wait_timeout: f64,
+        /// Print the end-of-run summary as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Validate a graph and print what would run where, without running it.
+    Check {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// Print the deployment plan as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// List the node kinds, or describe one with its ports and parameters.
+    Nodes {
+        /// A kind, e.g. `signal.lowpass`.
+        kind: Option<String>,
+    },
+    /// List every node of a running graph, alive or missing, and its machine.
+    Status {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// Connect with this machine's `[zenoh]` settings (without its listeners); by default
+        /// connect to every endpoint the graph's machines listen on or connect to.
+        #[arg(long)]
+        machine: Option<String>,
+        /// Extra endpoint to connect to, e.g. tcp/192.168.1.20:7447. Repeatable.
+        #[arg(long, value_name = "ENDPOINT")]
+        connect: Vec<String>,
+        /// Seconds to wait for answers.
+        #[arg(long, value_name = "SECONDS", default_value_t = 1.0)]
+        timeout: f64,
+    },
+    /// Draw a graph.
+    Graph {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "dot")]
+        format: DrawFormat,
+    },
+}
+
+/// A failed command.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// The graph does not load.
+    #[error("{0}")]
+    Graph(LoadError),
+    /// Bad command-line arguments.
+    #[error("{0}")]
+    Usage(String),
+    /// The run failed.
+    #[error("{0}")]
+    Run(#[from] runtime::RunError),
+    /// Anything else.
+    #[error("{0:#}")]
+    Other(#[from] anyhow::Error),
+}
+
+impl CliError {
+    /// 2 for problems found before anything ran, 1 for failures while running.
+    pub fn exit_code(&self) -> ExitCode {
+        match self {
+            CliError::Graph(_) | CliError::Usage(_) => ExitCode::from(2),
+            CliError::Run(_) | CliError::Other(_) => ExitCode::from(1),
+        }
+    }
+}
+
+/// Global options.
+#[derive(Debug, Clone, Args)]
+pub struct GlobalArgs {
+    /// More log output (-v: info, -vv: debug); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+}
+
+/// Sets up `tracing` on stderr.
+pub fn init_logging(verbose: u8) {
+    let default = match verbose {
+        0 => "warn",
+        1 => "info,zenoh=warn",
+        _ => "debug,zenoh=info",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// A multi-threaded tokio runtime for commands that run graphs.
+pub fn tokio_runtime() -> Result<tokio::runtime::Runtime, CliError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| CliError::Other(anyhow::anyhow!("cannot start the async runtime: {e}")))
+}
+
+/// Runs a framework command.
+pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
+    match command {
+        Command::Run {
+            graph,
+            machine,
+            local_edges,
+            wait_timeout,
+            json,
+        } => {
+            let peer_timeout =
+                std::time::Duration::try_from_secs_f64(wait_timeout).map_err(|_| {
+                    CliError::Usage(format!(
+                        "--wait-timeout takes seconds >= 0, found {wait_timeout}"
+                    ))
+                })?;
+            let checked = graph.load(registry)?;
+            let deployment = graph::plan::plan(&checked);
+            let report = tokio_runtime()?.block_on(async {
+                let stop = StopSignal::new();
+                watch_ctrl_c(stop.clone());
+                runtime::run(
+                    &deployment,
+                    registry,
+                    RunOptions {
+                        machine,
+                        zenoh_config: graph.zenoh_config.clone(),
+                        stop,
+                        local_edges,
+                        peer_timeout,
+                    },
+                )
+                .await
+            })?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?
+                );
+            } else {
+                eprint!("{report}");
+            }
+            Ok(())
+        }
+        Command::Check { graph, json } => {
+            let checked = graph.load(registry)?;
+            let deployment = graph::plan::plan(&checked);
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&deployment).map_err(anyhow::Error::from)?
+                );
+            } else {
+                print!("{}", describe_plan(&checked, &deployment));
+            }
+            Ok(())
+        }
+        Command::Nodes { kind: None } => {
+            print!("{}", catalogue(registry));
+            Ok(())
+        }
+        Command::Nodes { kind: Some(kind) } => match registry.get(&kind) {
+            Some(info) => {
+                print!("{}", describe_kind(info));
+                Ok(())
+            }
+            None => Err(CliError::Usage(format!(
+                "unknown node kind `{kind}`{}; `segflow nodes` lists them",
+                registry
+                    .closest(&kind)
+                    .map(|c| format!(" (did you mean `{c}`?)"))
+                    .unwrap_or_default()
+            ))),
+        },
+        Command::Status {
+            graph,
+            machine,
+            connect,
+            timeout,
+        } => {
+            let checked = graph.load(registry)?;
+            let timeout = std::time::Duration::try_from_secs_f64(timeout).map_err(|_| {
+                CliError::Usage(format!("--timeout takes seconds >= 0, found {timeout}"))
+            })?;
+            let mut settings = match &machine {
+                Some(m) => checked
+                    .zenoh
+                    .get(m)
+                    .and_then(toml::Value::as_table)
+                    .cloned()
+                    .ok_or_else(|| {
+                        CliError::Usage(format!("the graph has no [zenoh.{m}] table"))
+                    })?,
+                None => toml::Table::new(),
+            };
+            settings.remove("listen");
+            let mut endpoints = connect;
+            if machine.is_none() {
+                for table in checked.zenoh.values().filter_map(toml::Value::as_table) {
+                    let e = graph::links::Endpoints::of(Some(table));
+                    let specific = e
+                        .listen
+                        .into_iter()
+                        .filter(|l| !l.contains("0.0.0.0") && !l.contains("[::]"));
+                    endpoints.extend(specific.chain(e.connect));
+                }
+            }
+            endpoints.sort();
+            endpoints.dedup();
+            if !endpoints.is_empty() {
+                settings.insert(
+                    "connect".into(),
+                    toml::Value::Array(endpoints.into_iter().map(Into::into).collect()),
+                );
+            }
+            let alive = tokio_runtime()?.block_on(status::alive_nodes(
+                &checked.name,
+                &settings,
+                graph.zenoh_config.as_deref(),
+                timeout,
+            ))?;
+            print!("{}", status::describe(&checked, &alive));
+            if checked.nodes.iter().all(|n| alive.contains(&n.id)) {
+                Ok(())
+            } else {
+                Err(CliError::Other(anyhow::anyhow!(
+                    "some nodes of `{}` are not running",
+                    checked.name
+                )))
+            }
+        }
+        Command::Graph { graph, format } => {
+            let checked = graph.load(registry)?;
+            print!(
+                "{}",
+                match format {
+                    DrawFormat::Dot => graph::export::dot(&checked),
+                    DrawFormat::Mermaid => graph::export::mermaid(&checked),
+                }
+            );
+            Ok(())
+        }
+    }
+}
+
+/// First Ctrl-C: stop the sources and let the graph drain. Second: abort at once.
+pub fn watch_ctrl_c(stop: StopSignal) {
+    tokio::spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            eprintln!("stopping: sources stopped, draining and flushing (Ctrl-C again aborts)");
+            stop.request();
+            if tokio::signal::ctrl_c().await.is_ok() {
+                eprintln!("aborted");
+                std::process::exit(130);
+            }
+        }
+    });
+}
+
+/// Prints an error and returns the exit code.
+pub fn report_error(e: &CliError) -> ExitCode {
+    match e {
+        // Rendered diagnostics carry their own `error:` headings.
+        CliError::Graph(load) => eprintln!("{load}"),
+        other => eprintln!("error: {other}"),
+    }
+    e.exit_code()
+}
+
+/// The whole CLI for a program that only adds node kinds.
+#[derive(Debug, Parser)]
+#[command(
+    version,
+    about = "segflow: dataflow graphs of sensor-processing nodes over Zenoh"
+)]
+pub struct Cli {
+    #[command(flatten)]
+    global: GlobalArgs,
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// `main` for a program that brings its own registry.
+pub fn main(registry: Registry) -> ExitCode {
+    main_with(registry, Vec::new())
+}
+
+/// A command a program adds to the framework's (`segflow stats` over a dataset): its clap
+/// definition, and what runs it with the parsed arguments.
+pub struct Tool {
+    /// The subcommand and its arguments.
+    pub command: clap::Command,
+    /// Runs it with the parsed arguments and the program's registry (so a command that runs
+    /// graphs, such as `eval`, knows the program's own kinds).
+    pub run: fn(&clap::ArgMatches, &Registry) -> Result<(), CliError>,
+}
+
+/// [`main`] with extra commands, listed in `--help` with the framework's.
+pub fn main_with(mut registry: Registry, tools: Vec<Tool>) -> ExitCode {
+    use clap::{CommandFactory, FromArgMatches};
+    registry.register::<crate::external::External>();
+    let command = tools
+        .iter()
+        .fold(Cli::command(), |c, tool| c.subcommand(tool.command.clone()));
+    let matches = command.get_matches();
+    init_logging(matches.get_count("verbose"));
+    let tool = matches.subcommand().and_then(|(name, args)| {
+        let tool = tools.iter().find(|t| t.command.get_name() == name)?;
+        Some((tool, args))
+    });
+    let result = match tool {
+        Some((tool, args)) => (tool.run)(args, &registry),
+        None => match Cli::from_arg_matches(&matches) {
+            Ok(cli) => execute(cli.command, &registry),
+            Err(e) => e.exit(),
+        },
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => report_error(&e),
+    }
+}
+
+/// The `segflow nodes` listing.
+pub fn catalogue(registry: &Registry) -> String {
+    let width = registry.kinds().map(|k| k.kind.len()).max().unwrap_or(0);
+    let mut out = String::new();
+    for k in registry.kinds() {
+        let _ = writeln!(out, "{:<width$}  {}", k.kind, k.summary);
+    }
+    let _ = writeln!(out, "\n`segflow nodes KIND` describes one kind.");
+    out
+}
+
+/// The `segflow nodes KIND` page.
+pub fn describe_kind(info: &KindInfo) -> String {
+    let mut out = format!("{}\n  {}\n", info.kind, info.summary);
+    out.push_str("\ninputs:\n");
+    if info.inputs.is_empty() {
+        out.push_str("  (none: a source)\n");
+    }
+    for p in info.inputs {
+        let how = match (p.multiple, p.required) {
+            (true, _) => "list",
+            (false, true) => "required",
+            (false, false) => "optional",
+        };
+        let _ = writeln!(
+            out,
+            "  {:<10} {:<16} {:<9} {}",
+            p.name,
+            p.accepts_text(),
+            how,
+            p.doc
+        );
+    }
+    out.push_str("\noutputs:\n");
+    if info.outputs_from_params {
+        out.push_str("  (named by the node's parameters)\n");
+    } else if info.outputs.is_empty() {
+        out.push_str("  (none: a sink)\n");
+    }
+    for p in info.outputs {
+        let _ = writeln!(out, "  {:<10} {:<16} {}", p.name, p.kind.name(), p.doc);
+    }
+    out.push_str("\nparameters:\n");
+    if info.params.params.is_empty() {
+        out.push_str("  (none)\n");
+    }
+    for p in &info.params.params {
+        let default = p
+            .default
+            .as_ref()
+            .map(|d| format!("default {d}"))
+            .unwrap_or_else(|| "required".into());
+        let range = p.range_text();
+        let range = if range.is_empty() {
+            String::new()
+        } else {
+            format!(", {range}")
+        };
+        let _ = writeln!(out, "  {} ({}; {default}{range})", p.name, p.type_name);
+        for line in p.description.lines() {
+            let _ = writeln!(out, "      {line}");
+        }
+    }
+    out
+}
+
+/// The `segflow check` report.
+pub fn describe_plan(graph: &Graph, deployment: &Deployment) -> String {
+    let n_edges = deployment.edges.len();
+    let mut out = format!(
+        "graph `{}`: {} nodes, {n_edges} edges, {} machine{}: OK\n",
+        graph.name,
+        graph.nodes.len(),
+        deployment.machines.len(),
+        if deployment.machines.len() == 1 {
+            ""
+        } else {
+            "s"
+        }
+    );
+    if !graph.description.is_empty() {
+        let _ = writeln!(out, "  {}", graph.description);
+    }
+    for m in &deployment.machines {
+        let _ = writeln!(out, "\nmachine `{}`:", m.name);
+        for n in &m.nodes {
+            let params: Vec<String> = n.params.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+            let _ = writeln!(out, "  {} ({})", n.id, n.kind);
+            if !params.is_empty() {
+                let _ = writeln!(out, "      params: {}", params.join(", "));
+            }
+            for i in &n.inputs {
+                let _ = writeln!(
+                    out,
+                    "      {} <- {} (queue {} {})",
+                    i.port,
+                    i.from,
+                    i.queue_size,
+                    i.queue_policy.name()
+                );
+            }
+        }
+    }
+    out.push_str("\nkeys:\n");
+    for e in &deployment.edges {
+        let cross = if e.crosses_machines() {
+            format!("  [{} -> {}]", e.from_machine, e.to_machine)
+        } else {
+            String::new()
+        };
+        let _ = writeln!(out, "  {}  {} -> {}{cross}", e.key, e.from, e.to);
+    }
+    out
+}

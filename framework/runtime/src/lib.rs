@@ -1,0 +1,16 @@
+//! segflow's runtime: runs a deployment of `segflow-core`'s graph model over Zenoh.
+//!
+//! The Zenoh transport and session settings, the peers of a distributed run, the runtime that
+//! turns nodes into tasks and edges into keys, external programs run as nodes, `segflow
+//! status`, and the CLI plumbing (`run`, `check`, `nodes`, `graph`, `status`) any program with
+//! its own registry reuses.
+
+pub mod cli;
+pub mod external;
+pub mod peers;
+pub mod runtime;
+pub mod status;
+pub mod transport;
+
+/// The core crate, so that a program built on the runtime needs one dependency.
+pub use segflow as core;

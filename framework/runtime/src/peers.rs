@@ -1,0 +1,215 @@
+//! The nodes on other machines that this machine exchanges data with, watched through Zenoh
+//! liveliness tokens: waited for at start-up, and noticed when they vanish mid-run.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use zenoh::sample::SampleKind;
+
+use segflow::graph::spec::PeerLoss;
+use segflow::message::{Body, Gap, Message, now_ns};
+
+/// The liveliness key of a running node.
+pub fn token_key(graph: &str, node: &str) -> String {
+    format!("segflow/{graph}/@alive/{node}")
+}
+
+/// The key on which a machine's runtime answers which nodes it knows to be alive (its own and
+/// the remote ones it exchanges data with), so `segflow status` sees through any one machine.
+pub fn status_key(graph: &str, machine: &str) -> String {
+    format!("segflow/{graph}/@status/{machine}")
+}
+
+/// Something that can be told about a lost producer: an input queue of this machine.
+pub(crate) trait Inject: Send + Sync {
+    /// Puts a synthetic message into the queue.
+    fn inject(&self, msg: Message);
+}
+
+/// A local input fed by a remote producer.
+pub(crate) struct InputLink {
+    /// The queue to inject into.
+    pub queue: Box<dyn Inject>,
+    /// Set by the subscriber when end-of-stream arrived.
+    pub ended: Arc<AtomicBool>,
+    /// `node.port` of the consumer, for messages.
+    pub consumer: String,
+}
+
+/// A remote node and what links it to this machine.
+pub(crate) struct Remote {
+    pub machine: String,
+    /// What its loss means here.
+    pub policy: PeerLoss,
+    pub inputs: Vec<InputLink>,
+    /// End-of-stream flags of local outputs it consumes.
+    pub outputs: Vec<Arc<AtomicBool>>,
+}
+
+impl Remote {
+    /// Whether the node finished normally: every edge with it has carried end-of-stream.
+    fn finished(&self) -> bool {
+        self.inputs.iter().all(|i| i.ended.load(Ordering::Acquire))
+            && self.outputs.iter().all(|o| o.load(Ordering::Acquire))
+    }
+}
+
+#[derive(Default)]
+struct State {
+    alive: BTreeSet<String>,
+    lost: Vec<(String, String)>,
+}
+
+/// Watches the remote nodes of one run.
+pub(crate) struct Peers {
+    remote: Arc<BTreeMap<String, Remote>>,
+    state: Arc<Mutex<State>>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Peers {
+    /// Starts watching `remote` (node id → its links). `on_lost` is called once per node that
+    /// vanishes before finishing under the `stop` policy, after its inputs were told.
+    pub async fn watch(
+        session: &zenoh::Session,
+        graph: &str,
+        remote: BTreeMap<String, Remote>,
+        on_lost: impl Fn() + Send + Sync + 'static,
+    ) -> anyhow::Result<Peers> {
+        let remote = Arc::new(remote);
+        let state = Arc::new(Mutex::new(State::default()));
+        let prefix = token_key(graph, "");
+        let (watched, shared) = (remote.clone(), state.clone());
+        let subscriber = session
+            .liveliness()
+            .declare_subscriber(token_key(graph, "*"))
+            .history(true)
+            .callback(move |sample| {
+                let Some(node) = sample.key_expr().as_str().strip_prefix(&prefix) else {
+                    return;
+                };
+                let mut state = shared.lock().unwrap_or_else(|e| e.into_inner());
+                // Every token seen is remembered (for `segflow status`); only the nodes this
+                // machine exchanges data with are acted upon.
+                let Some(peer) = watched.get(node) else {
+                    match sample.kind() {
+                        SampleKind::Put => state.alive.insert(node.to_owned()),
+                        SampleKind::Delete => state.alive.remove(node),
+                    };
+                    return;
+                };
+                match sample.kind() {
+                    SampleKind::Put => {
+                        if !state.alive.insert(node.to_owned()) {
+                            return;
+                        }
+                        if state.lost.iter().any(|(n, _)| n == node) {
+                            tracing::info!("node `{node}` on machine `{}` is back", peer.machine);
+                        }
+                    }
+                    SampleKind::Delete => {
+                        state.alive.remove(node);
+                        if peer.finished() {
+                            return;
+                        }
+                        tracing::warn!("lost node `{node}` on machine `{}`", peer.machine);
+                        state.lost.push((node.to_owned(), peer.machine.clone()));
+                        let now = now_ns();
+                        for input in peer
+                            .inputs
+                            .iter()
+                            .filter(|i| !i.ended.load(Ordering::Acquire))
+                        {
+                            let body = match peer.policy {
+                                PeerLoss::Stop => Body::EndOfStream,
+                                PeerLoss::Wait => Body::Gap(Gap {
+                                    from_ns: now,
+                                    to_ns: now,
+                                    reason: format!(
+                                        "producer `{node}` on machine `{}` lost; waiting for it",
+                                        peer.machine
+                                    ),
+                                }),
+                            };
+                            tracing::debug!("telling {} about the loss", input.consumer);
+                            input.queue.inject(Message::new(node, body));
+                        }
+                        if peer.policy == PeerLoss::Stop {
+                            on_lost();
+                        }
+                    }
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot watch liveliness of graph `{graph}`: {e}"))?;
+        Ok(Peers {
+            remote,
+            state,
+            _subscriber: subscriber,
+        })
+    }
+
+    /// Waits until every remote node is alive; on timeout returns the missing `(node, machine)`.
+    pub async fn wait_all(
+        &self,
+        timeout: Duration,
+        give_up: impl Fn() -> bool,
+    ) -> Result<(), Vec<(String, String)>> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let missing: Vec<(String, String)> = {
+                let state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+                self.remote
+                    .iter()
+                    .filter(|(n, _)| !state.alive.contains(*n))
+                    .map(|(n, r)| (n.clone(), r.machine.clone()))
+                    .collect()
+            };
+            if missing.is_empty() {
+                return Ok(());
+            }
+            if Instant::now() >= deadline || give_up() {
+                return Err(missing);
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+
+    /// Blocks until none of `nodes` is alive any more, or `timeout` passes. A producer keeps
+    /// its token until its remote consumers are done, so that they never see it vanish
+    /// before its last messages (liveliness can overtake data on the wire).
+    pub fn wait_gone(&self, nodes: &[String], timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            let any_alive = {
+                let state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+                nodes.iter().any(|n| state.alive.contains(n))
+            };
+            if !any_alive {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        tracing::warn!("gave up waiting for {} to finish", nodes.join(", "));
+    }
+
+    /// The nodes of other machines seen alive now.
+    pub fn alive(&self) -> BTreeSet<String> {
+        self.state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .alive
+            .clone()
+    }
+
+    /// The nodes lost before they finished, `(node, machine)`.
+    pub fn lost(&self) -> Vec<(String, String)> {
+        self.state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .lost
+            .clone()
+    }
+}

@@ -1,0 +1,933 @@
+//! Runs one machine's share of a [`Deployment`]: every edge is a Zenoh key, every node a
+//! blocking tokio task (its own thread, so long computations and device reads stall nothing
+//! else), every input a bounded queue with its policy.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::fmt;
+use std::panic::AssertUnwindSafe;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+
+pub use segflow::node::StopSignal;
+
+use crate::external::{self, Handoff};
+use crate::peers::{Inject, InputLink, Peers, Remote, status_key, token_key};
+use segflow::graph::links::Endpoints;
+use segflow::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, PlannedOutput};
+use segflow::graph::spec::{PeerLoss, QueuePolicy};
+use segflow::message::{Body, Message};
+use segflow::node::{Flow, Node, NodeError, Outputs, Publish};
+use segflow::registry::{BuildContext, DeclaredOutput, Registry};
+use segflow::wire::{self, Decoder};
+
+/// How edges between two nodes of the same process travel. Both behave identically (same
+/// queues, order, end-of-stream and counters); `direct` skips encoding and copying.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LocalEdges {
+    /// Hand the message object to the consumer's queue. The output is still published on its
+    /// Zenoh key whenever a subscriber outside the process listens.
+    #[default]
+    Direct,
+    /// Encode and send through Zenoh like an edge between machines (for debugging and for
+    /// measuring the transport).
+    Zenoh,
+}
+
+/// The machine name that runs the whole graph in one process.
+pub const ALL_MACHINES: &str = "*";
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The machine whose nodes run here; [`ALL_MACHINES`] runs every node of the graph in
+    /// this process with the hermetic Zenoh defaults.
+    pub machine: String,
+    /// A Zenoh JSON5 configuration file replacing the hermetic defaults.
+    pub zenoh_config: Option<PathBuf>,
+    /// Raised on Ctrl-C.
+    pub stop: StopSignal,
+    /// How same-process edges travel.
+    pub local_edges: LocalEdges,
+    /// How long to wait at start-up for the nodes on other machines this one exchanges data
+    /// with.
+    pub peer_timeout: Duration,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            machine: segflow::graph::DEFAULT_MACHINE.to_owned(),
+            zenoh_config: None,
+            stop: StopSignal::new(),
+            local_edges: LocalEdges::default(),
+            peer_timeout: Duration::from_secs(30),
+        }
+    }
+}
+
+/// Why a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// `--machine` names a machine with no nodes.
+    #[error(
+        "no node runs on machine `{machine}`; the graph's machines are: {known} (--machine NAME runs one of them, --machine '*' the whole graph in this process)"
+    )]
+    UnknownMachine {
+        /// The name asked for.
+        machine: String,
+        /// The names the graph has.
+        known: String,
+    },
+    /// A node could not be built from its parameters.
+    #[error("node `{node}` ({kind}): {message}")]
+    Build {
+        /// Node id.
+        node: String,
+        /// Kind.
+        kind: String,
+        /// The parameter error.
+        message: String,
+    },
+    /// A node failed while running.
+    #[error("node `{node}` ({kind}) failed: {cause:#}")]
+    Node {
+        /// Node id.
+        node: String,
+        /// Kind.
+        kind: String,
+        /// What went wrong.
+        cause: NodeError,
+    },
+    /// Zenoh could not be set up.
+    #[error("Zenoh: {0:#}")]
+    Transport(anyhow::Error),
+    /// Nodes on other machines never appeared.
+    #[error(
+        "gave up after {waited:.0?} waiting for nodes on other machines: {missing}. This machine (`{machine}`) {endpoints}. Start them (`segflow run GRAPH --machine NAME` on each) and check that the endpoints are reachable"
+    )]
+    PeersMissing {
+        /// How long it waited.
+        waited: Duration,
+        /// `node` on `machine`, listed.
+        missing: String,
+        /// This machine.
+        machine: String,
+        /// What this machine listens on and connects to.
+        endpoints: String,
+    },
+    /// Nodes on other machines vanished before finishing.
+    #[error("lost {lost} before it finished; the rest of the graph was drained and flushed")]
+    PeerLost {
+        /// `node` on `machine`, listed.
+        lost: String,
+    },
+}
+
+fn remote_peer<'a>(
+    remote: &'a mut BTreeMap<String, Remote>,
+    deployment: &Deployment,
+    machine_of: &HashMap<&str, &str>,
+    node: &str,
+) -> &'a mut Remote {
+    remote.entry(node.to_owned()).or_insert_with(|| Remote {
+        machine: machine_of.get(node).copied().unwrap_or("?").to_owned(),
+        policy: external::loss_policy(deployment.node(node), deployment.on_peer_loss),
+        inputs: Vec::new(),
+        outputs: Vec::new(),
+    })
+}
+
+fn list_nodes(nodes: &[(String, String)]) -> String {
+    nodes
+        .iter()
+        .map(|(n, m)| format!("node `{n}` on machine `{m}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Counters of one edge, at its consumer.
+#[derive(Debug, Default)]
+struct EdgeStats {
+    messages: AtomicU64,
+    samples: AtomicU64,
+    dropped: AtomicU64,
+}
+
+/// What one edge carried.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct EdgeReport {
+    /// Producer `node.port`.
+    pub from: String,
+    /// Consumer `node.port`.
+    pub to: String,
+    /// Messages delivered to the consumer.
+    pub messages: u64,
+    /// Samples in those messages.
+    pub samples: u64,
+    /// Messages dropped by a `drop_oldest` queue.
+    pub dropped: u64,
+}
+
+/// The end-of-run summary.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunReport {
+    /// Graph name.
+    pub graph: String,
+    /// Machine run.
+    pub machine: String,
+    /// Wall time from start-up to the last sink finishing.
+    pub wall: Duration,
+    /// Every edge consumed on this machine.
+    pub edges: Vec<EdgeReport>,
+    /// `(node id, summary line)` of nodes that report one (sinks say where they wrote).
+    pub summaries: Vec<(String, String)>,
+    /// Whether the run was stopped by a stop request rather than by its sources ending.
+    pub stopped: bool,
+}
+
+impl RunReport {
+    /// Total messages dropped on this machine.
+    pub fn dropped(&self) -> u64 {
+        self.edges.iter().map(|e| e.dropped).sum()
+    }
+}
+
+impl fmt::Display for RunReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let how = if self.stopped { "stopped" } else { "finished" };
+        writeln!(
+            f,
+            "graph `{}` {how} in {:.1} ms",
+            self.graph,
+            self.wall.as_secs_f64() * 1e3
+        )?;
+        let width = self
+            .edges
+            .iter()
+            .map(|e| e.from.len() + e.to.len() + 4)
+            .max()
+            .unwrap_or(0);
+        for e in &self.edges {
+            let name = format!("{} -> {}", e.from, e.to);
+            writeln!(
+                f,
+                "  {name:<width$}  {} samples in {} messages, {} dropped",
+                e.samples, e.messages, e.dropped
+            )?;
+        }
+        for (node, line) in &self.summaries {
+            writeln!(f, "  {node}: {line}")?;
+        }
+        if self.dropped() > 0 {
+            writeln!(
+                f,
+                "  warning: {} messages were dropped by drop_oldest queues",
+                self.dropped()
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// What an input queue holds: a message handed over in-process, or a Zenoh sample to decode.
+enum Delivery {
+    /// The only consumer's copy, moved without an allocation.
+    Owned(Message),
+    /// One of several consumers' shared copy.
+    Shared(Arc<Message>),
+    Zenoh(Sample),
+}
+
+/// The producer side of one input queue, with the queue's policy.
+#[derive(Clone)]
+struct Queue {
+    tx: flume::Sender<Delivery>,
+    /// Only a drop_oldest queue keeps a receiver here (to drop from); a block queue must not,
+    /// so that a consumer that has gone away unblocks its producer.
+    oldest: Option<flume::Receiver<Delivery>>,
+    stats: Arc<EdgeStats>,
+}
+
+impl Queue {
+    fn new(input: &PlannedInput) -> (Queue, flume::Receiver<Delivery>) {
+        let (tx, rx) = flume::bounded(input.queue_size);
+        let oldest = (input.queue_policy == QueuePolicy::DropOldest).then(|| rx.clone());
+        let stats = Arc::new(EdgeStats::default());
+        (Queue { tx, oldest, stats }, rx)
+    }
+
+    fn push(&self, item: Delivery) {
+        match &self.oldest {
+            // Blocking here backpressures the producer (in-process or local Zenoh) or the
+            // link (remote).
+            None => {
+                let _ = self.tx.send(item);
+            }
+            Some(oldest) => {
+                let mut item = item;
+                loop {
+                    match self.tx.try_send(item) {
+                        Ok(()) | Err(flume::TrySendError::Disconnected(_)) => break,
+                        Err(flume::TrySendError::Full(back)) => {
+                            // End-of-stream is last on its edge, so what is dropped is data.
+                            if oldest.try_recv().is_ok() {
+                                self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+                            }
+                            item = back;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Inject for Queue {
+    fn inject(&self, msg: Message) {
+        self.push(Delivery::Owned(msg));
+    }
+}
+
+/// One output port: the queues of its consumers in this process, and its Zenoh key for
+/// everyone else.
+struct Edge {
+    // Undeclared before its publisher.
+    _matching: zenoh::matching::MatchingListener<()>,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    /// Whether any Zenoh subscriber (another machine, a tool, a same-process consumer in
+    /// `LocalEdges::Zenoh` mode) listens; nothing is encoded while none does.
+    listened: Arc<AtomicBool>,
+    direct: Vec<Queue>,
+    /// Set once end-of-stream was sent, so a consumer that vanishes afterwards is not a loss.
+    ended: Arc<AtomicBool>,
+}
+
+impl Publish for Edge {
+    fn publish(&mut self, msg: Message) -> Result<(), NodeError> {
+        let end = matches!(msg.body, Body::EndOfStream);
+        if self.listened.load(Ordering::Acquire) {
+            let bytes = wire::encode(&msg)?;
+            self.publisher
+                .put(bytes)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("Zenoh put on {}: {e}", self.publisher.key_expr()))?;
+        }
+        match self.direct.as_slice() {
+            [] => {}
+            [only] => only.push(Delivery::Owned(msg)),
+            many => {
+                let shared = Arc::new(msg);
+                for q in many {
+                    q.push(Delivery::Shared(shared.clone()));
+                }
+            }
+        }
+        if end {
+            self.ended.store(true, Ordering::Release);
+        }
+        Ok(())
+    }
+}
+
+struct InputQueue {
+    rx: flume::Receiver<Delivery>,
+    stats: Arc<EdgeStats>,
+    decoder: Decoder,
+    ended: bool,
+    from: String,
+    _subscriber: Option<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl InputQueue {
+    /// The message, unwrapped without a copy when this queue holds the only reference.
+    fn open(&mut self, delivery: Delivery) -> Result<Message, NodeError> {
+        match delivery {
+            Delivery::Owned(msg) => Ok(msg),
+            Delivery::Shared(shared) => {
+                Ok(Arc::try_unwrap(shared).unwrap_or_else(|s| (*s).clone()))
+            }
+            Delivery::Zenoh(sample) => self
+                .decoder
+                .decode(&sample.payload().to_bytes())
+                .map_err(|e| anyhow::anyhow!("malformed message from `{}`: {e}", self.from)),
+        }
+    }
+}
+
+/// Subscribes an input to its producer's key; also returns the queue (to tell it about a lost
+/// producer) and a flag raised when end-of-stream arrives.
+async fn subscribe(
+    session: &zenoh::Session,
+    input: &PlannedInput,
+) -> anyhow::Result<(InputQueue, Queue, Arc<AtomicBool>)> {
+    let (queue, rx) = Queue::new(input);
+    let stats = queue.stats.clone();
+    let ended = Arc::new(AtomicBool::new(false));
+    let (filler, flag) = (queue.clone(), ended.clone());
+    let subscriber = session
+        .declare_subscriber(input.key.clone())
+        .callback(move |sample: Sample| {
+            // The header is enough; a large payload split over several buffers is not joined.
+            let mut head = [0u8; wire::HEADER_LEN];
+            let end = std::io::Read::read_exact(&mut sample.payload().reader(), &mut head).is_ok()
+                && wire::is_end_of_stream(&head);
+            filler.push(Delivery::Zenoh(sample));
+            if end {
+                flag.store(true, Ordering::Release);
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", input.key))?;
+    let input_queue = InputQueue {
+        rx,
+        stats,
+        decoder: Decoder::new(),
+        ended: false,
+        from: input.from.clone(),
+        _subscriber: Some(subscriber),
+    };
+    Ok((input_queue, queue, ended))
+}
+
+/// The next payload from any input that has not ended; `None` once all have.
+fn next_input(inputs: &mut [InputQueue]) -> Option<(usize, Delivery)> {
+    loop {
+        let mut live = (0..inputs.len()).filter(|i| !inputs[*i].ended);
+        let received = match (live.next(), live.next()) {
+            (None, _) => return None,
+            (Some(only), None) => (only, inputs[only].rx.recv()),
+            _ => {
+                let mut selector = flume::Selector::new();
+                for (i, input) in inputs.iter().enumerate().filter(|(_, q)| !q.ended) {
+                    selector = selector.recv(&input.rx, move |r| (i, r));
+                }
+                selector.wait()
+            }
+        };
+        match received {
+            (i, Ok(delivery)) => return Some((i, delivery)),
+            // The subscription is gone: nothing more can arrive on it.
+            (i, Err(_)) => inputs[i].ended = true,
+        }
+    }
+}
+
+fn check_sent(out: &mut Outputs) -> Result<(), NodeError> {
+    out.take_error().map_or(Ok(()), Err)
+}
+
+fn drive(
+    node: &mut dyn Node,
+    out: &mut Outputs,
+    inputs: &mut [InputQueue],
+    stop: &StopSignal,
+    is_source: bool,
+) -> Result<(), NodeError> {
+    node.start(out)?;
+    check_sent(out)?;
+    if is_source {
+        while !stop.is_requested() {
+            let flow = node.produce(out)?;
+            check_sent(out)?;
+            if flow == Flow::Finished {
+                break;
+            }
+        }
+    } else {
+        while let Some((i, delivery)) = next_input(inputs) {
+            let input = &mut inputs[i];
+            let msg = input.open(delivery)?;
+            input.stats.messages.fetch_add(1, Ordering::Relaxed);
+            match &msg.body {
+                Body::EndOfStream => {
+                    input.ended = true;
+                    continue;
+                }
+                Body::Samples(s) => {
+                    input
+                        .stats
+                        .samples
+                        .fetch_add(s.len() as u64, Ordering::Relaxed);
+                }
+                _ => {}
+            }
+            node.process(i, msg, out)?;
+            check_sent(out)?;
+        }
+    }
+    node.finish(out)?;
+    check_sent(out)
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".into())
+}
+
+struct NodeOutcome {
+    id: String,
+    kind: String,
+    result: Result<(), NodeError>,
+    summary: Option<String>,
+}
+
+async fn declare_edge(
+    session: &zenoh::Session,
+    output: &PlannedOutput,
+    direct: Vec<Queue>,
+) -> anyhow::Result<Edge> {
+    let congestion = match output.congestion {
+        Congestion::Block => CongestionControl::Block,
+        Congestion::Drop => CongestionControl::Drop,
+    };
+    let publisher = session
+        .declare_publisher(output.key.clone())
+        .congestion_control(congestion)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot publish on {}: {e}", output.key))?;
+    let listened = Arc::new(AtomicBool::new(false));
+    let flag = listened.clone();
+    let matching = publisher
+        .matching_listener()
+        .callback(move |status| flag.store(status.matching(), Ordering::Release))
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot watch subscribers of {}: {e}", output.key))?;
+    // Subscribers already declared in this session count from the start.
+    let now = publisher
+        .matching_status()
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot query subscribers of {}: {e}", output.key))?;
+    listened.fetch_or(now.matching(), Ordering::AcqRel);
+    Ok(Edge {
+        publisher,
+        listened,
+        _matching: matching,
+        direct,
+        ended: Arc::new(AtomicBool::new(false)),
+    })
+}
+
+async fn join(handles: Vec<tokio::task::JoinHandle<NodeOutcome>>) -> Vec<NodeOutcome> {
+    let mut outcomes = Vec::new();
+    for h in handles {
+        match h.await {
+            Ok(o) => outcomes.push(o),
+            Err(e) => tracing::error!("a node task could not be joined: {e}"),
+        }
+    }
+    outcomes
+}
+
+/// The first failed node, each failure logged.
+fn first_failure(outcomes: Vec<NodeOutcome>) -> Option<RunError> {
+    let mut first = None;
+    for o in outcomes {
+        if let Err(cause) = o.result {
+            tracing::error!("node `{}` ({}) failed: {cause:#}", o.id, o.kind);
+            first.get_or_insert(RunError::Node {
+                node: o.id,
+                kind: o.kind,
+                cause,
+            });
+        }
+    }
+    first
+}
+
+/// Starts supervising the program of an external node. When it fails for good, end-of-stream
+/// is sent on its outputs for it, so its consumers everywhere finish.
+fn start_program(
+    deployment: &Deployment,
+    planned: &PlannedNode,
+    endpoint: &str,
+    session: &zenoh::Session,
+    options: &RunOptions,
+) -> Result<tokio::task::JoinHandle<NodeOutcome>, RunError> {
+    let build_error = |message: String| RunError::Build {
+        node: planned.id.clone(),
+        kind: planned.kind.clone(),
+        message,
+    };
+    let params = external::params_of(planned).map_err(|e| build_error(e.message))?;
+    let handoff = Handoff::of(deployment, planned, &params, endpoint, options.peer_timeout);
+    let (id, is_source) = (planned.id.clone(), planned.inputs.is_empty());
+    let keys: Vec<String> = planned.outputs.iter().map(|o| o.key.clone()).collect();
+    let (stop, session) = (options.stop.clone(), session.clone());
+    Ok(tokio::task::spawn_blocking(move || {
+        let result = external::supervise(&id, &params, is_source, handoff, &stop);
+        if result.is_err() {
+            stop.request();
+            let end = wire::encode(&Message::new(&id, Body::EndOfStream));
+            for key in &keys {
+                if let Ok(bytes) = &end
+                    && let Err(e) = session.put(key, bytes.clone()).wait()
+                {
+                    tracing::warn!("cannot end {key} for `{id}`: {e}");
+                }
+            }
+        }
+        NodeOutcome {
+            id,
+            kind: external::KIND.to_owned(),
+            result,
+            summary: None,
+        }
+    }))
+}
+
+/// Runs `options.machine`'s nodes until every one has finished.
+pub async fn run(
+    deployment: &Deployment,
+    registry: &Registry,
+    options: RunOptions,
+) -> Result<RunReport, RunError> {
+    let started = Instant::now();
+    let no_settings = toml::Table::new();
+    let (nodes, zenoh_settings): (Vec<&PlannedNode>, &toml::Table) =
+        if options.machine == ALL_MACHINES {
+            (
+                deployment.machines.iter().flat_map(|m| &m.nodes).collect(),
+                &no_settings,
+            )
+        } else {
+            let plan =
+                deployment
+                    .machine(&options.machine)
+                    .ok_or_else(|| RunError::UnknownMachine {
+                        machine: options.machine.clone(),
+                        known: deployment.machine_names().join(", "),
+                    })?;
+            (plan.nodes.iter().collect(), &plan.zenoh)
+        };
+    let (programs, nodes): (Vec<&PlannedNode>, Vec<&PlannedNode>) =
+        nodes.into_iter().partition(|n| n.kind == external::KIND);
+    let mut config =
+        crate::transport::session_config(zenoh_settings, options.zenoh_config.as_deref())
+            .map_err(RunError::Transport)?;
+    // External programs connect to this session through a socket of their own.
+    let socket_dir = if programs.is_empty() {
+        None
+    } else {
+        Some(tempfile::tempdir().map_err(|e| {
+            RunError::Transport(anyhow::anyhow!(
+                "cannot make a directory for the external nodes' socket: {e}"
+            ))
+        })?)
+    };
+    let program_endpoint = socket_dir
+        .as_ref()
+        .map(|d| format!("unixsock-stream/{}", d.path().join("zenoh.sock").display()));
+    if let Some(endpoint) = &program_endpoint {
+        crate::transport::add_listener(&mut config, endpoint).map_err(RunError::Transport)?;
+    }
+    let session = zenoh::open(config)
+        .await
+        .map_err(|e| RunError::Transport(anyhow::anyhow!("cannot open a session: {e}")))?;
+
+    // Inputs first: an input whose producer runs in this process gets a direct queue, which
+    // its producer's edge fills; any other input subscribes to the producer's key.
+    let here: std::collections::HashSet<&str> = nodes.iter().map(|n| n.id.as_str()).collect();
+    let mut direct: HashMap<String, Vec<Queue>> = HashMap::new();
+    let machine_of: HashMap<&str, &str> = deployment
+        .machines
+        .iter()
+        .flat_map(|m| {
+            m.nodes
+                .iter()
+                .map(move |n| (n.id.as_str(), m.name.as_str()))
+        })
+        .collect();
+    let mut remote: BTreeMap<String, Remote> = BTreeMap::new();
+    // Outputs with consumers on other machines must be matched before their node starts.
+    let mut must_match: Vec<(String, Arc<AtomicBool>)> = Vec::new();
+    let mut remote_consumers: HashMap<String, Vec<String>> = HashMap::new();
+    let mut inputs_of: Vec<Vec<InputQueue>> = Vec::new();
+    let mut edges = Vec::new();
+    for planned in &nodes {
+        let mut inputs = Vec::new();
+        for i in &planned.inputs {
+            let producer = i.from.split('.').next().unwrap_or_default();
+            let queue = if options.local_edges == LocalEdges::Direct && here.contains(producer) {
+                let (queue, rx) = Queue::new(i);
+                let stats = queue.stats.clone();
+                direct.entry(i.from.clone()).or_default().push(queue);
+                InputQueue {
+                    rx,
+                    stats,
+                    decoder: Decoder::new(),
+                    ended: false,
+                    from: i.from.clone(),
+                    _subscriber: None,
+                }
+            } else {
+                let (input, queue, ended) =
+                    subscribe(&session, i).await.map_err(RunError::Transport)?;
+                if !here.contains(producer) {
+                    remote_peer(&mut remote, deployment, &machine_of, producer)
+                        .inputs
+                        .push(InputLink {
+                            queue: Box::new(queue),
+                            ended,
+                            consumer: format!("{}.{}", planned.id, i.port),
+                        });
+                }
+                input
+            };
+            edges.push((
+                i.from.clone(),
+                format!("{}.{}", planned.id, i.port),
+                queue.stats.clone(),
+            ));
+            inputs.push(queue);
+        }
+        inputs_of.push(inputs);
+    }
+
+    let mut prepared = Vec::new();
+    for (planned, inputs) in nodes.iter().zip(inputs_of) {
+        let info = registry.get(&planned.kind).ok_or_else(|| RunError::Build {
+            node: planned.id.clone(),
+            kind: planned.kind.clone(),
+            message: "kind is not registered in this program".into(),
+        })?;
+        let ctx = BuildContext {
+            node_id: planned.id.clone(),
+            graph: deployment.graph.clone(),
+            inputs: planned.inputs.iter().map(|i| i.kind).collect(),
+        };
+        let node = info
+            .build(planned.params.clone(), &ctx)
+            .map_err(|e| RunError::Build {
+                node: planned.id.clone(),
+                kind: planned.kind.clone(),
+                message: e.message,
+            })?;
+        let mut publishers: Vec<Box<dyn Publish>> = Vec::new();
+        for o in &planned.outputs {
+            let edge = declare_edge(
+                &session,
+                o,
+                direct
+                    .remove(&format!("{}.{}", planned.id, o.port))
+                    .unwrap_or_default(),
+            )
+            .await
+            .map_err(RunError::Transport)?;
+            let from = format!("{}.{}", planned.id, o.port);
+            for e in deployment.edges.iter().filter(|e| e.from == from) {
+                let consumer = e.to.split('.').next().unwrap_or_default();
+                if !here.contains(consumer) {
+                    remote_peer(&mut remote, deployment, &machine_of, consumer)
+                        .outputs
+                        .push(edge.ended.clone());
+                    remote_consumers
+                        .entry(planned.id.clone())
+                        .or_default()
+                        .push(consumer.to_owned());
+                    must_match.push((o.key.clone(), edge.listened.clone()));
+                }
+            }
+            publishers.push(Box::new(edge));
+        }
+        let ports: Vec<DeclaredOutput> = planned
+            .outputs
+            .iter()
+            .map(|o| DeclaredOutput {
+                port: o.port.clone(),
+                kind: o.kind,
+            })
+            .collect();
+        let out = Outputs::publishing(&ports, publishers);
+        prepared.push((
+            planned.id.clone(),
+            info.kind,
+            info.is_source(),
+            node,
+            out,
+            inputs,
+        ));
+    }
+
+    // Watch the remote nodes, announce ours (after their queues exist, so a producer that
+    // sees our token can send), then wait for every remote node and every remote subscriber.
+    let stop_on_loss = options.stop.clone();
+    let peers = Arc::new(
+        Peers::watch(&session, &deployment.graph, remote, move || {
+            stop_on_loss.request()
+        })
+        .await
+        .map_err(RunError::Transport)?,
+    );
+    let mut handles = Vec::new();
+    for planned in &programs {
+        handles.push(start_program(
+            deployment,
+            planned,
+            program_endpoint.as_deref().unwrap_or_default(),
+            &session,
+            &options,
+        )?);
+    }
+    let mut tokens = Vec::new();
+    for (id, ..) in &prepared {
+        let token = session
+            .liveliness()
+            .declare_token(token_key(&deployment.graph, id))
+            .await
+            .map_err(|e| {
+                RunError::Transport(anyhow::anyhow!("cannot declare liveliness of `{id}`: {e}"))
+            })?;
+        tokens.push(token);
+    }
+    let running: Arc<Mutex<BTreeSet<String>>> =
+        Arc::new(Mutex::new(prepared.iter().map(|p| p.0.clone()).collect()));
+    let (known, remote_alive) = (running.clone(), peers.clone());
+    let _status = session
+        .declare_queryable(status_key(
+            &deployment.graph,
+            &options.machine.replace('*', "all"),
+        ))
+        .callback(move |query| {
+            let mut alive = remote_alive.alive();
+            alive.extend(
+                known
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .iter()
+                    .cloned(),
+            );
+            let list: Vec<String> = alive.into_iter().collect();
+            if let Ok(json) = serde_json::to_string(&list)
+                && let Err(e) = query.reply(query.key_expr().clone(), json).wait()
+            {
+                tracing::debug!("status reply failed: {e}");
+            }
+        })
+        .await
+        .map_err(|e| RunError::Transport(anyhow::anyhow!("cannot answer status queries: {e}")))?;
+    let waiting = Instant::now();
+    let missing_error = |missing: Vec<(String, String)>| RunError::PeersMissing {
+        waited: waiting.elapsed(),
+        missing: list_nodes(&missing),
+        machine: options.machine.clone(),
+        endpoints: match &options.zenoh_config {
+            Some(file) => format!("uses the Zenoh configuration {}", file.display()),
+            None => {
+                let e = Endpoints::of(Some(zenoh_settings));
+                format!(
+                    "listens on [{}] and connects to [{}]",
+                    e.listen.join(", "),
+                    e.connect.join(", ")
+                )
+            }
+        },
+    };
+    let mut ready = peers
+        .wait_all(options.peer_timeout, || options.stop.is_requested())
+        .await
+        .map_err(missing_error);
+    while let Some((key, _)) = must_match.iter().find(|(_, m)| !m.load(Ordering::Acquire)) {
+        if ready.is_err() {
+            break;
+        }
+        if waiting.elapsed() > options.peer_timeout || options.stop.is_requested() {
+            ready = Err(RunError::Transport(anyhow::anyhow!(
+                "the consumers of {key} are alive but their subscription never reached this machine"
+            )));
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    if let Err(not_ready) = ready {
+        // A program that failed to start is the better explanation of a missing node.
+        options.stop.request();
+        let outcomes = join(handles).await;
+        return Err(first_failure(outcomes).unwrap_or(not_ready));
+    }
+
+    // Every subscriber exists before any node starts, so nothing sent is missed. A failing
+    // node raises the stop signal too, so the sources end and the rest of the graph drains.
+    for ((id, kind, is_source, mut node, mut out, mut inputs), token) in
+        prepared.into_iter().zip(tokens)
+    {
+        let stop = options.stop.clone();
+        let (peers, linger) = (peers.clone(), options.peer_timeout);
+        let consumers = remote_consumers.remove(&id).unwrap_or_default();
+        let running = running.clone();
+        handles.push(tokio::task::spawn_blocking(move || {
+            let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                drive(node.as_mut(), &mut out, &mut inputs, &stop, is_source)
+            }))
+            .unwrap_or_else(|p| Err(anyhow::anyhow!("panicked: {}", panic_message(p.as_ref()))));
+            if result.is_err() {
+                stop.request();
+            }
+            // Downstream nodes finish and flush even when this one failed.
+            out.end_all();
+            // The token says the node is alive to the other machines; it stays until the
+            // remote consumers have finished with what was sent.
+            peers.wait_gone(&consumers, linger);
+            running
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .remove(&id);
+            drop(token);
+            NodeOutcome {
+                id,
+                kind: kind.to_owned(),
+                result,
+                summary: node.summary(),
+            }
+        }));
+    }
+    let outcomes = join(handles).await;
+    let _ = session.close().await;
+    drop(socket_dir);
+
+    let summaries = outcomes
+        .iter()
+        .filter_map(|o| Some((o.id.clone(), o.summary.clone()?)))
+        .collect();
+    if let Some(e) = first_failure(outcomes) {
+        return Err(e);
+    }
+    let lost: Vec<(String, String)> = peers
+        .lost()
+        .into_iter()
+        .filter(|(node, _)| {
+            external::loss_policy(deployment.node(node), deployment.on_peer_loss) == PeerLoss::Stop
+        })
+        .collect();
+    if !lost.is_empty() {
+        return Err(RunError::PeerLost {
+            lost: list_nodes(&lost),
+        });
+    }
+    Ok(RunReport {
+        graph: deployment.graph.clone(),
+        machine: options.machine,
+        wall: started.elapsed(),
+        edges: edges
+            .into_iter()
+            .map(|(from, to, s)| EdgeReport {
+                from,
+                to,
+                messages: s.messages.load(Ordering::Relaxed),
+                samples: s.samples.load(Ordering::Relaxed),
+                dropped: s.dropped.load(Ordering::Relaxed),
+            })
+            .collect(),
+        summaries,
+        stopped: options.stop.is_requested(),
+    })
+}
