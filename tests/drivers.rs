@@ -823,7 +823,7 @@ fn audio_device_without_the_feature_says_how_to_get_it() {
         Ok(_) => panic!("a device without the feature"),
         Err(e) => e,
     };
-    assert!(e.contains("--features audio-device"), "{e}");
+    assert!(e.contains("--features segflow-cli/audio-device"), "{e}");
 }
 
 /// A microphone emulated by ALSA's `file` plugin: capture reads the samples of a raw file

@@ -1,5 +1,5 @@
 //! The end-to-end tests of the `segflow` command and the runtime, one test binary (so a build
-//! links it once). Each module is one area; `cargo test --test segflow MODULE` runs one.
+//! links it once). Each module is one area; `cargo test --workspace --test segflow MODULE` runs one.
 
 mod changepoint;
 mod cli;

@@ -11,7 +11,7 @@ out=${1:-out/paper_000}
 test_trials=${2:-20}
 train_trials=${3:-10}
 segflow=${SEGFLOW:-target/release/segflow}
-[ -x "$segflow" ] || cargo build --release -p segflow-nodes
+[ -x "$segflow" ] || cargo build --release --bin segflow
 mkdir -p "$out/reports"
 for task in peg_in_hole bottle_lid; do
   "$segflow" simulate "$task" --trials "$test_trials" --seed 100 --out "$out/$task/test" --overwrite

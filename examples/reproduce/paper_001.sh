@@ -12,7 +12,7 @@ test_trials=${2:-20}
 train_trials=${3:-10}
 grid=${4:-}
 segflow=${SEGFLOW:-target/release/segflow}
-[ -x "$segflow" ] || cargo build --release -p segflow-nodes
+[ -x "$segflow" ] || cargo build --release --bin segflow
 mkdir -p "$out/reports"
 "$segflow" simulate bimanual_bottle --trials "$test_trials" --seed 100 --out "$out/test" --overwrite
 "$segflow" simulate bimanual_bottle --trials "$train_trials" --seed 200 --out "$out/train" --overwrite

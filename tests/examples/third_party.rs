@@ -203,3 +203,67 @@ except w.WireError as e:
         assert_eq!(back.stream, msg.stream);
     }
 }
+
+/// A detector graph over the demo's pose, with `example.scale` between source and detector
+/// when `factor` is given.
+fn detector_graph(factor: Option<f64>) -> String {
+    let (scale, input) = match factor {
+        Some(f) => (
+            format!(
+                "[nodes.scale]\nkind = \"example.scale\"\nfactor = {f}\ninput = \"source.pose\"\n"
+            ),
+            "scale.out",
+        ),
+        None => (String::new(), "source.pose"),
+    };
+    format!(
+        r#"[graph]
+name = "scaled-zvc"
+
+[nodes.source]
+kind = "replay.trial"
+path = "data/demo/peg_in_hole/trial01"
+streams = ["pose"]
+
+{scale}
+[nodes.detector]
+kind = "changepoint.zvc"
+threshold = 0.01
+cutoff_hz = 1.0
+input = "{input}"
+
+[nodes.sink]
+kind = "sink.csv"
+path = "out/scaled.csv"
+input = "detector.out"
+"#
+    )
+}
+
+#[test]
+fn eval_scores_graphs_with_the_programs_own_kinds() {
+    let dir = tempfile::tempdir().unwrap();
+    let eval = |name: &str, factor: Option<f64>| {
+        let graph = dir.path().join(name);
+        std::fs::write(&graph, detector_graph(factor)).unwrap();
+        let out = output(segflow_plus().arg("eval").arg(&graph).args([
+            "--dataset",
+            "data/demo/peg_in_hole",
+            "--json",
+        ]));
+        let (stdout, stderr) = text(&out);
+        assert!(out.status.success(), "{stdout}\n{stderr}");
+        let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        report
+    };
+    let plain = eval("plain.toml", None);
+    let identity = eval("identity.toml", Some(1.0));
+    let tiny = eval("tiny.toml", Some(1e-6));
+    // Scaling by 1 changes nothing; shrinking the pose below the threshold silences ZVC's
+    // velocity test, so its change points (and the scores) change.
+    for key in ["f_score", "detection_rate", "precision"] {
+        assert_eq!(identity[key], plain[key], "{key}: {identity} vs {plain}");
+    }
+    assert_eq!(identity["trials"].as_array().map(Vec::len), Some(3));
+    assert_ne!(tiny["trials"], plain["trials"], "{tiny}");
+}

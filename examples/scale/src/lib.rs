@@ -15,11 +15,11 @@ pub struct ScaleParams {
 }
 
 /// Multiplies every value by a constant.
-pub struct Scale {
+pub struct ScaleNode {
     params: ScaleParams,
 }
 
-impl NodeKind for Scale {
+impl NodeKind for ScaleNode {
     type Params = ScaleParams;
     const KIND: &'static str = "example.scale";
     const SUMMARY: &'static str =
@@ -39,11 +39,11 @@ impl NodeKind for Scale {
         if !params.factor.is_finite() {
             return Err(ParamError::field("factor", "must be a finite number"));
         }
-        Ok(Scale { params })
+        Ok(ScaleNode { params })
     }
 }
 
-impl Node for Scale {
+impl Node for ScaleNode {
     fn process(
         &mut self,
         _input: usize,
@@ -86,10 +86,10 @@ mod tests {
 
     fn build(params: &str) -> Result<Box<dyn Node>, ParamError> {
         let mut registry = Registry::new();
-        registry.register::<Scale>();
+        registry.register::<ScaleNode>();
         let table: toml::Table = params.parse().expect("TOML");
         registry
-            .get(Scale::KIND)
+            .get(ScaleNode::KIND)
             .expect("registered")
             .build(table, &context())
     }
@@ -103,7 +103,7 @@ mod tests {
             timestamps_ns: vec![0, 10],
             values: vec![2.0, -4.0],
         };
-        let mut out = Outputs::collecting(Scale::OUTPUTS);
+        let mut out = Outputs::collecting(ScaleNode::OUTPUTS);
         node.process(0, Message::new("ft", Body::Samples(samples)), &mut out)
             .expect("scales");
         let sent = out.take(0);

@@ -189,48 +189,21 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
             wait_timeout,
             json,
         } => {
-            let peer_timeout =
-                std::time::Duration::try_from_secs_f64(wait_timeout).map_err(|_| {
-                    CliError::Usage(format!(
-                        "--wait-timeout takes seconds >= 0, found {wait_timeout}"
-                    ))
-                })?;
-            let checked = graph.load(registry)?;
-            let deployment = graph::plan::plan(&checked);
-            let report = tokio_runtime()?.block_on(async {
-                let stop = StopSignal::new();
-                watch_ctrl_c(stop.clone());
-                runtime::run(
-                    &deployment,
-                    registry,
-                    RunOptions {
-                        machine,
-                        zenoh_config: graph.zenoh_config.clone(),
-                        stop,
-                        local_edges,
-                        peer_timeout,
-                    },
-                )
-                .await
-            })?;
-            if json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?
-                );
-            } else {
-                eprint!("{report}");
-            }
-            Ok(())
+            let peer_timeout = seconds("--wait-timeout", wait_timeout)?;
+            let options = RunOptions {
+                machine,
+                zenoh_config: graph.zenoh_config.clone(),
+                stop: StopSignal::new(),
+                local_edges,
+                peer_timeout,
+            };
+            run_graph(&graph, registry, options, json)
         }
         Command::Check { graph, json } => {
             let checked = graph.load(registry)?;
             let deployment = graph::plan::plan(&checked);
             if json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&deployment).map_err(anyhow::Error::from)?
-                );
+                println!("{}", to_json(&deployment)?);
             } else {
                 print!("{}", describe_plan(&checked, &deployment));
             }
@@ -240,76 +213,16 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
             print!("{}", catalogue(registry));
             Ok(())
         }
-        Command::Nodes { kind: Some(kind) } => match registry.get(&kind) {
-            Some(info) => {
-                print!("{}", describe_kind(info));
-                Ok(())
-            }
-            None => Err(CliError::Usage(format!(
-                "unknown node kind `{kind}`{}; `segflow nodes` lists them",
-                registry
-                    .closest(&kind)
-                    .map(|c| format!(" (did you mean `{c}`?)"))
-                    .unwrap_or_default()
-            ))),
-        },
+        Command::Nodes { kind: Some(kind) } => {
+            print!("{}", describe_kind(known_kind(registry, &kind)?));
+            Ok(())
+        }
         Command::Status {
             graph,
             machine,
             connect,
             timeout,
-        } => {
-            let checked = graph.load(registry)?;
-            let timeout = std::time::Duration::try_from_secs_f64(timeout).map_err(|_| {
-                CliError::Usage(format!("--timeout takes seconds >= 0, found {timeout}"))
-            })?;
-            let mut settings = match &machine {
-                Some(m) => checked
-                    .zenoh
-                    .get(m)
-                    .and_then(toml::Value::as_table)
-                    .cloned()
-                    .ok_or_else(|| {
-                        CliError::Usage(format!("the graph has no [zenoh.{m}] table"))
-                    })?,
-                None => toml::Table::new(),
-            };
-            settings.remove("listen");
-            let mut endpoints = connect;
-            if machine.is_none() {
-                for table in checked.zenoh.values().filter_map(toml::Value::as_table) {
-                    let e = graph::links::Endpoints::of(Some(table));
-                    let specific = e
-                        .listen
-                        .into_iter()
-                        .filter(|l| !l.contains("0.0.0.0") && !l.contains("[::]"));
-                    endpoints.extend(specific.chain(e.connect));
-                }
-            }
-            endpoints.sort();
-            endpoints.dedup();
-            if !endpoints.is_empty() {
-                settings.insert(
-                    "connect".into(),
-                    toml::Value::Array(endpoints.into_iter().map(Into::into).collect()),
-                );
-            }
-            let alive = tokio_runtime()?.block_on(status::alive_nodes(
-                &checked.name,
-                &settings,
-                graph.zenoh_config.as_deref(),
-                timeout,
-            ))?;
-            print!("{}", status::describe(&checked, &alive));
-            if checked.nodes.iter().all(|n| alive.contains(&n.id)) {
-                Ok(())
-            } else {
-                Err(CliError::Other(anyhow::anyhow!(
-                    "some nodes of `{}` are not running",
-                    checked.name
-                )))
-            }
-        }
+        } => show_status(&graph, registry, machine.as_deref(), connect, timeout),
         Command::Graph { graph, format } => {
             let checked = graph.load(registry)?;
             print!(
@@ -322,6 +235,116 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
             Ok(())
         }
     }
+}
+
+/// A duration given in seconds on the command line.
+fn seconds(option: &str, value: f64) -> Result<std::time::Duration, CliError> {
+    std::time::Duration::try_from_secs_f64(value)
+        .map_err(|_| CliError::Usage(format!("{option} takes seconds >= 0, found {value}")))
+}
+
+fn to_json(value: &impl serde::Serialize) -> Result<String, CliError> {
+    Ok(serde_json::to_string_pretty(value).map_err(anyhow::Error::from)?)
+}
+
+fn known_kind<'r>(registry: &'r Registry, kind: &str) -> Result<&'r KindInfo, CliError> {
+    registry.get(kind).ok_or_else(|| {
+        CliError::Usage(format!(
+            "unknown node kind `{kind}`{}; `segflow nodes` lists them",
+            registry
+                .closest(kind)
+                .map(|c| format!(" (did you mean `{c}`?)"))
+                .unwrap_or_default()
+        ))
+    })
+}
+
+/// `segflow run`: this machine's share of the graph until it ends or Ctrl-C stops it.
+fn run_graph(
+    graph: &GraphArgs,
+    registry: &Registry,
+    options: RunOptions,
+    json: bool,
+) -> Result<(), CliError> {
+    let checked = graph.load(registry)?;
+    let deployment = graph::plan::plan(&checked);
+    let report = tokio_runtime()?.block_on(async {
+        watch_ctrl_c(options.stop.clone());
+        runtime::run(&deployment, registry, options).await
+    })?;
+    if json {
+        println!("{}", to_json(&report)?);
+    } else {
+        eprint!("{report}");
+    }
+    Ok(())
+}
+
+/// `segflow status`: asks the graph's machines which of its nodes are running.
+fn show_status(
+    graph: &GraphArgs,
+    registry: &Registry,
+    machine: Option<&str>,
+    connect: Vec<String>,
+    timeout: f64,
+) -> Result<(), CliError> {
+    let checked = graph.load(registry)?;
+    let timeout = seconds("--timeout", timeout)?;
+    let settings = status_settings(&checked, machine, connect)?;
+    let alive = tokio_runtime()?.block_on(status::alive_nodes(
+        &checked.name,
+        &settings,
+        graph.zenoh_config.as_deref(),
+        timeout,
+    ))?;
+    print!("{}", status::describe(&checked, &alive));
+    if checked.nodes.iter().all(|n| alive.contains(&n.id)) {
+        Ok(())
+    } else {
+        Err(CliError::Other(anyhow::anyhow!(
+            "some nodes of `{}` are not running",
+            checked.name
+        )))
+    }
+}
+
+/// The Zenoh settings `segflow status` connects with: `machine`'s without its listeners, or
+/// by default every specific endpoint the graph's machines listen on or connect to.
+fn status_settings(
+    checked: &Graph,
+    machine: Option<&str>,
+    connect: Vec<String>,
+) -> Result<toml::Table, CliError> {
+    let mut settings = match machine {
+        Some(m) => checked
+            .zenoh
+            .get(m)
+            .and_then(toml::Value::as_table)
+            .cloned()
+            .ok_or_else(|| CliError::Usage(format!("the graph has no [zenoh.{m}] table")))?,
+        None => toml::Table::new(),
+    };
+    settings.remove("listen");
+    let mut endpoints = connect;
+    if machine.is_none() {
+        for table in checked.zenoh.values().filter_map(toml::Value::as_table) {
+            let e = graph::links::Endpoints::of(Some(table));
+            let specific = e
+                .listen
+                .into_iter()
+                .filter(|l| !l.contains("0.0.0.0") && !l.contains("[::]"));
+            endpoints.extend(specific.chain(e.connect));
+        }
+    }
+    endpoints.sort();
+    endpoints.dedup();
+    if !endpoints.is_empty() {
+        settings.insert(
+            "connect".into(),
+            toml::Value::Array(endpoints.into_iter().map(Into::into).collect()),
+        );
+    }
+    Ok(settings)
 }
 
 /// First Ctrl-C: stop the sources and let the graph drain. Second: abort at once.

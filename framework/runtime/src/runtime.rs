@@ -2,7 +2,7 @@
 //! blocking tokio task (its own thread, so long computations and device reads stall nothing
 //! else), every input a bounded queue with its policy.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::fmt;
 use std::panic::AssertUnwindSafe;
 use std::path::PathBuf;
@@ -21,7 +21,7 @@ use crate::peers::{Inject, InputLink, Peers, Remote, status_key, token_key};
 use segflow::graph::links::Endpoints;
 use segflow::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, PlannedOutput};
 use segflow::graph::spec::{PeerLoss, QueuePolicy};
-use segflow::message::{Body, Message};
+use segflow::message::{Body, Message, MessageKind};
 use segflow::node::{Flow, Node, NodeError, Outputs, Publish};
 use segflow::registry::{BuildContext, DeclaredOutput, Registry};
 use segflow::wire::{self, Decoder};
@@ -157,6 +157,8 @@ fn list_nodes(nodes: &[(String, String)]) -> String {
 struct EdgeStats {
     messages: AtomicU64,
     samples: AtomicU64,
+    /// Change points, segments or cluster labels: what an event edge carries.
+    events: AtomicU64,
     dropped: AtomicU64,
 }
 
@@ -169,10 +171,40 @@ pub struct EdgeReport {
     pub to: String,
     /// Messages delivered to the consumer.
     pub messages: u64,
+    /// What the edge carries.
+    pub kind: MessageKind,
     /// Samples in those messages.
     pub samples: u64,
+    /// Change points, segments or cluster labels in those messages.
+    pub events: u64,
     /// Messages dropped by a `drop_oldest` queue.
     pub dropped: u64,
+}
+
+impl EdgeReport {
+    fn of(edge: CountedEdge) -> EdgeReport {
+        let count = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        EdgeReport {
+            from: edge.from,
+            to: edge.to,
+            kind: edge.kind,
+            messages: count(&edge.stats.messages),
+            samples: count(&edge.stats.samples),
+            events: count(&edge.stats.events),
+            dropped: count(&edge.stats.dropped),
+        }
+    }
+
+    /// "1000 samples", "11 change points": what was delivered, in the edge's own unit.
+    fn carried(&self) -> String {
+        let (n, unit) = match self.kind {
+            MessageKind::Samples => (self.samples, "samples"),
+            MessageKind::ChangePoints => (self.events, "change points"),
+            MessageKind::Segments => (self.events, "segments"),
+            MessageKind::ClusterLabels => (self.events, "cluster labels"),
+        };
+        format!("{n} {unit}")
+    }
 }
 
 /// The end-of-run summary.
@@ -218,8 +250,10 @@ impl fmt::Display for RunReport {
             let name = format!("{} -> {}", e.from, e.to);
             writeln!(
                 f,
-                "  {name:<width$}  {} samples in {} messages, {} dropped",
-                e.samples, e.messages, e.dropped
+                "  {name:<width$}  {} in {} messages, {} dropped",
+                e.carried(),
+                e.messages,
+                e.dropped
             )?;
         }
         for (node, line) in &self.summaries {
@@ -346,6 +380,18 @@ struct InputQueue {
 }
 
 impl InputQueue {
+    /// An input filled in memory by a producer in this process.
+    fn direct(rx: flume::Receiver<Delivery>, stats: Arc<EdgeStats>, from: &str) -> InputQueue {
+        InputQueue {
+            rx,
+            stats,
+            decoder: Decoder::new(),
+            ended: false,
+            from: from.to_owned(),
+            _subscriber: None,
+        }
+    }
+
     /// The message, unwrapped without a copy when this queue holds the only reference.
     fn open(&mut self, delivery: Delivery) -> Result<Message, NodeError> {
         match delivery {
@@ -456,7 +502,10 @@ fn drive(
                         .samples
                         .fetch_add(s.len() as u64, Ordering::Relaxed);
                 }
-                _ => {}
+                Body::ChangePoint(_) | Body::Segment(_) | Body::ClusterLabel(_) => {
+                    input.stats.events.fetch_add(1, Ordering::Relaxed);
+                }
+                Body::Gap(_) => {}
             }
             node.process(i, msg, out)?;
             check_sent(out)?;
@@ -592,149 +641,303 @@ pub async fn run(
     options: RunOptions,
 ) -> Result<RunReport, RunError> {
     let started = Instant::now();
-    let no_settings = toml::Table::new();
-    let (nodes, zenoh_settings): (Vec<&PlannedNode>, &toml::Table) =
-        if options.machine == ALL_MACHINES {
-            (
-                deployment.machines.iter().flat_map(|m| &m.nodes).collect(),
-                &no_settings,
-            )
-        } else {
-            let plan =
-                deployment
-                    .machine(&options.machine)
-                    .ok_or_else(|| RunError::UnknownMachine {
-                        machine: options.machine.clone(),
-                        known: deployment.machine_names().join(", "),
-                    })?;
-            (plan.nodes.iter().collect(), &plan.zenoh)
-        };
-    let (programs, nodes): (Vec<&PlannedNode>, Vec<&PlannedNode>) =
-        nodes.into_iter().partition(|n| n.kind == external::KIND);
-    let mut config =
-        crate::transport::session_config(zenoh_settings, options.zenoh_config.as_deref())
-            .map_err(RunError::Transport)?;
-    // External programs connect to this session through a socket of their own.
-    let socket_dir = if programs.is_empty() {
-        None
-    } else {
-        Some(tempfile::tempdir().map_err(|e| {
-            RunError::Transport(anyhow::anyhow!(
-                "cannot make a directory for the external nodes' socket: {e}"
-            ))
-        })?)
-    };
-    let program_endpoint = socket_dir
-        .as_ref()
-        .map(|d| format!("unixsock-stream/{}", d.path().join("zenoh.sock").display()));
-    if let Some(endpoint) = &program_endpoint {
-        crate::transport::add_listener(&mut config, endpoint).map_err(RunError::Transport)?;
-    }
-    let session = zenoh::open(config)
-        .await
-        .map_err(|e| RunError::Transport(anyhow::anyhow!("cannot open a session: {e}")))?;
+    let share = Share::of(deployment, &options.machine)?;
+    let transport = Transport::open(&share, &options).await?;
+    let session = &transport.session;
+    let mut wiring = Wiring::new(deployment, &share);
+    let inputs = wiring.inputs(session, options.local_edges).await?;
+    let prepared = wiring.build(registry, session, inputs).await?;
 
-    // Inputs first: an input whose producer runs in this process gets a direct queue, which
-    // its producer's edge fills; any other input subscribes to the producer's key.
-    let here: std::collections::HashSet<&str> = nodes.iter().map(|n| n.id.as_str()).collect();
-    let mut direct: HashMap<String, Vec<Queue>> = HashMap::new();
-    let machine_of: HashMap<&str, &str> = deployment
-        .machines
-        .iter()
-        .flat_map(|m| {
-            m.nodes
-                .iter()
-                .map(move |n| (n.id.as_str(), m.name.as_str()))
+    // Watch the remote nodes, announce ours (after their queues exist, so a producer that
+    // sees our token can send), then wait for every remote node and every remote subscriber.
+    let stop_on_loss = options.stop.clone();
+    let remote = std::mem::take(&mut wiring.remote);
+    let peers = Arc::new(
+        Peers::watch(session, &deployment.graph, remote, move || {
+            stop_on_loss.request()
         })
-        .collect();
-    let mut remote: BTreeMap<String, Remote> = BTreeMap::new();
-    // Outputs with consumers on other machines must be matched before their node starts.
-    let mut must_match: Vec<(String, Arc<AtomicBool>)> = Vec::new();
-    let mut remote_consumers: HashMap<String, Vec<String>> = HashMap::new();
-    let mut inputs_of: Vec<Vec<InputQueue>> = Vec::new();
-    let mut edges = Vec::new();
-    for planned in &nodes {
-        let mut inputs = Vec::new();
-        for i in &planned.inputs {
-            let producer = i.from.split('.').next().unwrap_or_default();
-            let queue = if options.local_edges == LocalEdges::Direct && here.contains(producer) {
-                let (queue, rx) = Queue::new(i);
-                let stats = queue.stats.clone();
-                direct.entry(i.from.clone()).or_default().push(queue);
-                InputQueue {
-                    rx,
-                    stats,
-                    decoder: Decoder::new(),
-                    ended: false,
-                    from: i.from.clone(),
-                    _subscriber: None,
-                }
-            } else {
-                let (input, queue, ended) =
-                    subscribe(&session, i).await.map_err(RunError::Transport)?;
-                if !here.contains(producer) {
-                    remote_peer(&mut remote, deployment, &machine_of, producer)
-                        .inputs
-                        .push(InputLink {
+        .await
+        .map_err(RunError::Transport)?,
+    );
+    let mut handles = Vec::new();
+    for planned in &share.programs {
+        let endpoint = transport.program_endpoint.as_deref().unwrap_or_default();
+        handles.push(start_program(
+            deployment, planned, endpoint, session, &options,
+        )?);
+    }
+    let announced = Announced::declare(session, deployment, &prepared, &peers, &options).await?;
+    if let Err(not_ready) = wait_for_peers(&peers, &wiring.must_match, &share, &options).await {
+        // A program that failed to start is the better explanation of a missing node.
+        options.stop.request();
+        let outcomes = join(handles).await;
+        return Err(first_failure(outcomes).unwrap_or(not_ready));
+    }
+    let Announced {
+        tokens,
+        running,
+        status,
+    } = announced;
+    handles.extend(spawn_nodes(
+        prepared,
+        tokens,
+        &mut wiring.remote_consumers,
+        &peers,
+        &running,
+        &options,
+    ));
+    let outcomes = join(handles).await;
+    drop(status);
+    transport.close().await;
+    conclude(
+        deployment,
+        options,
+        started,
+        wiring.counted,
+        outcomes,
+        &peers,
+    )
+}
+
+/// The nodes one machine runs, and its Zenoh settings.
+struct Share<'a> {
+    /// Nodes built from the registry.
+    nodes: Vec<&'a PlannedNode>,
+    /// External programs run as nodes.
+    programs: Vec<&'a PlannedNode>,
+    zenoh: toml::Table,
+}
+
+impl<'a> Share<'a> {
+    fn of(deployment: &'a Deployment, machine: &str) -> Result<Share<'a>, RunError> {
+        let (nodes, zenoh): (Vec<&PlannedNode>, toml::Table) = if machine == ALL_MACHINES {
+            let all = deployment.machines.iter().flat_map(|m| &m.nodes).collect();
+            (all, toml::Table::new())
+        } else {
+            let plan = deployment
+                .machine(machine)
+                .ok_or_else(|| RunError::UnknownMachine {
+                    machine: machine.to_owned(),
+                    known: deployment.machine_names().join(", "),
+                })?;
+            (plan.nodes.iter().collect(), plan.zenoh.clone())
+        };
+        let (programs, nodes) = nodes.into_iter().partition(|n| n.kind == external::KIND);
+        Ok(Share {
+            nodes,
+            programs,
+            zenoh,
+        })
+    }
+}
+
+/// The Zenoh session, and the socket external programs reach it through.
+struct Transport {
+    session: zenoh::Session,
+    program_endpoint: Option<String>,
+    /// Holds the socket; removed when the run ends.
+    socket_dir: Option<tempfile::TempDir>,
+}
+
+impl Transport {
+    async fn open(share: &Share<'_>, options: &RunOptions) -> Result<Transport, RunError> {
+        let mut config =
+            crate::transport::session_config(&share.zenoh, options.zenoh_config.as_deref())
+                .map_err(RunError::Transport)?;
+        let socket_dir = if share.programs.is_empty() {
+            None
+        } else {
+            Some(tempfile::tempdir().map_err(|e| {
+                RunError::Transport(anyhow::anyhow!(
+                    "cannot make a directory for the external nodes' socket: {e}"
+                ))
+            })?)
+        };
+        let program_endpoint = socket_dir
+            .as_ref()
+            .map(|d| format!("unixsock-stream/{}", d.path().join("zenoh.sock").display()));
+        if let Some(endpoint) = &program_endpoint {
+            crate::transport::add_listener(&mut config, endpoint).map_err(RunError::Transport)?;
+        }
+        let session = zenoh::open(config)
+            .await
+            .map_err(|e| RunError::Transport(anyhow::anyhow!("cannot open a session: {e}")))?;
+        Ok(Transport {
+            session,
+            program_endpoint,
+            socket_dir,
+        })
+    }
+
+    async fn close(self) {
+        let _ = self.session.close().await;
+        drop(self.socket_dir);
+    }
+}
+
+/// One edge's counters, with its ends, for the report.
+struct CountedEdge {
+    from: String,
+    to: String,
+    kind: MessageKind,
+    stats: Arc<EdgeStats>,
+}
+
+/// How this machine's nodes connect: to each other in memory, to the rest over Zenoh.
+struct Wiring<'a> {
+    deployment: &'a Deployment,
+    nodes: Vec<&'a PlannedNode>,
+    here: HashSet<&'a str>,
+    machine_of: HashMap<&'a str, &'a str>,
+    /// Consumers' queues in this process, by producer `node.port`, filled by its edge.
+    direct: HashMap<String, Vec<Queue>>,
+    /// The nodes on other machines this one exchanges data with.
+    remote: BTreeMap<String, Remote>,
+    /// Outputs with consumers on other machines: matched before their node starts.
+    must_match: Vec<(String, Arc<AtomicBool>)>,
+    /// Remote consumers of each node here, which its token waits for at the end.
+    remote_consumers: HashMap<String, Vec<String>>,
+    counted: Vec<CountedEdge>,
+}
+
+/// A node built and wired, not yet started.
+struct Prepared {
+    id: String,
+    kind: &'static str,
+    is_source: bool,
+    node: Box<dyn Node>,
+    out: Outputs,
+    inputs: Vec<InputQueue>,
+}
+
+impl<'a> Wiring<'a> {
+    fn new(deployment: &'a Deployment, share: &Share<'a>) -> Wiring<'a> {
+        let machine_of = deployment
+            .machines
+            .iter()
+            .flat_map(|m| m.nodes.iter().map(|n| (n.id.as_str(), m.name.as_str())))
+            .collect();
+        Wiring {
+            deployment,
+            nodes: share.nodes.clone(),
+            here: share.nodes.iter().map(|n| n.id.as_str()).collect(),
+            machine_of,
+            direct: HashMap::new(),
+            remote: BTreeMap::new(),
+            must_match: Vec::new(),
+            remote_consumers: HashMap::new(),
+            counted: Vec::new(),
+        }
+    }
+
+    fn remote_peer(&mut self, node: &str) -> &mut Remote {
+        remote_peer(&mut self.remote, self.deployment, &self.machine_of, node)
+    }
+
+    /// Inputs first: an input whose producer runs in this process gets a direct queue, which
+    /// its producer's edge fills; any other input subscribes to the producer's key.
+    async fn inputs(
+        &mut self,
+        session: &zenoh::Session,
+        local_edges: LocalEdges,
+    ) -> Result<Vec<Vec<InputQueue>>, RunError> {
+        let mut inputs_of = Vec::new();
+        for planned in self.nodes.clone() {
+            let mut inputs = Vec::new();
+            for i in &planned.inputs {
+                let producer = i.from.split('.').next().unwrap_or_default();
+                let consumer = format!("{}.{}", planned.id, i.port);
+                let queue = if local_edges == LocalEdges::Direct && self.here.contains(producer) {
+                    let (queue, rx) = Queue::new(i);
+                    let input = InputQueue::direct(rx, queue.stats.clone(), &i.from);
+                    self.direct.entry(i.from.clone()).or_default().push(queue);
+                    input
+                } else {
+                    let (input, queue, ended) =
+                        subscribe(session, i).await.map_err(RunError::Transport)?;
+                    if !self.here.contains(producer) {
+                        self.remote_peer(producer).inputs.push(InputLink {
                             queue: Box::new(queue),
                             ended,
-                            consumer: format!("{}.{}", planned.id, i.port),
+                            consumer: consumer.clone(),
                         });
-                }
-                input
-            };
-            edges.push((
-                i.from.clone(),
-                format!("{}.{}", planned.id, i.port),
-                queue.stats.clone(),
-            ));
-            inputs.push(queue);
+                    }
+                    input
+                };
+                self.counted.push(CountedEdge {
+                    from: i.from.clone(),
+                    to: consumer,
+                    kind: i.kind,
+                    stats: queue.stats.clone(),
+                });
+                inputs.push(queue);
+            }
+            inputs_of.push(inputs);
         }
-        inputs_of.push(inputs);
+        Ok(inputs_of)
     }
 
-    let mut prepared = Vec::new();
-    for (planned, inputs) in nodes.iter().zip(inputs_of) {
-        let info = registry.get(&planned.kind).ok_or_else(|| RunError::Build {
-            node: planned.id.clone(),
-            kind: planned.kind.clone(),
-            message: "kind is not registered in this program".into(),
-        })?;
-        let ctx = BuildContext {
-            node_id: planned.id.clone(),
-            graph: deployment.graph.clone(),
-            inputs: planned.inputs.iter().map(|i| i.kind).collect(),
-        };
-        let node = info
-            .build(planned.params.clone(), &ctx)
-            .map_err(|e| RunError::Build {
+    /// Builds every node from its parameters and declares its outputs.
+    async fn build(
+        &mut self,
+        registry: &Registry,
+        session: &zenoh::Session,
+        inputs_of: Vec<Vec<InputQueue>>,
+    ) -> Result<Vec<Prepared>, RunError> {
+        let mut prepared = Vec::new();
+        for (planned, inputs) in self.nodes.clone().into_iter().zip(inputs_of) {
+            let build_error = |message: String| RunError::Build {
                 node: planned.id.clone(),
                 kind: planned.kind.clone(),
-                message: e.message,
-            })?;
+                message,
+            };
+            let info = registry
+                .get(&planned.kind)
+                .ok_or_else(|| build_error("kind is not registered in this program".into()))?;
+            let ctx = BuildContext {
+                node_id: planned.id.clone(),
+                graph: self.deployment.graph.clone(),
+                inputs: planned.inputs.iter().map(|i| i.kind).collect(),
+            };
+            let node = info
+                .build(planned.params.clone(), &ctx)
+                .map_err(|e| build_error(e.message))?;
+            let out = self.outputs(planned, session).await?;
+            prepared.push(Prepared {
+                id: planned.id.clone(),
+                kind: info.kind,
+                is_source: info.is_source(),
+                node,
+                out,
+                inputs,
+            });
+        }
+        Ok(prepared)
+    }
+
+    /// A node's output ports, each publishing on its key and filling the direct queues.
+    async fn outputs(
+        &mut self,
+        planned: &PlannedNode,
+        session: &zenoh::Session,
+    ) -> Result<Outputs, RunError> {
         let mut publishers: Vec<Box<dyn Publish>> = Vec::new();
         for o in &planned.outputs {
-            let edge = declare_edge(
-                &session,
-                o,
-                direct
-                    .remove(&format!("{}.{}", planned.id, o.port))
-                    .unwrap_or_default(),
-            )
-            .await
-            .map_err(RunError::Transport)?;
             let from = format!("{}.{}", planned.id, o.port);
+            let direct = self.direct.remove(&from).unwrap_or_default();
+            let edge = declare_edge(session, o, direct)
+                .await
+                .map_err(RunError::Transport)?;
+            let deployment = self.deployment;
             for e in deployment.edges.iter().filter(|e| e.from == from) {
                 let consumer = e.to.split('.').next().unwrap_or_default();
-                if !here.contains(consumer) {
-                    remote_peer(&mut remote, deployment, &machine_of, consumer)
-                        .outputs
-                        .push(edge.ended.clone());
-                    remote_consumers
+                if !self.here.contains(consumer) {
+                    self.remote_peer(consumer).outputs.push(edge.ended.clone());
+                    self.remote_consumers
                         .entry(planned.id.clone())
                         .or_default()
                         .push(consumer.to_owned());
-                    must_match.push((o.key.clone(), edge.listened.clone()));
+                    self.must_match.push((o.key.clone(), edge.listened.clone()));
                 }
             }
             publishers.push(Box::new(edge));
@@ -747,74 +950,77 @@ pub async fn run(
                 kind: o.kind,
             })
             .collect();
-        let out = Outputs::publishing(&ports, publishers);
-        prepared.push((
-            planned.id.clone(),
-            info.kind,
-            info.is_source(),
-            node,
-            out,
-            inputs,
-        ));
+        Ok(Outputs::publishing(&ports, publishers))
     }
+}
 
-    // Watch the remote nodes, announce ours (after their queues exist, so a producer that
-    // sees our token can send), then wait for every remote node and every remote subscriber.
-    let stop_on_loss = options.stop.clone();
-    let peers = Arc::new(
-        Peers::watch(&session, &deployment.graph, remote, move || {
-            stop_on_loss.request()
-        })
-        .await
-        .map_err(RunError::Transport)?,
-    );
-    let mut handles = Vec::new();
-    for planned in &programs {
-        handles.push(start_program(
-            deployment,
-            planned,
-            program_endpoint.as_deref().unwrap_or_default(),
-            &session,
-            &options,
-        )?);
-    }
-    let mut tokens = Vec::new();
-    for (id, ..) in &prepared {
-        let token = session
-            .liveliness()
-            .declare_token(token_key(&deployment.graph, id))
+/// This machine's nodes made visible: their liveliness tokens, and the status queryable.
+struct Announced {
+    tokens: Vec<zenoh::liveliness::LivelinessToken>,
+    /// The nodes here still running, which the status queryable lists.
+    running: Arc<Mutex<BTreeSet<String>>>,
+    /// Answers `segflow status` while the nodes run.
+    status: zenoh::query::Queryable<()>,
+}
+
+impl Announced {
+    async fn declare(
+        session: &zenoh::Session,
+        deployment: &Deployment,
+        prepared: &[Prepared],
+        peers: &Arc<Peers>,
+        options: &RunOptions,
+    ) -> Result<Announced, RunError> {
+        let mut tokens = Vec::new();
+        for Prepared { id, .. } in prepared {
+            let token = session
+                .liveliness()
+                .declare_token(token_key(&deployment.graph, id))
+                .await
+                .map_err(|e| {
+                    RunError::Transport(anyhow::anyhow!("cannot declare liveliness of `{id}`: {e}"))
+                })?;
+            tokens.push(token);
+        }
+        let running: Arc<Mutex<BTreeSet<String>>> =
+            Arc::new(Mutex::new(prepared.iter().map(|p| p.id.clone()).collect()));
+        let (known, remote_alive) = (running.clone(), peers.clone());
+        let key = status_key(&deployment.graph, &options.machine.replace('*', "all"));
+        let status = session
+            .declare_queryable(key)
+            .callback(move |query| {
+                let mut alive = remote_alive.alive();
+                alive.extend(lock(&known).iter().cloned());
+                let list: Vec<String> = alive.into_iter().collect();
+                if let Ok(json) = serde_json::to_string(&list)
+                    && let Err(e) = query.reply(query.key_expr().clone(), json).wait()
+                {
+                    tracing::debug!("status reply failed: {e}");
+                }
+            })
             .await
             .map_err(|e| {
-                RunError::Transport(anyhow::anyhow!("cannot declare liveliness of `{id}`: {e}"))
+                RunError::Transport(anyhow::anyhow!("cannot answer status queries: {e}"))
             })?;
-        tokens.push(token);
-    }
-    let running: Arc<Mutex<BTreeSet<String>>> =
-        Arc::new(Mutex::new(prepared.iter().map(|p| p.0.clone()).collect()));
-    let (known, remote_alive) = (running.clone(), peers.clone());
-    let _status = session
-        .declare_queryable(status_key(
-            &deployment.graph,
-            &options.machine.replace('*', "all"),
-        ))
-        .callback(move |query| {
-            let mut alive = remote_alive.alive();
-            alive.extend(
-                known
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .iter()
-                    .cloned(),
-            );
-            let list: Vec<String> = alive.into_iter().collect();
-            if let Ok(json) = serde_json::to_string(&list)
-                && let Err(e) = query.reply(query.key_expr().clone(), json).wait()
-            {
-                tracing::debug!("status reply failed: {e}");
-            }
+        Ok(Announced {
+            tokens,
+            running,
+            status,
         })
-        .await
-        .map_err(|e| RunError::Transport(anyhow::anyhow!("cannot answer status queries: {e}")))?;
+    }
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Waits until every remote node is alive and every remote consumer subscribed.
+async fn wait_for_peers(
+    peers: &Peers,
+    must_match: &[(String, Arc<AtomicBool>)],
+    share: &Share<'_>,
+    options: &RunOptions,
+) -> Result<(), RunError> {
     let waiting = Instant::now();
     let missing_error = |missing: Vec<(String, String)>| RunError::PeersMissing {
         waited: waiting.elapsed(),
@@ -823,7 +1029,7 @@ pub async fn run(
         endpoints: match &options.zenoh_config {
             Some(file) => format!("uses the Zenoh configuration {}", file.display()),
             None => {
-                let e = Endpoints::of(Some(zenoh_settings));
+                let e = Endpoints::of(Some(&share.zenoh));
                 format!(
                     "listens on [{}] and connects to [{}]",
                     e.listen.join(", "),
@@ -832,68 +1038,79 @@ pub async fn run(
             }
         },
     };
-    let mut ready = peers
+    peers
         .wait_all(options.peer_timeout, || options.stop.is_requested())
         .await
-        .map_err(missing_error);
+        .map_err(missing_error)?;
     while let Some((key, _)) = must_match.iter().find(|(_, m)| !m.load(Ordering::Acquire)) {
-        if ready.is_err() {
-            break;
-        }
         if waiting.elapsed() > options.peer_timeout || options.stop.is_requested() {
-            ready = Err(RunError::Transport(anyhow::anyhow!(
+            return Err(RunError::Transport(anyhow::anyhow!(
                 "the consumers of {key} are alive but their subscription never reached this machine"
             )));
-            break;
         }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    if let Err(not_ready) = ready {
-        // A program that failed to start is the better explanation of a missing node.
-        options.stop.request();
-        let outcomes = join(handles).await;
-        return Err(first_failure(outcomes).unwrap_or(not_ready));
-    }
+    Ok(())
+}
 
-    // Every subscriber exists before any node starts, so nothing sent is missed. A failing
-    // node raises the stop signal too, so the sources end and the rest of the graph drains.
-    for ((id, kind, is_source, mut node, mut out, mut inputs), token) in
-        prepared.into_iter().zip(tokens)
-    {
+/// Starts every node on its own thread. Every subscriber exists before any node starts, so
+/// nothing sent is missed. A failing node raises the stop signal too, so the sources end and
+/// the rest of the graph drains.
+fn spawn_nodes(
+    prepared: Vec<Prepared>,
+    tokens: Vec<zenoh::liveliness::LivelinessToken>,
+    remote_consumers: &mut HashMap<String, Vec<String>>,
+    peers: &Arc<Peers>,
+    running: &Arc<Mutex<BTreeSet<String>>>,
+    options: &RunOptions,
+) -> Vec<tokio::task::JoinHandle<NodeOutcome>> {
+    let mut handles = Vec::new();
+    for (mut p, token) in prepared.into_iter().zip(tokens) {
         let stop = options.stop.clone();
         let (peers, linger) = (peers.clone(), options.peer_timeout);
-        let consumers = remote_consumers.remove(&id).unwrap_or_default();
+        let consumers = remote_consumers.remove(&p.id).unwrap_or_default();
         let running = running.clone();
         handles.push(tokio::task::spawn_blocking(move || {
             let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
-                drive(node.as_mut(), &mut out, &mut inputs, &stop, is_source)
+                drive(
+                    p.node.as_mut(),
+                    &mut p.out,
+                    &mut p.inputs,
+                    &stop,
+                    p.is_source,
+                )
             }))
-            .unwrap_or_else(|p| Err(anyhow::anyhow!("panicked: {}", panic_message(p.as_ref()))));
+            .unwrap_or_else(|e| Err(anyhow::anyhow!("panicked: {}", panic_message(e.as_ref()))));
             if result.is_err() {
                 stop.request();
             }
             // Downstream nodes finish and flush even when this one failed.
-            out.end_all();
+            p.out.end_all();
             // The token says the node is alive to the other machines; it stays until the
             // remote consumers have finished with what was sent.
             peers.wait_gone(&consumers, linger);
-            running
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .remove(&id);
+            lock(&running).remove(&p.id);
             drop(token);
             NodeOutcome {
-                id,
-                kind: kind.to_owned(),
+                summary: p.node.summary(),
+                id: p.id,
+                kind: p.kind.to_owned(),
                 result,
-                summary: node.summary(),
             }
         }));
     }
-    let outcomes = join(handles).await;
-    let _ = session.close().await;
-    drop(socket_dir);
+    handles
+}
 
+/// The report of a run whose nodes have all finished, or why it failed.
+fn conclude(
+    deployment: &Deployment,
+    options: RunOptions,
+    started: Instant,
+    counted: Vec<CountedEdge>,
+    outcomes: Vec<NodeOutcome>,
+    peers: &Peers,
+) -> Result<RunReport, RunError> {
     let summaries = outcomes
         .iter()
         .filter_map(|o| Some((o.id.clone(), o.summary.clone()?)))
@@ -917,16 +1134,7 @@ pub async fn run(
         graph: deployment.graph.clone(),
         machine: options.machine,
         wall: started.elapsed(),
-        edges: edges
-            .into_iter()
-            .map(|(from, to, s)| EdgeReport {
-                from,
-                to,
-                messages: s.messages.load(Ordering::Relaxed),
-                samples: s.samples.load(Ordering::Relaxed),
-                dropped: s.dropped.load(Ordering::Relaxed),
-            })
-            .collect(),
+        edges: counted.into_iter().map(EdgeReport::of).collect(),
         summaries,
         stopped: options.stop.is_requested(),
     })

@@ -2,7 +2,7 @@
 //!
 //! ```sh
 //! pip install -r nodes/benches/peers/requirements.txt   # scikit-learn, hmmlearn
-//! cargo bench -p segflow-nodes --bench classes           # SEGFLOW_CLASSES_TRIALS=6 for a quick run
+//! cargo bench -p segflow-cli --bench classes           # SEGFLOW_CLASSES_TRIALS=6 for a quick run
 //! ```
 //!
 //! For each data set, its classes graph runs once (the release `segflow`, from the workspace
@@ -133,7 +133,7 @@ fn segflow_binary() -> Result<PathBuf, String> {
     if !binary.exists() {
         eprintln!("building {} …", binary.display());
         let built = Command::new(env!("CARGO"))
-            .args(["build", "--release", "-q", "-p", "segflow-nodes"])
+            .args(["build", "--release", "-q", "--bin", "segflow"])
             .current_dir(workspace())
             .status();
         if !matches!(built, Ok(s) if s.success()) || !binary.exists() {

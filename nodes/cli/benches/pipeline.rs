@@ -1,6 +1,6 @@
 //! Framework overhead against raw Zenoh, side by side in one run.
 //!
-//! `cargo bench -p segflow-nodes --bench pipeline` (add `-- --quick` for a short run).
+//! `cargo bench -p segflow-cli --bench pipeline` (add `-- --quick` for a short run).
 //!
 //! For chains of 1, 4 and 16 pass-through nodes and batches of 1, 64 and 1024 samples of 6
 //! channels it measures throughput (back-to-back sending) and latency (paced sending) through
@@ -388,9 +388,9 @@ fn machine() -> String {
 
 fn startup(quick: bool) {
     let bin = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/release/segflow");
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     if !bin.exists() {
-        println!("\n(start-up not measured: build `cargo build --release -p segflow-nodes` first)");
+        println!("\n(start-up not measured: build `cargo build --release --bin segflow` first)");
         return;
     }
     let out = tempfile::tempdir().expect("temp dir");

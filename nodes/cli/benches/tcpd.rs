@@ -1,7 +1,7 @@
 //! BOCPD on the TCPD series in `data/tcpd/`, scored as TCPDBench scores it (F1 with a margin of
 //! 5, covering), next to TCPDBench's published default-setting bocpd scores.
 //!
-//! `cargo bench -p segflow-nodes --bench tcpd`
+//! `cargo bench -p segflow-cli --bench tcpd`
 
 use std::path::Path;
 

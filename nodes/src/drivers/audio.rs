@@ -116,9 +116,9 @@ fn device_source(
 ) -> Result<AudioNode, ParamError> {
     Err(ParamError::field(
         "device",
-        "this segflow was built without sound-card support: rebuild with `cargo build \
-         --release --features audio-device` (needs the ALSA headers, Debian's libasound2-dev), \
-         or play a recording with `file`",
+        "this segflow was built without sound-card support: rebuild it with `cargo build \
+         --release --features segflow-cli/audio-device` (needs the ALSA headers, Debian's \
+         libasound2-dev), or play a recording with `file`",
     ))
 }
 
