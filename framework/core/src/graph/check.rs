@@ -2,15 +2,15 @@
 //! parameters valid, ports resolved, message kinds agreeing, no cycles, every node feeding a
 //! sink. Every problem is reported with its place in the file.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 
 use petgraph::graph::{DiGraph, NodeIndex};
 use serde::{Deserialize, Serialize};
 
-use super::spec::{GraphSpec, ParsedGraph, QueuePolicy, SpanMap};
+use super::spec::{GraphSpec, NodeSpec, ParsedGraph, QueuePolicy, SpanMap};
 use crate::diagnostic::{Diagnostic, LoadError, Span};
 use crate::message::MessageKind;
-use crate::registry::{BuildContext, DeclaredOutput, KindInfo, Registry};
+use crate::registry::{BuildContext, DeclaredOutput, InputPort, KindInfo, Registry};
 use crate::suggest::closest;
 
 /// A checked graph, nodes in topological order.
@@ -69,6 +69,7 @@ impl Graph {
     }
 }
 
+/// A wiring as written, before the node it names is known to exist.
 struct PendingWire {
     port: String,
     target: String,
@@ -103,93 +104,200 @@ pub fn check_with(
         sources,
         spans,
     } = parsed;
-    let mut diags = Vec::new();
-    let mut nodes: Vec<(CheckedNode, &KindInfo, Vec<PendingWire>)> = Vec::new();
+    let mut checker = Checker {
+        spec: &spec,
+        spans: &spans,
+        diags: Vec::new(),
+        faulty: HashSet::new(),
+        unknown_outputs: HashSet::new(),
+    };
+    let mut drafts: Vec<Draft> = spec
+        .nodes
+        .iter()
+        .filter_map(|node| checker.node(node, registry))
+        .collect();
+    // Wirings are resolved once every node's kind is known.
+    let resolved = checker.resolve(&drafts);
+    for (draft, inputs) in drafts.iter_mut().zip(resolved) {
+        draft.node.inputs = inputs;
+        checker.build(draft);
+    }
+    let mut diags = checker.diags;
+    let nodes: Vec<CheckedNode> = drafts.into_iter().map(|d| d.node).collect();
+    if diags.is_empty() {
+        structure(&nodes, &spans, &mut diags);
+    }
+    if diags.is_empty() && links == Links::Verify {
+        super::links::check_links(&nodes, &spec.zenoh, &spans, &mut diags);
+    }
+    if !diags.is_empty() {
+        return Err(LoadError {
+            sources,
+            diagnostics: diags,
+        });
+    }
+    let order = topological(&nodes);
+    let mut by_id: BTreeMap<String, CheckedNode> =
+        nodes.into_iter().map(|n| (n.id.clone(), n)).collect();
+    Ok(Graph {
+        name: spec.name,
+        description: spec.description,
+        zenoh: spec.zenoh,
+        on_peer_loss: spec.on_peer_loss,
+        nodes: order.iter().filter_map(|id| by_id.remove(id)).collect(),
+    })
+}
 
-    // Nodes with a problem already reported are not built, so one mistake gives one message.
-    let mut faulty: std::collections::HashSet<String> = std::collections::HashSet::new();
-    let mut unknown_outputs: std::collections::HashSet<String> = std::collections::HashSet::new();
-    for node in &spec.nodes {
-        let reported = diags.len();
-        let base = format!("nodes.{}", node.id);
+/// A node whose own table is checked, its wirings not yet resolved.
+struct Draft<'r> {
+    node: CheckedNode,
+    info: &'r KindInfo,
+    pending: Vec<PendingWire>,
+}
+
+/// A node's table split by its kind into parameters and wirings.
+struct Fields<'r> {
+    params: toml::Table,
+    wires: Vec<PendingWire>,
+    /// Names suggested for misspelt keys: their absence is the same mistake, not another.
+    suggested: Vec<&'r str>,
+}
+
+/// What a wiring may name: the nodes of a known kind, and (for messages) every node id.
+struct Producers<'p> {
+    known: HashMap<&'p str, &'p Draft<'p>>,
+    ids: Vec<&'p str>,
+}
+
+/// What the phases of a check share: the graph, and the problems found so far.
+struct Checker<'a> {
+    spec: &'a GraphSpec,
+    spans: &'a SpanMap,
+    diags: Vec<Diagnostic>,
+    /// Nodes with a problem already reported are not built, so one mistake gives one message.
+    faulty: HashSet<String>,
+    /// Nodes whose parameters name their outputs but do not parse: wirings to them cannot be
+    /// checked, and their parameter error is reported instead.
+    unknown_outputs: HashSet<String>,
+}
+
+impl Checker<'_> {
+    /// A node's kind and its own table; `None` when the kind is unknown.
+    fn node<'r>(&mut self, node: &NodeSpec, registry: &'r Registry) -> Option<Draft<'r>> {
         let Some(info) = registry.get(&node.kind) else {
-            diags.push(
+            self.diags.push(
                 Diagnostic::new(
                     format!("node `{}`: unknown node kind `{}`", node.id, node.kind),
-                    spans.value(&format!("{base}.kind")),
+                    self.spans.value(&format!("nodes.{}.kind", node.id)),
                 )
                 .expected("a registered kind (`segflow nodes` lists them)")
                 .did_you_mean(registry.closest(&node.kind)),
             );
-            continue;
+            return None;
         };
-        let mut params = toml::Table::new();
-        let mut wires = Vec::new();
-        // Names suggested for misspelt keys: their absence is the same mistake, not another.
-        let mut suggested: Vec<&str> = Vec::new();
+        let reported = self.diags.len();
+        let fields = self.fields(node, info);
+        self.missing(node, info, &fields.suggested);
+        if self.diags.len() > reported {
+            self.faulty.insert(node.id.clone());
+        }
+        let outputs = info.outputs_for(&fields.params).unwrap_or_else(|| {
+            self.unknown_outputs.insert(node.id.clone());
+            Vec::new()
+        });
+        Some(Draft {
+            node: CheckedNode {
+                id: node.id.clone(),
+                kind: node.kind.clone(),
+                machine: node.machine.clone(),
+                params: fields.params,
+                inputs: Vec::new(),
+                outputs,
+            },
+            info,
+            pending: fields.wires,
+        })
+    }
+
+    /// Each key of the node's table as an input wiring, a parameter, or a mistake.
+    fn fields<'r>(&mut self, node: &NodeSpec, info: &'r KindInfo) -> Fields<'r> {
+        let mut fields = Fields {
+            params: toml::Table::new(),
+            wires: Vec::new(),
+            suggested: Vec::new(),
+        };
         for (key, value) in &node.fields {
-            let path = format!("{base}.{key}");
+            let path = format!("nodes.{}.{key}", node.id);
             if let Some(port) = info.input(key) {
-                parse_wiring(
-                    &spec,
-                    &spans,
-                    &path,
-                    port.name,
-                    port.multiple,
-                    value,
-                    &mut wires,
-                    &mut diags,
-                );
+                let wires = self.wirings(&path, port, value);
+                fields.wires.extend(wires);
             } else if let Some(doc) = info.params.get(key) {
                 if let Some(v) = value.as_float().or(value.as_integer().map(|i| i as f64))
                     && let Err(expected) = doc.check_range(v)
                 {
-                    diags.push(
+                    self.diags.push(
                         Diagnostic::new(
                             format!(
                                 "node `{}`: parameter `{key}` = {value} is out of range",
                                 node.id
                             ),
-                            spans.value(&path),
+                            self.spans.value(&path),
                         )
                         .expected(expected),
                     );
                 }
-                params.insert(key.clone(), value.clone());
+                fields.params.insert(key.clone(), value.clone());
             } else {
-                let candidates: Vec<&str> = info
-                    .params
-                    .names()
-                    .chain(info.inputs.iter().map(|p| p.name))
-                    .collect();
-                let suggestion = closest(key, candidates.iter().copied());
-                suggested.extend(suggestion);
-                diags.push(
-                    Diagnostic::new(
-                        format!(
-                            "node `{}` ({}): unknown parameter `{key}`",
-                            node.id, info.kind
-                        ),
-                        spans.key(&path),
-                    )
-                    .expected(if candidates.is_empty() {
-                        format!("no parameters: {} takes none", info.kind)
-                    } else {
-                        format!("one of: {}", candidates.join(", "))
-                    })
-                    .did_you_mean(suggestion),
-                );
+                let suggestion = self.unknown_parameter(node, info, key, &path);
+                fields.suggested.extend(suggestion);
             }
         }
+        fields
+    }
+
+    /// Reports `key` as no parameter or input of the kind; returns the name it suggests.
+    fn unknown_parameter<'r>(
+        &mut self,
+        node: &NodeSpec,
+        info: &'r KindInfo,
+        key: &str,
+        path: &str,
+    ) -> Option<&'r str> {
+        let candidates: Vec<&str> = info
+            .params
+            .names()
+            .chain(info.inputs.iter().map(|p| p.name))
+            .collect();
+        let suggestion = closest(key, candidates.iter().copied());
+        self.diags.push(
+            Diagnostic::new(
+                format!(
+                    "node `{}` ({}): unknown parameter `{key}`",
+                    node.id, info.kind
+                ),
+                self.spans.key(path),
+            )
+            .expected(if candidates.is_empty() {
+                format!("no parameters: {} takes none", info.kind)
+            } else {
+                format!("one of: {}", candidates.join(", "))
+            })
+            .did_you_mean(suggestion),
+        );
+        suggestion
+    }
+
+    /// Required parameters and inputs the node leaves out (unless a misspelling was reported).
+    fn missing(&mut self, node: &NodeSpec, info: &KindInfo, suggested: &[&str]) {
         for doc in info.params.params.iter().filter(|p| p.default.is_none()) {
             if !node.fields.contains_key(&doc.name) && !suggested.contains(&doc.name.as_str()) {
-                diags.push(
+                self.diags.push(
                     Diagnostic::new(
                         format!(
                             "node `{}` ({}): missing parameter `{}`",
                             node.id, info.kind, doc.name
                         ),
-                        spans.node(&node.id),
+                        self.spans.node(&node.id),
                     )
                     .expected(format!("`{} = ...`: {}", doc.name, doc.description))
                     .help(format!(
@@ -201,13 +309,13 @@ pub fn check_with(
         }
         for port in info.inputs.iter().filter(|p| p.required) {
             if !node.fields.contains_key(port.name) && !suggested.contains(&port.name) {
-                diags.push(
+                self.diags.push(
                     Diagnostic::new(
                         format!(
                             "node `{}` ({}): input `{}` is not wired",
                             node.id, info.kind, port.name
                         ),
-                        spans.node(&node.id),
+                        self.spans.node(&node.id),
                     )
                     .expected(format!(
                         "`{} = \"<node>.<port>\"` carrying {}",
@@ -217,288 +325,268 @@ pub fn check_with(
                 );
             }
         }
-        if diags.len() > reported {
-            faulty.insert(node.id.clone());
-        }
-        let outputs = info.outputs_for(&params).unwrap_or_else(|| {
-            // Wirings to its outputs cannot be checked; its parameter error will be reported.
-            unknown_outputs.insert(node.id.clone());
-            Vec::new()
-        });
-        nodes.push((
-            CheckedNode {
-                id: node.id.clone(),
-                kind: node.kind.clone(),
-                machine: node.machine.clone(),
-                params,
-                inputs: Vec::new(),
-                outputs,
-            },
-            info,
-            wires,
-        ));
     }
 
-    // Resolve wirings now that every node's kind is known.
-    let kinds: HashMap<&str, (&KindInfo, &[DeclaredOutput])> = nodes
-        .iter()
-        .map(|(n, k, _)| (n.id.as_str(), (*k, n.outputs.as_slice())))
-        .collect();
-    let ids: Vec<&str> = spec.nodes.iter().map(|n| n.id.as_str()).collect();
-    let mut resolved: Vec<Vec<Wire>> = Vec::new();
-    for (node, info, pending) in &nodes {
-        let reported = diags.len();
-        let mut inputs = Vec::new();
-        for w in pending {
-            let Some((from_node, from_port)) = w.target.split_once('.') else {
-                diags.push(
+    /// The value of an input key: one wiring, or a list for a port that takes several.
+    fn wirings(&mut self, path: &str, port: &InputPort, value: &toml::Value) -> Vec<PendingWire> {
+        match value {
+            toml::Value::Array(items) if port.multiple => items
+                .iter()
+                .enumerate()
+                .filter_map(|(i, item)| self.wiring(&format!("{path}[{i}]"), port.name, item))
+                .collect(),
+            toml::Value::Array(_) => {
+                self.diags.push(
                     Diagnostic::new(
-                        format!(
-                            "node `{}`: input `{}` = \"{}\" is not a wiring",
-                            node.id, w.port, w.target
-                        ),
-                        w.span.clone(),
+                        format!("input `{}` takes one wiring, found a list", port.name),
+                        self.spans.value(path),
                     )
-                    .expected("\"<node>.<port>\", e.g. \"ft.out\""),
+                    .expected("a single \"<node>.<port>\""),
                 );
-                continue;
-            };
-            let Some((producer, outputs)) = kinds.get(from_node) else {
-                if !ids.contains(&from_node) {
-                    diags.push(
-                        Diagnostic::new(format!("node `{}`: input `{}` names node `{from_node}`, which the graph does not have", node.id, w.port), w.span.clone())
-                            .expected(format!("one of: {}", ids.join(", ")))
-                            .did_you_mean(closest(from_node, ids.iter().copied())),
-                    );
-                }
-                continue;
-            };
-            if unknown_outputs.contains(from_node) {
-                continue;
+                Vec::new()
             }
-            let Some(out) = outputs.iter().find(|o| o.port == from_port) else {
-                let outs: Vec<&str> = outputs.iter().map(|o| o.port.as_str()).collect();
-                diags.push(
-                    Diagnostic::new(
-                        format!("node `{}`: input `{}` names port `{from_port}` of `{from_node}` ({}), which has no such output", node.id, w.port, producer.kind),
-                        w.span.clone(),
-                    )
-                    .expected(if outs.is_empty() {
-                        format!("nothing: {} is a sink and has no outputs", producer.kind)
-                    } else {
-                        format!("one of: {}", outs.iter().map(|o| format!("{from_node}.{o}")).collect::<Vec<_>>().join(", "))
-                    })
-                    .did_you_mean(closest(from_port, outs.iter().copied()).map(|o| format!("{from_node}.{o}")).as_deref()),
-                );
-                continue;
-            };
-            let port = info
-                .input(&w.port)
-                .expect("pending wires name declared ports");
-            if !port.accepts(out.kind) {
-                diags.push(
-                    Diagnostic::new(
-                        format!(
-                            "node `{}`: input `{}` accepts {}, but `{from_node}.{from_port}` ({}) carries {}",
-                            node.id, w.port, port.accepts_text(), producer.kind, out.kind
-                        ),
-                        w.span.clone(),
-                    )
-                    .expected(format!("an output carrying {}", port.accepts_text())),
-                );
-                continue;
-            }
-            inputs.push(Wire {
-                port: w.port.clone(),
-                from_node: from_node.to_owned(),
-                from_port: from_port.to_owned(),
-                kind: out.kind,
-                queue_size: w.queue_size,
-                queue_policy: w.queue_policy,
-            });
+            v => self.wiring(path, port.name, v).into_iter().collect(),
         }
-        // Number inputs in port declaration order, then list order.
-        inputs.sort_by_key(|w| info.inputs.iter().position(|p| p.name == w.port));
-        if diags.len() > reported {
-            faulty.insert(node.id.clone());
-        }
-        resolved.push(inputs);
     }
-    for ((node, info, _), inputs) in nodes.iter_mut().zip(resolved) {
-        node.inputs = inputs;
-        if faulty.contains(&node.id) {
-            continue;
+
+    /// One wiring: `"<node>.<port>"`, or a table that also sets the queue.
+    fn wiring(&mut self, path: &str, port: &str, value: &toml::Value) -> Option<PendingWire> {
+        let mut wire = PendingWire {
+            port: port.to_owned(),
+            target: String::new(),
+            span: self.spans.value(path),
+            queue_size: self.spec.queue_size,
+            queue_policy: self.spec.queue_policy,
+        };
+        match value {
+            toml::Value::String(s) => wire.target = s.clone(),
+            toml::Value::Table(t) => {
+                for (key, v) in t {
+                    self.wiring_option(&mut wire, &format!("{path}.{key}"), key, v);
+                }
+                if wire.target.is_empty() {
+                    self.diags.push(
+                        Diagnostic::new(
+                            format!("wiring of `{port}` has no `from`"),
+                            self.spans.value(path),
+                        )
+                        .expected("`from = \"<node>.<port>\"`"),
+                    );
+                    return None;
+                }
+            }
+            other => {
+                self.diags.push(
+                    Diagnostic::new(format!("input `{port}` must name a producer, found a {}", other.type_str()), self.spans.value(path))
+                        .expected("\"<node>.<port>\" or { from = \"<node>.<port>\", queue_size = N, queue_policy = \"block\" }"),
+                );
+                return None;
+            }
+        }
+        Some(wire)
+    }
+
+    /// One key of a wiring table, set on `wire` or reported.
+    fn wiring_option(
+        &mut self,
+        wire: &mut PendingWire,
+        path: &str,
+        key: &str,
+        value: &toml::Value,
+    ) {
+        match (key, value) {
+            ("from", toml::Value::String(s)) => {
+                wire.target = s.clone();
+                wire.span = self.spans.value(path);
+            }
+            ("queue_size", toml::Value::Integer(n)) if (1..=1_048_576).contains(n) => {
+                wire.queue_size = *n as usize
+            }
+            ("queue_policy", toml::Value::String(p)) if p == "block" => {
+                wire.queue_policy = QueuePolicy::Block
+            }
+            ("queue_policy", toml::Value::String(p)) if p == "drop_oldest" => {
+                wire.queue_policy = QueuePolicy::DropOldest
+            }
+            ("from" | "queue_size" | "queue_policy", other) => {
+                let expected = match key {
+                    "from" => "a string \"<node>.<port>\"",
+                    "queue_size" => "an integer from 1 to 1048576",
+                    _ => "\"block\" or \"drop_oldest\"",
+                };
+                self.diags.push(
+                    Diagnostic::new(
+                        format!("wiring `{key}` = {other} is not valid"),
+                        self.spans.value(path),
+                    )
+                    .expected(expected),
+                );
+            }
+            _ => self.diags.push(
+                Diagnostic::new(
+                    format!("unknown wiring option `{key}`"),
+                    self.spans.key(path),
+                )
+                .expected("`from`, `queue_size` or `queue_policy`")
+                .did_you_mean(closest(key, ["from", "queue_size", "queue_policy"])),
+            ),
+        }
+    }
+
+    /// Every node's inputs, numbered as the node will see them.
+    fn resolve(&mut self, drafts: &[Draft]) -> Vec<Vec<Wire>> {
+        let producers = Producers {
+            known: drafts.iter().map(|d| (d.node.id.as_str(), d)).collect(),
+            ids: self.spec.nodes.iter().map(|n| n.id.as_str()).collect(),
+        };
+        drafts
+            .iter()
+            .map(|draft| self.inputs(draft, &producers))
+            .collect()
+    }
+
+    /// One node's wirings resolved against their producers.
+    fn inputs(&mut self, draft: &Draft, producers: &Producers) -> Vec<Wire> {
+        let reported = self.diags.len();
+        let mut inputs: Vec<Wire> = draft
+            .pending
+            .iter()
+            .filter_map(|w| self.wire(draft, w, producers))
+            .collect();
+        // Number inputs in port declaration order, then list order.
+        inputs.sort_by_key(|w| draft.info.inputs.iter().position(|p| p.name == w.port));
+        if self.diags.len() > reported {
+            self.faulty.insert(draft.node.id.clone());
+        }
+        inputs
+    }
+
+    /// One wiring as an edge, once its producer, port and message kind agree.
+    fn wire(&mut self, draft: &Draft, w: &PendingWire, producers: &Producers) -> Option<Wire> {
+        let node = &draft.node;
+        let Some((from_node, from_port)) = w.target.split_once('.') else {
+            self.diags.push(
+                Diagnostic::new(
+                    format!(
+                        "node `{}`: input `{}` = \"{}\" is not a wiring",
+                        node.id, w.port, w.target
+                    ),
+                    w.span.clone(),
+                )
+                .expected("\"<node>.<port>\", e.g. \"ft.out\""),
+            );
+            return None;
+        };
+        let Some(producer) = producers.known.get(from_node) else {
+            // A node of unknown kind is in `ids`: that mistake is reported already.
+            if !producers.ids.contains(&from_node) {
+                self.diags.push(
+                    Diagnostic::new(format!("node `{}`: input `{}` names node `{from_node}`, which the graph does not have", node.id, w.port), w.span.clone())
+                        .expected(format!("one of: {}", producers.ids.join(", ")))
+                        .did_you_mean(closest(from_node, producers.ids.iter().copied())),
+                );
+            }
+            return None;
+        };
+        if self.unknown_outputs.contains(from_node) {
+            return None;
+        }
+        let Some(out) = producer.node.outputs.iter().find(|o| o.port == from_port) else {
+            self.diags
+                .push(no_such_output(&node.id, w, producer, from_port));
+            return None;
+        };
+        let port = draft
+            .info
+            .input(&w.port)
+            .expect("pending wires name declared ports");
+        if !port.accepts(out.kind) {
+            self.diags.push(
+                Diagnostic::new(
+                    format!(
+                        "node `{}`: input `{}` accepts {}, but `{from_node}.{from_port}` ({}) carries {}",
+                        node.id, w.port, port.accepts_text(), producer.info.kind, out.kind
+                    ),
+                    w.span.clone(),
+                )
+                .expected(format!("an output carrying {}", port.accepts_text())),
+            );
+            return None;
+        }
+        Some(Wire {
+            port: w.port.clone(),
+            from_node: from_node.to_owned(),
+            from_port: from_port.to_owned(),
+            kind: out.kind,
+            queue_size: w.queue_size,
+            queue_policy: w.queue_policy,
+        })
+    }
+
+    /// Builds the node as a run would, so that the kind's own checks report here too; skipped
+    /// for a node with a problem reported already.
+    fn build(&mut self, draft: &Draft) {
+        let node = &draft.node;
+        if self.faulty.contains(&node.id) {
+            return;
         }
         let ctx = BuildContext {
             node_id: node.id.clone(),
-            graph: spec.name.clone(),
+            graph: self.spec.name.clone(),
             inputs: node.inputs.iter().map(|w| w.kind).collect(),
         };
-        let base = format!("nodes.{}", node.id);
-        if let Err(e) = info.build(node.params.clone(), &ctx) {
+        if let Err(e) = draft.info.build(node.params.clone(), &ctx) {
             let span = e
                 .field
                 .as_ref()
-                .and_then(|f| spans.value(&format!("{base}.{f}")))
-                .or(spans.node(&node.id));
+                .and_then(|f| self.spans.value(&format!("nodes.{}.{f}", node.id)))
+                .or(self.spans.node(&node.id));
             let what = e
                 .field
                 .as_ref()
                 .map(|f| format!("parameter `{f}`: "))
                 .unwrap_or_default();
-            diags.push(Diagnostic::new(
-                format!("node `{}` ({}): {what}{}", node.id, info.kind, e.message),
+            self.diags.push(Diagnostic::new(
+                format!(
+                    "node `{}` ({}): {what}{}",
+                    node.id, draft.info.kind, e.message
+                ),
                 span,
             ));
         }
     }
+}
 
-    if diags.is_empty() {
-        structure(&nodes, &spans, &mut diags);
-    }
-    if diags.is_empty() && links == Links::Verify {
-        let placed: Vec<(&str, Option<&str>, Vec<&str>)> = nodes
-            .iter()
-            .map(|(n, _, _)| {
-                let producers = n.inputs.iter().map(|w| w.from_node.as_str()).collect();
-                (n.id.as_str(), n.machine.as_deref(), producers)
-            })
-            .collect();
-        super::links::check_links(&placed, &spec.zenoh, &spans, &mut diags);
-    }
-    if !diags.is_empty() {
-        return Err(LoadError {
-            sources,
-            diagnostics: diags,
-        });
-    }
-    let order = topological(&nodes);
-    let mut by_id: BTreeMap<String, CheckedNode> = nodes
-        .into_iter()
-        .map(|(n, _, _)| (n.id.clone(), n))
+/// A wiring of node `consumer` names `port`, which `producer` does not have.
+fn no_such_output(consumer: &str, w: &PendingWire, producer: &Draft, port: &str) -> Diagnostic {
+    let (from_node, kind) = (&producer.node.id, producer.info.kind);
+    let outs: Vec<&str> = producer
+        .node
+        .outputs
+        .iter()
+        .map(|o| o.port.as_str())
         .collect();
-    Ok(Graph {
-        name: spec.name,
-        description: spec.description,
-        zenoh: spec.zenoh,
-        on_peer_loss: spec.on_peer_loss,
-        nodes: order.iter().filter_map(|id| by_id.remove(id)).collect(),
+    Diagnostic::new(
+        format!("node `{consumer}`: input `{}` names port `{port}` of `{from_node}` ({kind}), which has no such output", w.port),
+        w.span.clone(),
+    )
+    .expected(if outs.is_empty() {
+        format!("nothing: {kind} is a sink and has no outputs")
+    } else {
+        format!("one of: {}", outs.iter().map(|o| format!("{from_node}.{o}")).collect::<Vec<_>>().join(", "))
     })
+    .did_you_mean(closest(port, outs.iter().copied()).map(|o| format!("{from_node}.{o}")).as_deref())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn parse_wiring(
-    spec: &GraphSpec,
-    spans: &SpanMap,
-    path: &str,
-    port: &str,
-    multiple: bool,
-    value: &toml::Value,
-    out: &mut Vec<PendingWire>,
-    diags: &mut Vec<Diagnostic>,
-) {
-    let one = |v: &toml::Value,
-               path: &str,
-               out: &mut Vec<PendingWire>,
-               diags: &mut Vec<Diagnostic>| {
-        let mut wire = PendingWire {
-            port: port.to_owned(),
-            target: String::new(),
-            span: spans.value(path),
-            queue_size: spec.queue_size,
-            queue_policy: spec.queue_policy,
-        };
-        match v {
-            toml::Value::String(s) => wire.target = s.clone(),
-            toml::Value::Table(t) => {
-                for (k, v) in t {
-                    let kpath = format!("{path}.{k}");
-                    match (k.as_str(), v) {
-                        ("from", toml::Value::String(s)) => {
-                            wire.target = s.clone();
-                            wire.span = spans.value(&kpath);
-                        }
-                        ("queue_size", toml::Value::Integer(n)) if (1..=1_048_576).contains(n) => {
-                            wire.queue_size = *n as usize
-                        }
-                        ("queue_policy", toml::Value::String(p)) if p == "block" => {
-                            wire.queue_policy = QueuePolicy::Block
-                        }
-                        ("queue_policy", toml::Value::String(p)) if p == "drop_oldest" => {
-                            wire.queue_policy = QueuePolicy::DropOldest
-                        }
-                        ("from" | "queue_size" | "queue_policy", other) => {
-                            let expected = match k.as_str() {
-                                "from" => "a string \"<node>.<port>\"",
-                                "queue_size" => "an integer from 1 to 1048576",
-                                _ => "\"block\" or \"drop_oldest\"",
-                            };
-                            diags.push(
-                                Diagnostic::new(
-                                    format!("wiring `{k}` = {other} is not valid"),
-                                    spans.value(&kpath),
-                                )
-                                .expected(expected),
-                            );
-                        }
-                        _ => diags.push(
-                            Diagnostic::new(
-                                format!("unknown wiring option `{k}`"),
-                                spans.key(&kpath),
-                            )
-                            .expected("`from`, `queue_size` or `queue_policy`")
-                            .did_you_mean(closest(k, ["from", "queue_size", "queue_policy"])),
-                        ),
-                    }
-                }
-                if wire.target.is_empty() {
-                    diags.push(
-                        Diagnostic::new(
-                            format!("wiring of `{port}` has no `from`"),
-                            spans.value(path),
-                        )
-                        .expected("`from = \"<node>.<port>\"`"),
-                    );
-                    return;
-                }
-            }
-            other => {
-                diags.push(
-                    Diagnostic::new(format!("input `{port}` must name a producer, found a {}", other.type_str()), spans.value(path))
-                        .expected("\"<node>.<port>\" or { from = \"<node>.<port>\", queue_size = N, queue_policy = \"block\" }"),
-                );
-                return;
-            }
-        }
-        out.push(wire);
-    };
-    match value {
-        toml::Value::Array(items) if multiple => {
-            for (i, item) in items.iter().enumerate() {
-                one(item, &format!("{path}[{i}]"), out, diags);
-            }
-        }
-        toml::Value::Array(_) => diags.push(
-            Diagnostic::new(
-                format!("input `{port}` takes one wiring, found a list"),
-                spans.value(path),
-            )
-            .expected("a single \"<node>.<port>\""),
-        ),
-        v => one(v, path, out, diags),
-    }
-}
-
-/// Cycles and nodes whose output reaches no sink.
 /// The wiring as petgraph; node weights are positions in `nodes`.
-fn dag(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)]) -> DiGraph<usize, ()> {
+fn dag(nodes: &[CheckedNode]) -> DiGraph<usize, ()> {
     let mut g: DiGraph<usize, ()> = DiGraph::new();
     let index: HashMap<&str, NodeIndex> = nodes
         .iter()
         .enumerate()
-        .map(|(i, (n, _, _))| (n.id.as_str(), g.add_node(i)))
+        .map(|(i, n)| (n.id.as_str(), g.add_node(i)))
         .collect();
-    for (n, _, _) in nodes {
+    for n in nodes {
         for w in &n.inputs {
             g.add_edge(index[w.from_node.as_str()], index[n.id.as_str()], ());
         }
@@ -506,16 +594,13 @@ fn dag(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)]) -> DiGraph<usize, (
     g
 }
 
-fn structure(
-    nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)],
-    spans: &SpanMap,
-    diags: &mut Vec<Diagnostic>,
-) {
+/// Cycles and nodes whose output reaches no sink.
+fn structure(nodes: &[CheckedNode], spans: &SpanMap, diags: &mut Vec<Diagnostic>) {
     let g = dag(nodes);
     for scc in petgraph::algo::tarjan_scc(&g) {
         let self_loop = scc.len() == 1 && g.contains_edge(scc[0], scc[0]);
         if scc.len() > 1 || self_loop {
-            let mut ids: Vec<&str> = scc.iter().map(|i| nodes[g[*i]].0.id.as_str()).collect();
+            let mut ids: Vec<&str> = scc.iter().map(|i| nodes[g[*i]].id.as_str()).collect();
             ids.reverse();
             let first = ids[0];
             ids.push(first);
@@ -532,7 +617,7 @@ fn structure(
     let sinks: Vec<NodeIndex> = nodes
         .iter()
         .enumerate()
-        .filter(|(_, (n, _, _))| n.outputs.is_empty())
+        .filter(|(_, n)| n.outputs.is_empty())
         .map(|(i, _)| NodeIndex::new(i))
         .collect();
     if sinks.is_empty() {
@@ -553,14 +638,14 @@ fn structure(
             reaches[i.index()] = true;
         }
     }
-    for ((n, k, _), ok) in nodes.iter().zip(reaches) {
+    for (n, ok) in nodes.iter().zip(reaches) {
         if !ok {
             let port = n.outputs.first().map(|o| o.port.as_str()).unwrap_or("out");
             diags.push(
                 Diagnostic::new(
                     format!(
                         "node `{}` ({}) has no path to a sink: its output would be lost",
-                        n.id, k.kind
+                        n.id, n.kind
                     ),
                     spans.node(&n.id),
                 )
@@ -574,14 +659,362 @@ fn structure(
     }
 }
 
-fn topological(nodes: &[(CheckedNode, &KindInfo, Vec<PendingWire>)]) -> Vec<String> {
+fn topological(nodes: &[CheckedNode]) -> Vec<String> {
     let g = dag(nodes);
     petgraph::algo::toposort(&g, None)
-        .map(|order| {
-            order
-                .into_iter()
-                .map(|i| nodes[g[i]].0.id.clone())
-                .collect()
-        })
-        .unwrap_or_else(|_| nodes.iter().map(|(n, _, _)| n.id.clone()).collect())
+        .map(|order| order.into_iter().map(|i| nodes[g[i]].id.clone()).collect())
+        .unwrap_or_else(|_| nodes.iter().map(|n| n.id.clone()).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::plan::{Congestion, plan};
+    use crate::graph::{load_str, load_str_with};
+    use crate::node::Node;
+    use crate::params::ParamError;
+    use crate::registry::{NodeKind, OutputPort};
+
+    /// The parameters of a stub kind that takes none.
+    #[derive(Serialize, Deserialize, schemars::JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    struct NoParams {}
+
+    /// Parameters of `test.detect`.
+    #[derive(Serialize, Deserialize, schemars::JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    struct DetectParams {
+        /// Decision threshold.
+        #[schemars(range(min = 0.0, max = 1.0))]
+        threshold: f64,
+        /// Smoothing window in samples, odd; default 1.
+        #[serde(default = "one")]
+        window: usize,
+    }
+
+    fn one() -> usize {
+        1
+    }
+
+    const SAMPLES: OutputPort = OutputPort {
+        name: "out",
+        kind: MessageKind::Samples,
+        doc: "",
+    };
+
+    struct Source;
+    struct Filter;
+    struct Detect;
+    struct Sink;
+    impl Node for Source {}
+    impl Node for Filter {}
+    impl Node for Detect {}
+    impl Node for Sink {}
+
+    impl NodeKind for Source {
+        type Params = NoParams;
+        const KIND: &'static str = "test.source";
+        const SUMMARY: &'static str = "emits samples";
+        const INPUTS: &'static [InputPort] = &[];
+        const OUTPUTS: &'static [OutputPort] = &[SAMPLES];
+        fn build(_: NoParams, _: &BuildContext) -> Result<Self, ParamError> {
+            Ok(Source)
+        }
+    }
+
+    impl NodeKind for Filter {
+        type Params = NoParams;
+        const KIND: &'static str = "test.filter";
+        const SUMMARY: &'static str = "samples in, samples out";
+        const INPUTS: &'static [InputPort] =
+            &[InputPort::new("input", &[MessageKind::Samples], "")];
+        const OUTPUTS: &'static [OutputPort] = &[SAMPLES];
+        fn build(_: NoParams, _: &BuildContext) -> Result<Self, ParamError> {
+            Ok(Filter)
+        }
+    }
+
+    impl NodeKind for Detect {
+        type Params = DetectParams;
+        const KIND: &'static str = "test.detect";
+        const SUMMARY: &'static str = "samples in, change points out";
+        const INPUTS: &'static [InputPort] =
+            &[InputPort::new("input", &[MessageKind::Samples], "")];
+        const OUTPUTS: &'static [OutputPort] = &[OutputPort {
+            name: "out",
+            kind: MessageKind::ChangePoints,
+            doc: "",
+        }];
+        fn build(params: DetectParams, _: &BuildContext) -> Result<Self, ParamError> {
+            if params.window.is_multiple_of(2) {
+                return Err(ParamError::field("window", "must be odd"));
+            }
+            Ok(Detect)
+        }
+    }
+
+    impl NodeKind for Sink {
+        type Params = NoParams;
+        const KIND: &'static str = "test.sink";
+        const SUMMARY: &'static str = "keeps change points";
+        const INPUTS: &'static [InputPort] =
+            &[InputPort::new("input", &[MessageKind::ChangePoints], "")];
+        const OUTPUTS: &'static [OutputPort] = &[];
+        fn build(_: NoParams, _: &BuildContext) -> Result<Self, ParamError> {
+            Ok(Sink)
+        }
+    }
+
+    fn registry() -> Registry {
+        let mut r = Registry::new();
+        r.register::<Source>()
+            .register::<Filter>()
+            .register::<Detect>()
+            .register::<Sink>();
+        r
+    }
+
+    /// The sink comes first in the file, so that the checked order differs from the file's.
+    const VALID: &str = r#"[graph]
+name = "g"
+
+[nodes.sink]
+kind = "test.sink"
+input = "det.out"
+
+[nodes.src]
+kind = "test.source"
+
+[nodes.lpf]
+kind = "test.filter"
+input = "src.out"
+
+[nodes.det]
+kind = "test.detect"
+threshold = 0.5
+input = { from = "lpf.out", queue_size = 8, queue_policy = "drop_oldest" }
+"#;
+
+    /// `VALID` with `from` replaced by `to`, which must be in it.
+    fn valid_with(from: &str, to: &str) -> String {
+        assert!(VALID.contains(from), "`{from}` is not in the valid graph");
+        VALID.replace(from, to)
+    }
+
+    /// The problems found, one line each: `file:line:col: message (expected …); help`.
+    fn problems(text: &str) -> Vec<String> {
+        match load_str("g.toml", text, &[], &registry()) {
+            Ok(graph) => panic!("expected problems, the graph checked: {graph:#?}"),
+            Err(e) => e.messages(),
+        }
+    }
+
+    #[test]
+    fn a_valid_graph_checks_and_plans() {
+        let graph = load_str("g.toml", VALID, &[], &registry()).expect("valid");
+        let ids: Vec<&str> = graph.nodes.iter().map(|n| n.id.as_str()).collect();
+        assert_eq!(ids, ["src", "lpf", "det", "sink"]);
+        let det = graph.node("det").unwrap();
+        assert_eq!(det.kind, "test.detect");
+        assert_eq!(det.params, toml::toml! { threshold = 0.5 });
+        assert_eq!(
+            det.inputs,
+            [Wire {
+                port: "input".into(),
+                from_node: "lpf".into(),
+                from_port: "out".into(),
+                kind: MessageKind::Samples,
+                queue_size: 8,
+                queue_policy: QueuePolicy::DropOldest,
+            }]
+        );
+        assert_eq!(graph.node("lpf").unwrap().inputs[0].queue_size, 64);
+
+        let deployment = plan(&graph);
+        assert_eq!(deployment.machine_names(), ["default"]);
+        let edges: Vec<(&str, &str, &str)> = deployment
+            .edges
+            .iter()
+            .map(|e| (e.key.as_str(), e.from.as_str(), e.to.as_str()))
+            .collect();
+        assert_eq!(
+            edges,
+            [
+                ("segflow/g/src/out", "src.out", "lpf.input"),
+                ("segflow/g/lpf/out", "lpf.out", "det.input"),
+                ("segflow/g/det/out", "det.out", "sink.input"),
+            ]
+        );
+        let lpf = deployment.node("lpf").unwrap();
+        assert_eq!(lpf.outputs[0].key, "segflow/g/lpf/out");
+        // Its one consumer drops the oldest, so the publisher may drop too.
+        assert_eq!(lpf.outputs[0].congestion, Congestion::Drop);
+        assert_eq!(
+            deployment.node("src").unwrap().outputs[0].congestion,
+            Congestion::Block
+        );
+        assert_eq!(
+            deployment.node("det").unwrap().inputs[0].key,
+            "segflow/g/lpf/out"
+        );
+    }
+
+    #[test]
+    fn an_unknown_kind_is_named_with_a_suggestion_and_reported_once() {
+        // The sink's wiring to `det` is not reported again.
+        assert_eq!(
+            problems(&valid_with("\"test.detect\"", "\"test.detekt\"")),
+            ["g.toml:16:8: node `det`: unknown node kind `test.detekt` \
+              (expected a registered kind (`segflow nodes` lists them)); \
+              did you mean `test.detect`?"]
+        );
+    }
+
+    #[test]
+    fn a_wiring_to_an_unknown_node_or_port_lists_what_there_is() {
+        assert_eq!(
+            problems(&valid_with("\"src.out\"", "\"srcc.out\"")),
+            [
+                "g.toml:13:9: node `lpf`: input `input` names node `srcc`, which the graph does \
+              not have (expected one of: sink, src, lpf, det); did you mean `src`?"
+            ]
+        );
+        assert_eq!(
+            problems(&valid_with("\"src.out\"", "\"src.output\"")),
+            [
+                "g.toml:13:9: node `lpf`: input `input` names port `output` of `src` \
+              (test.source), which has no such output (expected one of: src.out); \
+              did you mean `src.out`?"
+            ]
+        );
+        assert_eq!(
+            problems(&valid_with("\"src.out\"", "\"sink.out\"")),
+            [
+                "g.toml:13:9: node `lpf`: input `input` names port `out` of `sink` (test.sink), \
+              which has no such output (expected nothing: test.sink is a sink and has no \
+              outputs)"
+            ]
+        );
+    }
+
+    #[test]
+    fn a_port_refuses_the_wrong_message_kind() {
+        assert_eq!(
+            problems(&valid_with("input = \"det.out\"", "input = \"lpf.out\"")),
+            [
+                "g.toml:6:9: node `sink`: input `input` accepts change_points, but `lpf.out` \
+              (test.filter) carries samples (expected an output carrying change_points)"
+            ]
+        );
+    }
+
+    #[test]
+    fn a_required_input_must_be_wired() {
+        assert_eq!(
+            problems(&valid_with("input = \"src.out\"\n", "")),
+            [
+                "g.toml:11:8: node `lpf` (test.filter): input `input` is not wired \
+              (expected `input = \"<node>.<port>\"` carrying samples)"
+            ]
+        );
+    }
+
+    #[test]
+    fn a_cycle_is_refused_at_its_first_node() {
+        let text = valid_with("input = \"src.out\"", "input = \"lpf2.out\"")
+            + "\n[nodes.lpf2]\nkind = \"test.filter\"\ninput = \"lpf.out\"\n";
+        assert_eq!(
+            problems(&text),
+            [
+                "g.toml:11:8: the graph has a cycle: lpf -> lpf2 -> lpf (expected a graph \
+              without cycles (data flows from sources to sinks)); feedback loops are not \
+              supported; break the cycle by removing one of its wirings"
+            ]
+        );
+    }
+
+    #[test]
+    fn parameters_are_checked_by_name_range_and_kind() {
+        // The misspelt `threshold` is not reported missing as well.
+        assert_eq!(
+            problems(&valid_with("threshold = 0.5", "treshold = 0.5")),
+            [
+                "g.toml:17:1: node `det` (test.detect): unknown parameter `treshold` \
+              (expected one of: threshold, window, input); did you mean `threshold`?"
+            ]
+        );
+        assert_eq!(
+            problems(&valid_with("threshold = 0.5\n", "")),
+            [
+                "g.toml:15:8: node `det` (test.detect): missing parameter `threshold` \
+              (expected `threshold = ...`: Decision threshold.); \
+              add `threshold = <number>` to [nodes.det]"
+            ]
+        );
+        assert_eq!(
+            problems(&valid_with("threshold = 0.5", "threshold = 2")),
+            [
+                "g.toml:17:13: node `det`: parameter `threshold` = 2 is out of range \
+              (expected a value >= 0 and <= 1)"
+            ]
+        );
+        // The kind's own refusal, pointed at the parameter it names.
+        assert_eq!(
+            problems(&valid_with(
+                "threshold = 0.5",
+                "threshold = 0.5\nwindow = 4"
+            )),
+            ["g.toml:18:10: node `det` (test.detect): parameter `window`: must be odd"]
+        );
+    }
+
+    #[test]
+    fn wiring_tables_are_checked_option_by_option() {
+        assert_eq!(
+            problems(&valid_with(
+                "queue_size = 8, queue_policy",
+                "queue_size = 0, queue_polcy"
+            )),
+            [
+                "g.toml:18:45: unknown wiring option `queue_polcy` \
+                 (expected `from`, `queue_size` or `queue_policy`); did you mean `queue_policy`?",
+                "g.toml:18:42: wiring `queue_size` = 0 is not valid \
+                 (expected an integer from 1 to 1048576)",
+            ]
+        );
+        assert_eq!(
+            problems(&valid_with("input = \"src.out\"", "input = [\"src.out\"]")),
+            ["g.toml:13:9: input `input` takes one wiring, found a list \
+              (expected a single \"<node>.<port>\")"]
+        );
+    }
+
+    #[test]
+    fn links_between_machines_are_verified_unless_trusted() {
+        let text = valid_with(
+            "kind = \"test.sink\"",
+            "kind = \"test.sink\"\nmachine = \"gpu\"",
+        );
+        assert_eq!(
+            problems(&text),
+            [
+                "machines `default` and `gpu` exchange data (det -> sink) but neither connects to \
+              an endpoint the other listens on (expected a direct Zenoh link: Zenoh peers do \
+              not relay for each other); add e.g. `listen = [\"tcp/0.0.0.0:7447\"]` to \
+              [zenoh.default] and `connect = [\"tcp/<address of default>:7447\"]` to \
+              [zenoh.gpu]"
+            ]
+        );
+        let graph = load_str_with("g.toml", &text, &[], &registry(), Links::Trust)
+            .expect("links are not verified");
+        let deployment = plan(&graph);
+        assert_eq!(deployment.machine_names(), ["default", "gpu"]);
+        let crossing: Vec<&str> = deployment
+            .edges
+            .iter()
+            .filter(|e| e.crosses_machines())
+            .map(|e| e.to.as_str())
+            .collect();
+        assert_eq!(crossing, ["sink.input"]);
+    }
 }

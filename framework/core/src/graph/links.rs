@@ -4,6 +4,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
+use super::check::CheckedNode;
 use super::plan::DEFAULT_MACHINE;
 use super::spec::SpanMap;
 use crate::diagnostic::Diagnostic;
@@ -76,58 +77,45 @@ fn linked(a: &Endpoints, b: &Endpoints) -> bool {
     one_way(a, b) || one_way(b, a)
 }
 
-/// Checks `[zenoh.*]` names and the links between machines that exchange data. `nodes` are
-/// `(id, machine, producer ids)`.
+/// Checks `[zenoh.*]` names and the links between machines that exchange data.
 pub fn check_links(
-    nodes: &[(&str, Option<&str>, Vec<&str>)],
+    nodes: &[CheckedNode],
     zenoh: &toml::Table,
     spans: &SpanMap,
     diags: &mut Vec<Diagnostic>,
 ) {
     let machine_of: BTreeMap<&str, &str> = nodes
         .iter()
-        .map(|(id, m, _)| (*id, m.unwrap_or(DEFAULT_MACHINE)))
+        .map(|n| {
+            (
+                n.id.as_str(),
+                n.machine.as_deref().unwrap_or(DEFAULT_MACHINE),
+            )
+        })
         .collect();
     let machines: BTreeSet<&str> = machine_of.values().copied().collect();
-    for (name, value) in zenoh {
-        if !machines.contains(name.as_str()) {
-            diags.push(
-                Diagnostic::new(
-                    format!("[zenoh.{name}] configures a machine that runs no node"),
-                    spans.key(&format!("zenoh.{name}")),
-                )
-                .expected(format!(
-                    "one of the graph's machines: {}",
-                    machines.iter().copied().collect::<Vec<_>>().join(", ")
-                ))
-                .did_you_mean(closest(name, machines.iter().copied())),
-            );
-        } else if !value.is_table() {
-            diags.push(
-                Diagnostic::new(
-                    format!("`zenoh.{name}` must be a table"),
-                    spans.value(&format!("zenoh.{name}")),
-                )
-                .expected("mode, listen, connect and other Zenoh settings"),
-            );
-        }
-    }
+    check_machine_tables(&machines, zenoh, spans, diags);
     // Each pair of machines once, named producer first as its first edge has it.
-    let mut pairs: BTreeMap<(&str, &str), (&str, &str, BTreeSet<String>)> = BTreeMap::new();
-    for (id, _, producers) in nodes {
-        for p in producers {
+    let mut pairs: BTreeMap<(&str, &str), Exchange> = BTreeMap::new();
+    for node in nodes {
+        let id = node.id.as_str();
+        for p in node.inputs.iter().map(|w| w.from_node.as_str()) {
             let (pm, cm) = (machine_of[p], machine_of[id]);
             if pm != cm {
                 let key = if pm < cm { (pm, cm) } else { (cm, pm) };
                 pairs
                     .entry(key)
-                    .or_insert((pm, cm, BTreeSet::new()))
-                    .2
+                    .or_insert(Exchange {
+                        a: pm,
+                        b: cm,
+                        edges: BTreeSet::new(),
+                    })
+                    .edges
                     .insert(format!("{p} -> {id}"));
             }
         }
     }
-    for (a, b, edges) in pairs.into_values() {
+    for Exchange { a, b, edges } in pairs.into_values() {
         let (ea, eb) = (
             Endpoints::of(zenoh.get(a).and_then(toml::Value::as_table)),
             Endpoints::of(zenoh.get(b).and_then(toml::Value::as_table)),
@@ -148,6 +136,46 @@ pub fn check_links(
                 .help(format!(
                     "add e.g. `listen = [\"tcp/0.0.0.0:7447\"]` to [zenoh.{a}] and `connect = [\"tcp/<address of {a}>:7447\"]` to [zenoh.{b}]"
                 )),
+            );
+        }
+    }
+}
+
+/// Two machines that exchange data, `a` the machine of the first producer found.
+struct Exchange<'a> {
+    a: &'a str,
+    b: &'a str,
+    /// `producer -> consumer` for every edge between them.
+    edges: BTreeSet<String>,
+}
+
+/// Each `[zenoh.<machine>]` must configure a machine of the graph, with a table.
+fn check_machine_tables(
+    machines: &BTreeSet<&str>,
+    zenoh: &toml::Table,
+    spans: &SpanMap,
+    diags: &mut Vec<Diagnostic>,
+) {
+    for (name, value) in zenoh {
+        if !machines.contains(name.as_str()) {
+            diags.push(
+                Diagnostic::new(
+                    format!("[zenoh.{name}] configures a machine that runs no node"),
+                    spans.key(&format!("zenoh.{name}")),
+                )
+                .expected(format!(
+                    "one of the graph's machines: {}",
+                    machines.iter().copied().collect::<Vec<_>>().join(", ")
+                ))
+                .did_you_mean(closest(name, machines.iter().copied())),
+            );
+        } else if !value.is_table() {
+            diags.push(
+                Diagnostic::new(
+                    format!("`zenoh.{name}` must be a table"),
+                    spans.value(&format!("zenoh.{name}")),
+                )
+                .expected("mode, listen, connect and other Zenoh settings"),
             );
         }
     }

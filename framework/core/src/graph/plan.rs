@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::check::Graph;
+use super::check::{CheckedNode, Graph};
 use super::spec::QueuePolicy;
 use crate::message::MessageKind;
 
@@ -138,67 +138,18 @@ impl Deployment {
 
 /// Places the nodes and names the keys.
 pub fn plan(graph: &Graph) -> Deployment {
-    let machine_of = |id: &str| {
-        graph
-            .node(id)
-            .and_then(|n| n.machine.clone())
-            .unwrap_or_else(|| DEFAULT_MACHINE.to_owned())
-    };
     let mut machines: Vec<MachinePlan> = Vec::new();
     let mut edges = Vec::new();
     for node in &graph.nodes {
-        let machine = machine_of(&node.id);
-        let consumers: Vec<QueuePolicy> = graph
-            .nodes
-            .iter()
-            .flat_map(|n| n.inputs.iter().filter(|w| w.from_node == node.id))
-            .map(|w| w.queue_policy)
-            .collect();
-        let congestion =
-            if consumers.iter().all(|p| *p == QueuePolicy::DropOldest) && !consumers.is_empty() {
-                Congestion::Drop
-            } else {
-                Congestion::Block
-            };
-        let outputs = node
-            .outputs
-            .iter()
-            .map(|o| PlannedOutput {
-                port: o.port.clone(),
-                kind: o.kind,
-                key: output_key(&graph.name, &node.id, &o.port),
-                congestion,
-            })
-            .collect();
-        let inputs = node
-            .inputs
-            .iter()
-            .map(|w| {
-                let key = output_key(&graph.name, &w.from_node, &w.from_port);
-                edges.push(PlannedEdge {
-                    key: key.clone(),
-                    from: format!("{}.{}", w.from_node, w.from_port),
-                    to: format!("{}.{}", node.id, w.port),
-                    from_machine: machine_of(&w.from_node),
-                    to_machine: machine.clone(),
-                });
-                PlannedInput {
-                    port: w.port.clone(),
-                    key,
-                    from: format!("{}.{}", w.from_node, w.from_port),
-                    kind: w.kind,
-                    queue_size: w.queue_size,
-                    queue_policy: w.queue_policy,
-                }
-            })
-            .collect();
-        let planned = PlannedNode {
-            id: node.id.clone(),
-            kind: node.kind.clone(),
-            params: node.params.clone(),
-            inputs,
-            outputs,
-        };
+        let machine = machine_of(graph, &node.id);
+        edges.extend(node.inputs.iter().map(|w| PlannedEdge {
+            key: output_key(&graph.name, &w.from_node, &w.from_port),
+            from: format!("{}.{}", w.from_node, w.from_port),
+            to: format!("{}.{}", node.id, w.port),
+            from_machine: machine_of(graph, &w.from_node),
+            to_machine: machine.clone(),
+        }));
+        let planned = planned_node(graph, node);
         match machines.iter_mut().find(|m| m.name == machine) {
             Some(m) => m.nodes.push(planned),
             None => machines.push(MachinePlan {
@@ -219,5 +170,59 @@ pub fn plan(graph: &Graph) -> Deployment {
         machines,
         edges,
         on_peer_loss: graph.on_peer_loss,
+    }
+}
+
+fn machine_of(graph: &Graph, id: &str) -> String {
+    graph
+        .node(id)
+        .and_then(|n| n.machine.clone())
+        .unwrap_or_else(|| DEFAULT_MACHINE.to_owned())
+}
+
+/// A node with the keys it subscribes to and publishes on.
+fn planned_node(graph: &Graph, node: &CheckedNode) -> PlannedNode {
+    let congestion = congestion(graph, &node.id);
+    PlannedNode {
+        id: node.id.clone(),
+        kind: node.kind.clone(),
+        params: node.params.clone(),
+        inputs: node
+            .inputs
+            .iter()
+            .map(|w| PlannedInput {
+                port: w.port.clone(),
+                key: output_key(&graph.name, &w.from_node, &w.from_port),
+                from: format!("{}.{}", w.from_node, w.from_port),
+                kind: w.kind,
+                queue_size: w.queue_size,
+                queue_policy: w.queue_policy,
+            })
+            .collect(),
+        outputs: node
+            .outputs
+            .iter()
+            .map(|o| PlannedOutput {
+                port: o.port.clone(),
+                kind: o.kind,
+                key: output_key(&graph.name, &node.id, &o.port),
+                congestion,
+            })
+            .collect(),
+    }
+}
+
+/// A publisher may drop only when every consumer of the node drops its oldest anyway.
+fn congestion(graph: &Graph, id: &str) -> Congestion {
+    let consumers: Vec<QueuePolicy> = graph
+        .nodes
+        .iter()
+        .flat_map(|n| n.inputs.iter().filter(|w| w.from_node == id))
+        .map(|w| w.queue_policy)
+        .collect();
+    if consumers.iter().all(|p| *p == QueuePolicy::DropOldest) && !consumers.is_empty() {
+        Congestion::Drop
+    } else {
+        Congestion::Block
     }
 }

@@ -2,6 +2,7 @@
 //! key and value so later stages can point at mistakes.
 
 use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use toml::de::{DeTable, DeValue};
@@ -280,129 +281,214 @@ pub fn is_key_chunk(id: &str) -> bool {
 /// of its includes with its own merged over them.
 struct Layer {
     root: toml::Table,
-    nodes: Vec<(String, toml::Table)>,
+    nodes: Vec<NodeTable>,
 }
 
-/// Reads one graph file and, first, the files its `[graph] include = [...]` names (relative
-/// to it). Same-id node tables merge key by key, later files winning, so a method's graph
-/// states only what differs from the shared preprocessing. `chain` holds the files being read,
-/// to refuse an include cycle.
-fn read_layer(
+/// A `[nodes.<id>]` table as written: `kind` and `machine` are still among its fields.
+struct NodeTable {
+    id: String,
+    fields: toml::Table,
+}
+
+/// What stage 1 gathers over the graph file, its includes and the overrides.
+#[derive(Default)]
+struct Reader {
+    sources: Sources,
+    spans: SpanMap,
+    diags: Vec<Diagnostic>,
+    /// The files being read, to refuse an include cycle.
+    chain: Vec<PathBuf>,
+}
+
+/// Parses graph text. `file_name` is used in messages and as the default graph name.
+pub fn parse(
     file_name: &str,
     text: &str,
-    sources: &mut Sources,
-    spans: &mut SpanMap,
-    diags: &mut Vec<Diagnostic>,
-    chain: &mut Vec<std::path::PathBuf>,
-) -> Option<Layer> {
-    let file = sources.add(file_name, text);
-    let doc = match DeTable::parse(text) {
-        Ok(d) => d,
-        Err(e) => {
-            let span = e.span().map(|range| Span {
-                source: file,
-                range,
-            });
-            let message = e.message().trim().to_owned();
-            diags.push(if message.contains("duplicate key") {
-                let key = e
-                    .span()
-                    .and_then(|r| text.get(r))
-                    .unwrap_or("")
-                    .trim_matches(['[', ']', ' ', '"']);
-                Diagnostic::new(format!("duplicate id or key `{key}`: {message}"), span)
-                    .expected("each node id and each key once")
-                    .help("rename one of the two, or merge them")
-            } else {
-                Diagnostic::new(format!("TOML syntax error: {message}"), span)
-                    .expected("valid TOML")
-            });
-            return None;
-        }
+    overrides: &[Override],
+) -> Result<ParsedGraph, LoadError> {
+    let mut r = Reader::default();
+    let Some(Layer { mut root, nodes }) = r.read_layer(file_name, text) else {
+        return Err(r.fail());
     };
-    let mut own = SpanMap::default();
-    own.record_table(file, "", doc.get_ref());
-    let mut root: toml::Table = match toml::from_str(text) {
-        Ok(t) => t,
-        Err(e) => {
-            let span = e.span().map(|range| Span {
-                source: file,
-                range,
-            });
-            diags.push(Diagnostic::new(
-                format!("TOML error: {}", e.message().trim()),
-                span,
-            ));
-            return None;
-        }
-    };
-    for key in root.keys() {
-        if !["graph", "nodes", "zenoh"].contains(&key.as_str()) {
-            diags.push(
-                Diagnostic::new(format!("unknown top-level table `{key}`"), own.key(key))
-                    .expected("`graph`, `nodes` or `zenoh`")
-                    .did_you_mean(closest(key, ["graph", "nodes", "zenoh"])),
-            );
+    let settings = r.settings(&mut root);
+    let name = r.graph_name(file_name, settings.as_ref());
+    r.check_queue_size(settings.as_ref());
+    let zenoh = take_table(
+        &mut root,
+        "zenoh",
+        "a `[zenoh.<machine>]` table",
+        &r.spans,
+        &mut r.diags,
+    );
+    let mut nodes: Vec<NodeSpec> = nodes.into_iter().filter_map(|n| r.node(n)).collect();
+    if nodes.is_empty() && r.diags.is_empty() {
+        r.diags.push(
+            Diagnostic::new("the graph has no nodes", None)
+                .expected("at least one `[nodes.<id>]` table with a `kind`"),
+        );
+    }
+    for o in overrides {
+        r.apply(o, &mut nodes);
+    }
+    if !r.diags.is_empty() {
+        return Err(r.fail());
+    }
+    let settings = settings.expect("no diagnostics means the settings parsed");
+    Ok(ParsedGraph {
+        spec: GraphSpec {
+            name,
+            description: settings.description,
+            queue_size: settings.queue_size,
+            queue_policy: settings.queue_policy,
+            on_peer_loss: settings.on_peer_loss,
+            zenoh,
+            nodes,
+        },
+        sources: r.sources,
+        spans: r.spans,
+    })
+}
+
+impl Reader {
+    fn fail(self) -> LoadError {
+        LoadError {
+            sources: self.sources,
+            diagnostics: self.diags,
         }
     }
-    let included = !chain.is_empty();
-    chain.push(std::fs::canonicalize(file_name).unwrap_or_else(|_| file_name.into()));
 
-    let mut nodes: Vec<(String, toml::Table)> = Vec::new();
-    let includes = root.get("graph").and_then(|g| g.get("include")).cloned();
-    let includes = match includes {
-        None => Vec::new(),
-        Some(toml::Value::Array(list)) if list.iter().all(|v| v.is_str()) => list
-            .into_iter()
-            .filter_map(|v| v.as_str().map(str::to_owned))
-            .collect(),
-        Some(_) => {
-            diags.push(
-                Diagnostic::new(
-                    "`include` must list graph files",
-                    own.value("graph.include"),
-                )
-                .expected("an array of paths relative to this file, e.g. [\"common.toml\"]"),
-            );
-            // Reported here, with the example; not again as a [graph] type error.
-            if let Some(graph) = root.get_mut("graph").and_then(|g| g.as_table_mut()) {
-                graph.remove("include");
-            }
-            Vec::new()
-        }
-    };
-    let dir = std::path::Path::new(file_name)
-        .parent()
-        .unwrap_or(std::path::Path::new(""));
-    for (i, include) in includes.iter().enumerate() {
-        let path = dir.join(include);
-        let name = path.display().to_string();
-        let at = own.value(&format!("graph.include[{i}]"));
-        let canonical = std::fs::canonicalize(&path).unwrap_or_else(|_| path.clone());
-        if chain.contains(&canonical) {
-            diags.push(
-                Diagnostic::new(format!("{name} includes itself, through {file_name}"), at)
-                    .expected("includes that do not lead back to a file being read"),
-            );
-            continue;
-        }
-        let text = match std::fs::read_to_string(&path) {
+    /// Reads one graph file and, first, the files its `[graph] include = [...]` names (relative
+    /// to it). Same-id node tables merge key by key, later files winning, so a method's graph
+    /// states only what differs from the shared preprocessing.
+    fn read_layer(&mut self, file_name: &str, text: &str) -> Option<Layer> {
+        let file = self.sources.add(file_name, text);
+        let own = self.record_spans(file, text)?;
+        let mut root: toml::Table = match toml::from_str(text) {
             Ok(t) => t,
             Err(e) => {
-                diags.push(
-                    Diagnostic::new(format!("cannot read included graph file {name}: {e}"), at)
-                        .expected("a readable graph file, relative to the including file"),
+                self.diags.push(Diagnostic::new(
+                    format!("TOML error: {}", e.message().trim()),
+                    error_span(file, &e),
+                ));
+                return None;
+            }
+        };
+        for key in root.keys() {
+            if !["graph", "nodes", "zenoh"].contains(&key.as_str()) {
+                self.diags.push(
+                    Diagnostic::new(format!("unknown top-level table `{key}`"), own.key(key))
+                        .expected("`graph`, `nodes` or `zenoh`")
+                        .did_you_mean(closest(key, ["graph", "nodes", "zenoh"])),
+                );
+            }
+        }
+        let included = !self.chain.is_empty();
+        self.chain.push(canonical(Path::new(file_name)));
+        let includes = self.includes(&mut root, &own);
+        let mut nodes = self.read_includes(file_name, &includes, &own);
+        self.chain.pop();
+        if included {
+            self.ignored_in_include(&root, &own);
+        }
+        let mine = self.own_nodes(&mut root, &own);
+        merge_nodes(&mut nodes, mine);
+        self.spans.values.extend(own.values);
+        self.spans.keys.extend(own.keys);
+        Some(Layer { root, nodes })
+    }
+
+    /// The spans of one file's keys and values; `None` when it is not valid TOML (reported).
+    fn record_spans(&mut self, file: usize, text: &str) -> Option<SpanMap> {
+        let doc = match DeTable::parse(text) {
+            Ok(d) => d,
+            Err(e) => {
+                let span = error_span(file, &e);
+                let message = e.message().trim().to_owned();
+                self.diags.push(if message.contains("duplicate key") {
+                    let key = e
+                        .span()
+                        .and_then(|r| text.get(r))
+                        .unwrap_or("")
+                        .trim_matches(['[', ']', ' ', '"']);
+                    Diagnostic::new(format!("duplicate id or key `{key}`: {message}"), span)
+                        .expected("each node id and each key once")
+                        .help("rename one of the two, or merge them")
+                } else {
+                    Diagnostic::new(format!("TOML syntax error: {message}"), span)
+                        .expected("valid TOML")
+                });
+                return None;
+            }
+        };
+        let mut own = SpanMap::default();
+        own.record_table(file, "", doc.get_ref());
+        Some(own)
+    }
+
+    /// The files `[graph] include` names.
+    fn includes(&mut self, root: &mut toml::Table, own: &SpanMap) -> Vec<String> {
+        match root.get("graph").and_then(|g| g.get("include")).cloned() {
+            None => Vec::new(),
+            Some(toml::Value::Array(list)) if list.iter().all(|v| v.is_str()) => list
+                .into_iter()
+                .filter_map(|v| v.as_str().map(str::to_owned))
+                .collect(),
+            Some(_) => {
+                self.diags.push(
+                    Diagnostic::new(
+                        "`include` must list graph files",
+                        own.value("graph.include"),
+                    )
+                    .expected("an array of paths relative to this file, e.g. [\"common.toml\"]"),
+                );
+                // Reported here, with the example; not again as a [graph] type error.
+                if let Some(graph) = root.get_mut("graph").and_then(|g| g.as_table_mut()) {
+                    graph.remove("include");
+                }
+                Vec::new()
+            }
+        }
+    }
+
+    /// The nodes of the included files, merged in include order.
+    fn read_includes(
+        &mut self,
+        file_name: &str,
+        includes: &[String],
+        own: &SpanMap,
+    ) -> Vec<NodeTable> {
+        let dir = Path::new(file_name).parent().unwrap_or(Path::new(""));
+        let mut nodes = Vec::new();
+        for (i, include) in includes.iter().enumerate() {
+            let path = dir.join(include);
+            let name = path.display().to_string();
+            let at = own.value(&format!("graph.include[{i}]"));
+            if self.chain.contains(&canonical(&path)) {
+                self.diags.push(
+                    Diagnostic::new(format!("{name} includes itself, through {file_name}"), at)
+                        .expected("includes that do not lead back to a file being read"),
                 );
                 continue;
             }
-        };
-        if let Some(layer) = read_layer(&name, &text, sources, spans, diags, chain) {
-            merge_nodes(&mut nodes, layer.nodes);
+            let text = match std::fs::read_to_string(&path) {
+                Ok(t) => t,
+                Err(e) => {
+                    self.diags.push(
+                        Diagnostic::new(format!("cannot read included graph file {name}: {e}"), at)
+                            .expected("a readable graph file, relative to the including file"),
+                    );
+                    continue;
+                }
+            };
+            if let Some(layer) = self.read_layer(&name, &text) {
+                merge_nodes(&mut nodes, layer.nodes);
+            }
         }
+        nodes
     }
-    chain.pop();
 
-    if included {
+    /// Graph-wide settings in an included file, which only the including graph may set.
+    fn ignored_in_include(&mut self, root: &toml::Table, own: &SpanMap) {
         for (table, allowed) in [
             ("graph", &["description", "include"][..]),
             ("zenoh", &[][..]),
@@ -411,7 +497,7 @@ fn read_layer(
                 continue;
             };
             for key in t.keys().filter(|k| !allowed.contains(&k.as_str())) {
-                diags.push(
+                self.diags.push(
                     Diagnostic::new(
                         format!("`{table}.{key}` in an included file would be ignored"),
                         own.key(&format!("{table}.{key}")),
@@ -423,155 +509,98 @@ fn read_layer(
         }
     }
 
-    let mut mine = Vec::new();
-    match root.remove("nodes") {
-        Some(toml::Value::Table(table)) => {
-            for (id, value) in table {
-                let path = format!("nodes.{id}");
-                match value {
-                    toml::Value::Table(fields) => mine.push((id, fields)),
-                    _ => diags.push(
-                        Diagnostic::new(format!("node `{id}` must be a table"), own.value(&path))
-                            .expected(format!("a `[nodes.{id}]` table with a `kind`")),
-                    ),
-                }
+    /// The file's own `[nodes.<id>]` tables, taken out of `root`, in file order.
+    fn own_nodes(&mut self, root: &mut toml::Table, own: &SpanMap) -> Vec<NodeTable> {
+        let table = take_table(root, "nodes", "`[nodes.<id>]` tables", own, &mut self.diags);
+        let mut mine = Vec::new();
+        for (id, value) in table {
+            match value {
+                toml::Value::Table(fields) => mine.push(NodeTable { id, fields }),
+                _ => self.diags.push(
+                    Diagnostic::new(
+                        format!("node `{id}` must be a table"),
+                        own.value(&format!("nodes.{id}")),
+                    )
+                    .expected(format!("a `[nodes.{id}]` table with a `kind`")),
+                ),
             }
         }
-        Some(other) => diags.push(
-            Diagnostic::new(
-                format!("`nodes` must be a table, found a {}", other.type_str()),
-                own.value("nodes"),
-            )
-            .expected("`[nodes.<id>]` tables"),
-        ),
-        None => {}
+        // toml keeps tables sorted by key; keep the file order instead, so plans read like the file.
+        mine.sort_by_key(|n| own.node(&n.id).map(|s| s.range.start).unwrap_or(usize::MAX));
+        mine
     }
-    // toml keeps tables sorted by key; keep the file order instead, so plans read like the file.
-    mine.sort_by_key(|(id, _)| own.node(id).map(|s| s.range.start).unwrap_or(usize::MAX));
-    merge_nodes(&mut nodes, mine);
-    spans.values.extend(own.values);
-    spans.keys.extend(own.keys);
-    Some(Layer { root, nodes })
-}
 
-/// Merges `later` over `nodes`: a known id gets the later keys, a new id is appended.
-fn merge_nodes(nodes: &mut Vec<(String, toml::Table)>, later: Vec<(String, toml::Table)>) {
-    for (id, fields) in later {
-        match nodes.iter_mut().find(|(known, _)| *known == id) {
-            Some((_, known)) => known.extend(fields),
-            None => nodes.push((id, fields)),
-        }
-    }
-}
-
-/// Parses graph text. `file_name` is used in messages and as the default graph name.
-pub fn parse(
-    file_name: &str,
-    text: &str,
-    overrides: &[Override],
-) -> Result<ParsedGraph, LoadError> {
-    let mut sources = Sources::default();
-    let mut spans = SpanMap::default();
-    let mut diags = Vec::new();
-    let fail = |sources: Sources, diagnostics| LoadError {
-        sources,
-        diagnostics,
-    };
-    let Some(Layer {
-        mut root,
-        nodes: merged,
-    }) = read_layer(
-        file_name,
-        text,
-        &mut sources,
-        &mut spans,
-        &mut diags,
-        &mut Vec::new(),
-    )
-    else {
-        return Err(fail(sources, diags));
-    };
-
-    let settings_table = match root.remove("graph") {
-        None => toml::Table::new(),
-        Some(toml::Value::Table(t)) => t,
-        Some(other) => {
-            diags.push(
-                Diagnostic::new(
-                    format!("`graph` must be a table, found a {}", other.type_str()),
-                    spans.value("graph"),
-                )
-                .expected("a `[graph]` table"),
-            );
-            toml::Table::new()
-        }
-    };
-    let settings = match crate::params::deserialize::<GraphSettings>(settings_table) {
-        Ok(s) => Some(s),
-        Err(e) => {
-            let path = e.field.as_ref().map(|f| format!("graph.{f}"));
-            let span = path
-                .as_ref()
-                .and_then(|p| spans.key(p))
-                .or(spans.key("graph"));
-            diags.push(Diagnostic::new(format!("in [graph]: {}", e.message), span));
-            None
-        }
-    };
-    let default_name = std::path::Path::new(file_name)
-        .file_stem()
-        .map(|s| s.to_string_lossy().to_lowercase().replace([' ', '.'], "-"))
-        .unwrap_or_else(|| "graph".into());
-    let name = settings
-        .as_ref()
-        .and_then(|s| s.name.clone())
-        .unwrap_or(default_name);
-    if !is_key_chunk(&name) {
-        diags.push(
-            Diagnostic::new(
-                format!("graph name `{name}` cannot be used in Zenoh keys"),
-                spans.value("graph.name"),
-            )
-            .expected("lower-case letters, digits, `_` and `-` only")
-            .help("set `name` in [graph] to e.g. `peg-in-hole`"),
+    /// The `[graph]` settings; `None` when they do not parse (reported).
+    fn settings(&mut self, root: &mut toml::Table) -> Option<GraphSettings> {
+        let table = take_table(
+            root,
+            "graph",
+            "a `[graph]` table",
+            &self.spans,
+            &mut self.diags,
         );
-    }
-    if let Some(s) = &settings
-        && let Some(doc) = crate::params::ParamSchema::of::<GraphSettings>().get("queue_size")
-        && let Err(expected) = doc.check_range(s.queue_size as f64)
-    {
-        diags.push(
-            Diagnostic::new(
-                format!("queue_size {} is out of range", s.queue_size),
-                spans.value("graph.queue_size"),
-            )
-            .expected(expected),
-        );
-    }
-
-    let zenoh = match root.remove("zenoh") {
-        None => toml::Table::new(),
-        Some(toml::Value::Table(t)) => t,
-        Some(other) => {
-            diags.push(
-                Diagnostic::new(
-                    format!("`zenoh` must be a table, found a {}", other.type_str()),
-                    spans.value("zenoh"),
-                )
-                .expected("a `[zenoh.<machine>]` table"),
-            );
-            toml::Table::new()
+        match crate::params::deserialize::<GraphSettings>(table) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                let path = e.field.as_ref().map(|f| format!("graph.{f}"));
+                let span = path
+                    .as_ref()
+                    .and_then(|p| self.spans.key(p))
+                    .or(self.spans.key("graph"));
+                self.diags
+                    .push(Diagnostic::new(format!("in [graph]: {}", e.message), span));
+                None
+            }
         }
-    };
+    }
 
-    let mut nodes = Vec::new();
-    for (id, mut fields) in merged {
+    /// `[graph] name`, or one made from the file name; it must be usable in Zenoh keys.
+    fn graph_name(&mut self, file_name: &str, settings: Option<&GraphSettings>) -> String {
+        let default_name = Path::new(file_name)
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_lowercase().replace([' ', '.'], "-"))
+            .unwrap_or_else(|| "graph".into());
+        let name = settings
+            .and_then(|s| s.name.clone())
+            .unwrap_or(default_name);
+        if !is_key_chunk(&name) {
+            self.diags.push(
+                Diagnostic::new(
+                    format!("graph name `{name}` cannot be used in Zenoh keys"),
+                    self.spans.value("graph.name"),
+                )
+                .expected("lower-case letters, digits, `_` and `-` only")
+                .help("set `name` in [graph] to e.g. `peg-in-hole`"),
+            );
+        }
+        name
+    }
+
+    /// serde takes any `usize`; the documented range is checked here.
+    fn check_queue_size(&mut self, settings: Option<&GraphSettings>) {
+        if let Some(s) = settings
+            && let Some(doc) = crate::params::ParamSchema::of::<GraphSettings>().get("queue_size")
+            && let Err(expected) = doc.check_range(s.queue_size as f64)
+        {
+            self.diags.push(
+                Diagnostic::new(
+                    format!("queue_size {} is out of range", s.queue_size),
+                    self.spans.value("graph.queue_size"),
+                )
+                .expected(expected),
+            );
+        }
+    }
+
+    /// A node table's id, `kind` and `machine`; `None` without a usable kind (reported).
+    fn node(&mut self, table: NodeTable) -> Option<NodeSpec> {
+        let NodeTable { id, mut fields } = table;
         let path = format!("nodes.{id}");
         if !is_key_chunk(&id) {
-            diags.push(
+            self.diags.push(
                 Diagnostic::new(
                     format!("node id `{id}` cannot be used in Zenoh keys"),
-                    spans.key(&path),
+                    self.spans.key(&path),
                 )
                 .expected("lower-case letters, digits, `_` and `-` only"),
             );
@@ -579,34 +608,34 @@ pub fn parse(
         let kind = match fields.remove("kind") {
             Some(toml::Value::String(k)) => k,
             Some(other) => {
-                diags.push(
+                self.diags.push(
                     Diagnostic::new(
                         format!(
                             "`kind` of node `{id}` must be a string, found a {}",
                             other.type_str()
                         ),
-                        spans.value(&format!("{path}.kind")),
+                        self.spans.value(&format!("{path}.kind")),
                     )
                     .expected("a kind name such as \"replay.csv\" (see `segflow nodes`)"),
                 );
-                continue;
+                return None;
             }
             None => {
-                diags.push(
-                    Diagnostic::new(format!("node `{id}` has no `kind`"), spans.key(&path))
+                self.diags.push(
+                    Diagnostic::new(format!("node `{id}` has no `kind`"), self.spans.key(&path))
                         .expected("a `kind = \"...\"` line (see `segflow nodes` for the kinds)"),
                 );
-                continue;
+                return None;
             }
         };
         let machine = match fields.remove("machine") {
             None => None,
             Some(toml::Value::String(m)) if is_key_chunk(&m) => Some(m),
             Some(other) => {
-                diags.push(
+                self.diags.push(
                     Diagnostic::new(
                         format!("`machine` of node `{id}` must be a machine name"),
-                        spans.value(&format!("{path}.machine")),
+                        self.spans.value(&format!("{path}.machine")),
                     )
                     .expected(format!(
                         "a string of lower-case letters, digits, `_` and `-`, found {other}"
@@ -615,28 +644,25 @@ pub fn parse(
                 None
             }
         };
-        nodes.push(NodeSpec {
+        Some(NodeSpec {
             id,
             kind,
             machine,
             fields,
-        });
-    }
-    if nodes.is_empty() && diags.is_empty() {
-        diags.push(
-            Diagnostic::new("the graph has no nodes", None)
-                .expected("at least one `[nodes.<id>]` table with a `kind`"),
-        );
+        })
     }
 
-    for o in overrides {
-        let source = sources.add(format!("{} {}", o.origin, o.text), o.text.clone());
+    /// Applies one override; its text becomes a source, so its mistakes are shown in it.
+    fn apply(&mut self, o: &Override, nodes: &mut [NodeSpec]) {
+        let source = self
+            .sources
+            .add(format!("{} {}", o.origin, o.text), o.text.clone());
         let span = Span {
             source,
             range: o.value_offset()..o.text.len(),
         };
         let Some(node) = nodes.iter_mut().find(|n| n.id == o.node) else {
-            diags.push(
+            self.diags.push(
                 Diagnostic::new(
                     format!(
                         "{} names node `{}`, which the graph does not have",
@@ -657,7 +683,7 @@ pub fn parse(
                 ))
                 .did_you_mean(closest(&o.node, nodes.iter().map(|n| n.id.as_str()))),
             );
-            continue;
+            return;
         };
         match (o.field.as_str(), &o.value) {
             ("kind", toml::Value::String(k)) => node.kind = k.clone(),
@@ -667,27 +693,55 @@ pub fn parse(
             }
         }
         let path = format!("nodes.{}.{}", o.node, o.field);
-        spans.values.insert(path.clone(), span.clone());
-        spans.keys.insert(path, span);
+        self.spans.values.insert(path.clone(), span.clone());
+        self.spans.keys.insert(path, span);
     }
+}
 
-    if !diags.is_empty() {
-        return Err(fail(sources, diags));
+/// Takes the table `key` out of `root`; anything else there is reported and read as empty.
+fn take_table(
+    root: &mut toml::Table,
+    key: &str,
+    expected: &str,
+    spans: &SpanMap,
+    diags: &mut Vec<Diagnostic>,
+) -> toml::Table {
+    match root.remove(key) {
+        None => toml::Table::new(),
+        Some(toml::Value::Table(t)) => t,
+        Some(other) => {
+            diags.push(
+                Diagnostic::new(
+                    format!("`{key}` must be a table, found a {}", other.type_str()),
+                    spans.value(key),
+                )
+                .expected(expected),
+            );
+            toml::Table::new()
+        }
     }
-    let settings = settings.expect("no diagnostics means the settings parsed");
-    Ok(ParsedGraph {
-        spec: GraphSpec {
-            name,
-            description: settings.description,
-            queue_size: settings.queue_size,
-            queue_policy: settings.queue_policy,
-            on_peer_loss: settings.on_peer_loss,
-            zenoh,
-            nodes,
-        },
-        sources,
-        spans,
+}
+
+fn error_span(file: usize, e: &toml::de::Error) -> Option<Span> {
+    e.span().map(|range| Span {
+        source: file,
+        range,
     })
+}
+
+/// The path include cycles are recognised by, whichever way a file is named.
+fn canonical(path: &Path) -> PathBuf {
+    std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf())
+}
+
+/// Merges `later` over `nodes`: a known id gets the later keys, a new id is appended.
+fn merge_nodes(nodes: &mut Vec<NodeTable>, later: Vec<NodeTable>) {
+    for table in later {
+        match nodes.iter_mut().find(|known| known.id == table.id) {
+            Some(known) => known.fields.extend(table.fields),
+            None => nodes.push(table),
+        }
+    }
 }
 
 #[cfg(test)]
