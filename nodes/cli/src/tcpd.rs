@@ -10,7 +10,7 @@ use segflow_nodes::maths::changepoint::bocpd::{Bocpd, Rule};
 use segflow_nodes::maths::changepoint::fearnhead::Fearnhead;
 use segflow_nodes::maths::changepoint::normal_gamma::NormalGamma;
 use segflow_nodes::maths::changepoint::standardize;
-use segflow_nodes::maths::tcpd::{covering, f_measure};
+use segflow_nodes::maths::tcpd_metrics::{covering, f_measure};
 
 /// One series: row-major values, `channels` wide.
 #[derive(Debug, Clone)]
@@ -19,7 +19,6 @@ pub struct Series {
     pub name: String,
     /// Samples × channels, row-major, all finite.
     pub values: Vec<f64>,
-    /// Channels.
     pub channels: usize,
     /// Every annotator's change points.
     pub annotators: Vec<Vec<usize>>,
@@ -31,7 +30,6 @@ impl Series {
         self.values.len() / self.channels.max(1)
     }
 
-    /// Whether the series is empty.
     pub fn is_empty(&self) -> bool {
         self.values.is_empty()
     }

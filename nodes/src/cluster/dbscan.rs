@@ -146,6 +146,46 @@ impl DbscanNode {
         }
         out
     }
+
+    /// One cluster label per segment, noise labelled as such.
+    fn send_labels(&self, pieces: &[Piece], labels: &[i64], out: &mut Outputs) {
+        for (p, &cluster) in pieces.iter().zip(labels) {
+            let label = if cluster == NOISE {
+                "noise".into()
+            } else {
+                format!("subgoal {cluster}")
+            };
+            let body = Body::ClusterLabel(ClusterLabel {
+                start_ns: p.start_ns,
+                end_ns: p.end_ns,
+                cluster,
+                label,
+            });
+            out.send(OUT, Message::new(self.gathered.stream.clone(), body));
+        }
+    }
+}
+
+/// Each demonstration's segment features and labels, in order, for the transition counts.
+fn by_demonstration(
+    demos: usize,
+    pieces: &[Piece],
+    features: &[f64],
+    labels: &[i64],
+    dims: usize,
+) -> Vec<Demonstration> {
+    (0..demos)
+        .map(|d| {
+            let mine: Vec<usize> = (0..pieces.len()).filter(|&k| pieces[k].demo == d).collect();
+            Demonstration {
+                features: mine
+                    .iter()
+                    .flat_map(|&k| features[k * dims..(k + 1) * dims].iter().copied())
+                    .collect(),
+                labels: mine.iter().map(|&k| labels[k]).collect(),
+            }
+        })
+        .collect()
 }
 
 impl Node for DbscanNode {
@@ -167,38 +207,9 @@ impl Node for DbscanNode {
         let dims = columns.len().max(1);
         let result = dbscan(&features, dims, self.params.eps, self.params.min_samples)
             .map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;
-        let stream = self.gathered.stream.clone();
-        for (p, &cluster) in pieces.iter().zip(&result.labels) {
-            out.send(
-                OUT,
-                Message::new(
-                    stream.clone(),
-                    Body::ClusterLabel(ClusterLabel {
-                        start_ns: p.start_ns,
-                        end_ns: p.end_ns,
-                        cluster,
-                        label: if cluster == NOISE {
-                            "noise".into()
-                        } else {
-                            format!("subgoal {cluster}")
-                        },
-                    }),
-                ),
-            );
-        }
+        self.send_labels(&pieces, &result.labels, out);
         let demos = self.gathered.demonstrations(true);
-        let per_demo: Vec<Demonstration> = (0..demos.len())
-            .map(|d| {
-                let mine: Vec<usize> = (0..pieces.len()).filter(|&k| pieces[k].demo == d).collect();
-                Demonstration {
-                    features: mine
-                        .iter()
-                        .flat_map(|&k| features[k * dims..(k + 1) * dims].iter().copied())
-                        .collect(),
-                    labels: mine.iter().map(|&k| result.labels[k]).collect(),
-                }
-            })
-            .collect();
+        let per_demo = by_demonstration(demos.len(), &pieces, &features, &result.labels, dims);
         let goals =
             Subgoals::from_labelled(axes.iter().map(Channel::column_header).collect(), &per_demo)
                 .map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;

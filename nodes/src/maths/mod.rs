@@ -11,4 +11,4 @@ pub mod evaluate;
 pub mod lowpass;
 pub mod scurve;
 pub mod simulate;
-pub mod tcpd;
+pub mod tcpd_metrics;

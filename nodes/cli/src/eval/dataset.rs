@@ -6,12 +6,14 @@
 //! mutual information and purity, per trial and over the dataset.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use anyhow::Context;
 use segflow::graph::{Links, Override};
 
-use super::{Setup, StageOutput, dataset_stats_sets, read_stage, toml_string};
+use super::{
+    Setup, StageCluster, StageOutput, StageSegment, dataset_stats_sets, read_stage, run_graph,
+    toml_string,
+};
 use segflow_nodes::dataset::Trial;
 use segflow_nodes::maths::cluster::score::Contingency;
 use segflow_nodes::maths::cluster::subgoals::Subgoals;
@@ -26,7 +28,6 @@ const WRITTEN_FILES: &[(&str, &str)] = &[("cluster.dbscan", "subgoals"), ("clust
 /// A dataset graph made ready for one dataset.
 #[derive(Debug, Clone)]
 pub struct DatasetMethod {
-    /// The graph file.
     pub graph: PathBuf,
     /// Its `[graph] name`.
     pub name: String,
@@ -81,7 +82,6 @@ pub struct ClassSegment {
 pub struct DatasetTrial {
     /// The trial folder's name.
     pub trial: String,
-    /// The trial folder.
     #[serde(skip)]
     pub dir: PathBuf,
     /// Where the trial's time 0 sits on the dataset clock, s.
@@ -98,19 +98,16 @@ pub struct DatasetTrial {
 /// One dataset graph evaluated.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DatasetReport {
-    /// The graph evaluated.
     pub graph: String,
-    /// Its name.
+    /// The graph's `[graph] name`.
     pub method: String,
     /// The settings files it ran with.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub settings: Vec<String>,
-    /// The dataset.
     pub dataset: String,
     /// The class scores over every trial, when the trials have labelled phases.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub classes: Option<ClassScores>,
-    /// Per trial.
     pub trials: Vec<DatasetTrial>,
     /// The subgoals the graph's `cluster.dbscan` wrote.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -217,13 +214,35 @@ impl DatasetMethod {
         scratch: &Path,
         tag: &str,
     ) -> anyhow::Result<DatasetReport> {
-        let out = |node: &str, ext: &str| scratch.join(format!("{tag}-{node}.{ext}"));
-        let exe = std::env::current_exe().context("cannot find the segflow executable")?;
-        let mut cmd = Command::new(exe);
-        cmd.arg("run").arg(&self.graph);
-        for file in &self.set_files {
-            cmd.arg("--set-file").arg(file);
-        }
+        let files = ScratchFiles { dir: scratch, tag };
+        run_graph(
+            &self.graph,
+            &self.set_files,
+            &self.sets(setup, dataset, &files),
+            dataset,
+        )?;
+        let outputs = self.read_outputs(&files)?;
+        let scored = score_trials(dataset, &outputs)?;
+        Ok(DatasetReport {
+            graph: self.graph.display().to_string(),
+            method: self.name.clone(),
+            settings: self
+                .set_files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect(),
+            dataset: dataset.display().to_string(),
+            classes: scored.classes,
+            trials: scored.trials,
+            subgoals: outputs.subgoals,
+            relative: self.relative,
+            stages: outputs.stages,
+        })
+    }
+
+    /// The run's `--set`s: the dataset's statistics, the user's, then every file the graph
+    /// writes pointed into the scratch folder.
+    fn sets(&self, setup: &Setup, dataset: &Path, files: &ScratchFiles) -> Vec<String> {
         let mut sets: Vec<String> = self
             .dataset_sets
             .iter()
@@ -236,56 +255,53 @@ impl DatasetMethod {
             .copied()
             .chain(self.stages.iter().map(String::as_str))
         {
-            sets.push(format!("{node}.path={}", toml_string(&out(node, "csv"))));
+            sets.push(format!(
+                "{node}.path={}",
+                toml_string(&files.path(node, "csv"))
+            ));
         }
         for (node, param) in &self.muted {
-            sets.push(format!("{node}.{param}={}", toml_string(&out(node, "out"))));
+            sets.push(format!(
+                "{node}.{param}={}",
+                toml_string(&files.path(node, "out"))
+            ));
         }
         if let Some(node) = &self.subgoals {
             sets.push(format!(
                 "{node}.subgoals={}",
-                toml_string(&out(node, "toml"))
+                toml_string(&files.path(node, "toml"))
             ));
         }
-        for set in &sets {
-            cmd.arg("--set").arg(set);
-        }
-        let run = cmd
-            .env_remove("RUST_LOG")
-            .stdin(std::process::Stdio::null())
-            .output()
-            .context("cannot start segflow run")?;
-        if !run.status.success() {
-            anyhow::bail!(
-                "the graph failed on {}:\n{}",
-                dataset.display(),
-                String::from_utf8_lossy(&run.stderr).trim_end()
-            );
-        }
-        let labels = match read_stage(&out("sink", "csv"))? {
+        sets
+    }
+
+    fn read_outputs(&self, files: &ScratchFiles) -> anyhow::Result<GraphOutputs> {
+        let sink = files.path("sink", "csv");
+        let labels = match read_stage(&sink)? {
             StageOutput::ClusterLabels(rows) => rows,
             other => anyhow::bail!(
                 "{}: expected cluster labels (header `start,end,cluster,label`), found {}: wire \
                  node `sink` to a cluster node's `out`",
-                out("sink", "csv").display(),
+                sink.display(),
                 other.what()
             ),
         };
-        let spans = match read_stage(&out("trials", "csv"))? {
+        let trials = files.path("trials", "csv");
+        let spans = match read_stage(&trials)? {
             StageOutput::Segments(rows) => rows,
             other => anyhow::bail!(
                 "{}: expected the trials' spans, found {}",
-                out("trials", "csv").display(),
+                trials.display(),
                 other.what()
             ),
         };
         let mut stages = Vec::new();
         for node in &self.stages {
-            stages.push((node.clone(), read_stage(&out(node, "csv"))?));
+            stages.push((node.clone(), read_stage(&files.path(node, "csv"))?));
         }
         let subgoals = match &self.subgoals {
             Some(node) => {
-                let path = out(node, "toml");
+                let path = files.path(node, "toml");
                 let text = std::fs::read_to_string(&path).with_context(|| {
                     format!("node `{node}` wrote no subgoals to {}", path.display())
                 })?;
@@ -296,63 +312,98 @@ impl DatasetMethod {
             }
             None => None,
         };
-        let mut trials = Vec::new();
-        let (mut all_pred, mut all_truth) = (Vec::new(), Vec::new());
-        for span in &spans {
-            let dir = dataset.join(&span.label);
-            let trial = Trial::load(&dir)?;
-            let segments: Vec<ClassSegment> = labels
-                .iter()
-                .filter(|l| l.start >= span.start - 1e-9 && l.start <= span.end + 1e-9)
-                .map(|l| ClassSegment {
-                    start: l.start - span.start,
-                    end: l.end - span.start,
-                    cluster: l.cluster,
-                })
-                .collect();
-            let (pred, truth) = grid_pairs(&segments, &trial, span.end - span.start);
-            let classes = if pred.is_empty() {
-                None
-            } else {
-                Some(ClassScores::compute(&pred, &truth)?)
-            };
-            all_pred.extend_from_slice(&pred);
-            all_truth.extend(truth);
-            trials.push(DatasetTrial {
-                trial: span.label.clone(),
-                dir,
-                offset: span.start,
-                segments,
-                classes,
-                scored_samples: pred.len(),
-            });
-        }
-        let classes = if all_pred.is_empty() {
-            None
-        } else {
-            Some(ClassScores::compute(&all_pred, &all_truth)?)
-        };
-        Ok(DatasetReport {
-            graph: self.graph.display().to_string(),
-            method: self.name.clone(),
-            settings: self
-                .set_files
-                .iter()
-                .map(|f| f.display().to_string())
-                .collect(),
-            dataset: dataset.display().to_string(),
-            classes,
-            trials,
-            subgoals,
-            relative: self.relative,
+        Ok(GraphOutputs {
+            labels,
+            spans,
             stages,
+            subgoals,
         })
     }
 }
 
-/// The class of every grid sample of a trial that lies in a segment and in a labelled phase.
-fn grid_pairs(segments: &[ClassSegment], trial: &Trial, duration: f64) -> (Vec<i64>, Vec<String>) {
-    let (mut pred, mut truth) = (Vec::new(), Vec::new());
+/// Where one run's outputs go: `DIR/TAG-NODE.EXT`.
+struct ScratchFiles<'a> {
+    dir: &'a Path,
+    tag: &'a str,
+}
+
+impl ScratchFiles<'_> {
+    fn path(&self, node: &str, ext: &str) -> PathBuf {
+        self.dir.join(format!("{}-{node}.{ext}", self.tag))
+    }
+}
+
+/// What a dataset graph's run wrote.
+struct GraphOutputs {
+    /// Node `sink`'s, on the dataset clock.
+    labels: Vec<StageCluster>,
+    /// Node `trials`': each trial's span on the dataset clock, labelled with its folder.
+    spans: Vec<StageSegment>,
+    stages: Vec<(String, StageOutput)>,
+    subgoals: Option<Subgoals>,
+}
+
+/// The trials with their segments and class scores, and the scores over all of them.
+struct ScoredTrials {
+    trials: Vec<DatasetTrial>,
+    classes: Option<ClassScores>,
+}
+
+fn score_trials(dataset: &Path, outputs: &GraphOutputs) -> anyhow::Result<ScoredTrials> {
+    let mut trials = Vec::new();
+    let mut all = GridClasses::default();
+    for span in &outputs.spans {
+        let dir = dataset.join(&span.label);
+        let trial = Trial::load(&dir)?;
+        let segments: Vec<ClassSegment> = outputs
+            .labels
+            .iter()
+            .filter(|l| l.start >= span.start - 1e-9 && l.start <= span.end + 1e-9)
+            .map(|l| ClassSegment {
+                start: l.start - span.start,
+                end: l.end - span.start,
+                cluster: l.cluster,
+            })
+            .collect();
+        let pairs = grid_classes(&segments, &trial, span.end - span.start);
+        trials.push(DatasetTrial {
+            trial: span.label.clone(),
+            dir,
+            offset: span.start,
+            segments,
+            classes: pairs.scores()?,
+            scored_samples: pairs.predicted.len(),
+        });
+        all.predicted.extend_from_slice(&pairs.predicted);
+        all.truth.extend(pairs.truth);
+    }
+    Ok(ScoredTrials {
+        classes: all.scores()?,
+        trials,
+    })
+}
+
+/// Grid samples' two labellings: the cluster of their segment and their labelled phase.
+#[derive(Default)]
+struct GridClasses {
+    predicted: Vec<i64>,
+    truth: Vec<String>,
+}
+
+impl GridClasses {
+    /// None without a sample to score.
+    fn scores(&self) -> anyhow::Result<Option<ClassScores>> {
+        if self.predicted.is_empty() {
+            Ok(None)
+        } else {
+            ClassScores::compute(&self.predicted, &self.truth).map(Some)
+        }
+    }
+}
+
+/// The classes of every grid sample of a trial that lies in a segment and in a labelled phase.
+fn grid_classes(segments: &[ClassSegment], trial: &Trial, duration: f64) -> GridClasses {
+    let mut classes = GridClasses::default();
     let steps = (duration / GRID_S).floor().max(0.0) as usize;
     for k in 0..=steps {
         let t = k as f64 * GRID_S;
@@ -364,11 +415,11 @@ fn grid_pairs(segments: &[ClassSegment], trial: &Trial, duration: f64) -> (Vec<i
             continue;
         }
         if let Some(phase) = trial.labels.phase_at(t) {
-            pred.push(segment.cluster);
-            truth.push(phase.to_owned());
+            classes.predicted.push(segment.cluster);
+            classes.truth.push(phase.to_owned());
         }
     }
-    (pred, truth)
+    classes
 }
 
 /// Evaluates each dataset graph on the dataset, one run each, `setup.jobs` at a time.

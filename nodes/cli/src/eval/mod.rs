@@ -42,7 +42,6 @@ pub struct Setup {
 /// A graph made ready for one dataset: which outputs to redirect, which statistics to use.
 #[derive(Debug, Clone)]
 pub struct Method {
-    /// The graph file.
     pub graph: PathBuf,
     /// Its `[graph] name`.
     pub name: String,
@@ -62,9 +61,7 @@ pub struct Method {
 pub enum StageOutput {
     /// Change points, s.
     ChangePoints(Vec<f64>),
-    /// Segments.
     Segments(Vec<StageSegment>),
-    /// Cluster labels.
     ClusterLabels(Vec<StageCluster>),
     /// Samples: the channel headers, then one row per sample, time first (s).
     Samples(Vec<String>, Vec<Vec<f64>>),
@@ -89,7 +86,6 @@ pub struct StageCluster {
     pub start: f64,
     /// Its last sample's time, s.
     pub end: f64,
-    /// The cluster.
     pub cluster: i64,
 }
 
@@ -109,7 +105,6 @@ pub struct StageSegment {
 pub struct TrialResult {
     /// The trial folder's name.
     pub trial: String,
-    /// The trial folder.
     #[serde(skip)]
     pub dir: PathBuf,
     /// The change points, s.
@@ -131,14 +126,12 @@ pub struct TrialResult {
 /// One graph evaluated on a dataset.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Report {
-    /// The graph evaluated.
     pub graph: String,
-    /// Its name.
+    /// The graph's `[graph] name`.
     pub method: String,
     /// The settings files it ran with.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub settings: Vec<String>,
-    /// The dataset.
     pub dataset: String,
     /// Paper 000's summary, when the trials have labelled points.
     #[serde(flatten)]
@@ -146,7 +139,6 @@ pub struct Report {
     /// Paper 001's per-cue summary, when the trials have cues.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub cues: Vec<CueSummary>,
-    /// Per trial.
     pub trials: Vec<TrialResult>,
 }
 
@@ -185,7 +177,6 @@ impl Metric {
         }
     }
 
-    /// Whether larger values are better.
     pub fn higher_is_better(self) -> bool {
         matches!(self, Metric::FScore | Metric::Precision | Metric::Recall)
     }
@@ -253,6 +244,14 @@ static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_interrupt(_: libc::c_int) {
     INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+/// A trial folder's name (the whole path when it has none, as `.`).
+pub fn trial_name(dir: &Path) -> String {
+    dir.file_name().map_or_else(
+        || dir.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
 }
 
 /// The labelled trials of a dataset, in name order.
@@ -333,42 +332,23 @@ impl Method {
         tag: &str,
     ) -> anyhow::Result<TrialResult> {
         let trial = Trial::load(dir)?;
-        let name = dir.file_name().map_or_else(
-            || dir.display().to_string(),
-            |n| n.to_string_lossy().into_owned(),
-        );
+        let name = trial_name(dir);
         let out = |node: &str| scratch.join(format!("{tag}-{name}-{node}.csv"));
-        let exe = std::env::current_exe().context("cannot find the segflow executable")?;
-        let mut cmd = Command::new(exe);
-        cmd.arg("run").arg(&self.graph);
-        for file in &self.set_files {
-            cmd.arg("--set-file").arg(file);
-        }
-        for set in self.dataset_sets.iter().chain(&setup.sets).chain(extra) {
-            cmd.arg("--set").arg(set);
-        }
-        cmd.arg("--set")
-            .arg(format!("source.path={}", toml_string(dir)));
+        let mut sets: Vec<String> = self
+            .dataset_sets
+            .iter()
+            .chain(&setup.sets)
+            .chain(extra)
+            .cloned()
+            .collect();
+        sets.push(format!("source.path={}", toml_string(dir)));
         for node in std::iter::once(&"sink".to_owned())
             .chain(&self.stages)
             .chain(&self.muted)
         {
-            cmd.arg("--set")
-                .arg(format!("{node}.path={}", toml_string(&out(node))));
+            sets.push(format!("{node}.path={}", toml_string(&out(node))));
         }
-        let run = cmd
-            .env_remove("RUST_LOG")
-            .stdin(std::process::Stdio::null())
-            .output()
-            .context("cannot start segflow run")?;
-        if !run.status.success() {
-            let stderr = String::from_utf8_lossy(&run.stderr);
-            anyhow::bail!(
-                "the graph failed on {}:\n{}",
-                dir.display(),
-                stderr.trim_end()
-            );
-        }
+        run_graph(&self.graph, &self.set_files, &sets, dir)?;
         let change_points = match read_stage(&out("sink"))? {
             StageOutput::ChangePoints(c) => c,
             other => anyhow::bail!(
@@ -401,6 +381,38 @@ impl Method {
         }
         Ok(result)
     }
+}
+
+/// `segflow run GRAPH` with the settings files, then the `--set`s in order, as a child of this
+/// same program (so with its kinds); fails with the graph's stderr, naming what it ran `on`.
+fn run_graph(
+    graph: &Path,
+    set_files: &[PathBuf],
+    sets: &[String],
+    on: &Path,
+) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("cannot find the segflow executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.arg("run").arg(graph);
+    for file in set_files {
+        cmd.arg("--set-file").arg(file);
+    }
+    for set in sets {
+        cmd.arg("--set").arg(set);
+    }
+    let run = cmd
+        .env_remove("RUST_LOG")
+        .stdin(std::process::Stdio::null())
+        .output()
+        .context("cannot start segflow run")?;
+    if !run.status.success() {
+        anyhow::bail!(
+            "the graph failed on {}:\n{}",
+            on.display(),
+            String::from_utf8_lossy(&run.stderr).trim_end()
+        );
+    }
+    Ok(())
 }
 
 /// The overrides every run of `graph` takes: its tuned settings file, the shared settings

@@ -31,7 +31,6 @@ pub struct Page {
 }
 
 impl Page {
-    /// An empty page.
     pub fn new(title: &str) -> Self {
         Page {
             title: title.to_owned(),
@@ -65,94 +64,103 @@ impl Page {
 
     /// The tables, charts and trial figures of an evaluation.
     pub fn add_evaluation(&mut self, reports: &[Report]) {
-        let names: Vec<String> = reports.iter().map(|r| r.method.clone()).collect();
-        let mut methods = String::from("<ul>");
-        for r in reports {
-            let settings = if r.settings.is_empty() {
-                String::new()
-            } else {
-                format!(", settings from {}", r.settings.join(", "))
-            };
-            let _ = write!(
-                methods,
-                "<li><b>{}</b>: {}{}</li>",
-                escape(&r.method),
-                escape(&r.graph),
-                escape(&settings)
-            );
-        }
-        methods.push_str("</ul>");
-        self.push(methods);
+        self.push(method_list(reports));
         let point_reports: Vec<&Report> = reports.iter().filter(|r| r.points.is_some()).collect();
         if !point_reports.is_empty() {
-            self.section(
-                "Detection rates",
-                "Paper 000's protocol (Fig. 9): a labelled point is detected when a change \
-                 point falls in its window; further change points in the window and change \
-                 points outside every window are false positives.",
-            );
-            self.push(detection_table(&point_reports));
-            let fp: Vec<f64> = point_reports
-                .iter()
-                .filter_map(|r| r.points.as_ref().map(|p| p.false_positives_per_point))
-                .collect();
-            let f: Vec<f64> = point_reports
-                .iter()
-                .filter_map(|r| r.points.as_ref().map(|p| p.f_score))
-                .collect();
-            let labels: Vec<String> = point_reports.iter().map(|r| r.method.clone()).collect();
-            self.push(bar_chart(
-                "False positives per labelled point",
-                &labels,
-                &fp,
-            ));
-            self.push(bar_chart("F-score", &labels, &f));
+            self.add_detection_rates(&point_reports);
         }
         for r in reports.iter().filter(|r| !r.cues.is_empty()) {
-            self.section(
-                &format!("Cues: {}", r.method),
-                "Paper 001's protocol (Fig. 3): the change point nearest the main beep within \
-                 [c3, (c4 + next c1)/2] gives the timing error; the borders within \
-                 [c3, (c4 + next c3)/2] are counted; no change point there: undetected.",
-            );
-            let cues: Vec<String> = r.cues.iter().map(|c| c.name.clone()).collect();
-            let timing: Vec<f64> = r
-                .cues
-                .iter()
-                .map(|c| c.mean_timing_error.unwrap_or(f64::NAN))
-                .collect();
-            let borders: Vec<f64> = r.cues.iter().map(|c| c.mean_borders).collect();
-            let undetected: Vec<f64> = r.cues.iter().map(|c| c.undetected).collect();
-            self.push(bar_chart("Mean timing error [s]", &cues, &timing));
-            self.push(bar_chart("Borders per cue window", &cues, &borders));
-            self.push(bar_chart(
-                "Fraction of trials undetected",
-                &cues,
-                &undetected,
-            ));
+            self.add_cue_charts(r);
         }
-        if let Some(first) = reports.first() {
-            self.section(
-                "Trials",
-                "Each trial's streams; change points dashed, one colour per method; labelled \
-                 windows shaded grey; the graphs' other sinks (such as a first stage's contact \
-                 segments) as bands under the signals.",
-            );
-            self.push(legend(&names));
-            for (k, trial) in first.trials.iter().enumerate() {
-                let all: Vec<(&str, &TrialResult)> = reports
-                    .iter()
-                    .filter_map(|r| r.trials.get(k).map(|t| (r.method.as_str(), t)))
-                    .collect();
-                match trial_figure(&all) {
-                    Ok(svg) => self.push(svg),
-                    Err(e) => self.push(format!(
-                        "<p class=\"error\">{}: {}</p>",
-                        escape(&trial.trial),
-                        escape(&format!("{e:#}"))
-                    )),
-                }
-            }
+        self.add_trials(reports);
+    }
+
+    /// Paper 000's table and bars, for the methods scored on labelled points.
+    fn add_detection_rates(&mut self, point_reports: &[&Report]) {
+        self.section(
+            "Detection rates",
+            "Paper 000's protocol (Fig. 9): a labelled point is detected when a change \
+             point falls in its window; further change points in the window and change \
+             points outside every window are false positives.",
+        );
+        self.push(detection_table(point_reports));
+        let fp: Vec<f64> = point_reports
+            .iter()
+            .filter_map(|r| r.points.as_ref().map(|p| p.false_positives_per_point))
+            .collect();
+        let f: Vec<f64> = point_reports
+            .iter()
+            .filter_map(|r| r.points.as_ref().map(|p| p.f_score))
+            .collect();
+        let labels: Vec<String> = point_reports.iter().map(|r| r.method.clone()).collect();
+        self.push(bar_chart(
+            "False positives per labelled point",
+            &labels,
+            &fp,
+        ));
+        self.push(bar_chart("F-score", &labels, &f));
+    }
+
+    /// Paper 001's bars per cue, for one method scored on cues.
+    fn add_cue_charts(&mut self, report: &Report) {
+        self.section(
+            &format!("Cues: {}", report.method),
+            "Paper 001's protocol (Fig. 3): the change point nearest the main beep within \
+             [c3, (c4 + next c1)/2] gives the timing error; the borders within \
+             [c3, (c4 + next c3)/2] are counted; no change point there: undetected.",
+        );
+        let cues: Vec<String> = report.cues.iter().map(|c| c.name.clone()).collect();
+        let timing: Vec<f64> = report
+            .cues
+            .iter()
+            .map(|c| c.mean_timing_error.unwrap_or(f64::NAN))
+            .collect();
+        let borders: Vec<f64> = report.cues.iter().map(|c| c.mean_borders).collect();
+        let undetected: Vec<f64> = report.cues.iter().map(|c| c.undetected).collect();
+        self.push(bar_chart("Mean timing error [s]", &cues, &timing));
+        self.push(bar_chart("Borders per cue window", &cues, &borders));
+        self.push(bar_chart(
+            "Fraction of trials undetected",
+            &cues,
+            &undetected,
+        ));
+    }
+
+    /// One figure per trial of the first method, every method drawn in it.
+    fn add_trials(&mut self, reports: &[Report]) {
+        let Some(first) = reports.first() else {
+            return;
+        };
+        self.section(
+            "Trials",
+            "Each trial's streams; change points dashed, one colour per method; labelled \
+             windows shaded grey; the graphs' other sinks (such as a first stage's contact \
+             segments) as bands under the signals.",
+        );
+        let names: Vec<String> = reports.iter().map(|r| r.method.clone()).collect();
+        self.push(legend(&names));
+        for (k, trial) in first.trials.iter().enumerate() {
+            let results: Vec<MethodTrial> = reports
+                .iter()
+                .filter_map(|r| {
+                    r.trials.get(k).map(|result| MethodTrial {
+                        method: &r.method,
+                        result,
+                    })
+                })
+                .collect();
+            self.push_figure(trial_figure(&results).with_context(|| trial.trial.clone()));
+        }
+    }
+
+    /// A figure, or in its place why it could not be drawn (the rest of the page still is).
+    fn push_figure(&mut self, figure: anyhow::Result<String>) {
+        match figure {
+            Ok(svg) => self.push(svg),
+            Err(e) => self.push(format!(
+                "<p class=\"error\">{}</p>",
+                escape(&format!("{e:#}"))
+            )),
         }
     }
 
@@ -224,47 +232,66 @@ fn escape(text: &str) -> String {
         .replace('"', "&quot;")
 }
 
-/// Linear map from a data range onto a pixel range.
+/// The lowest and highest of some values.
 #[derive(Debug, Clone, Copy)]
-struct Axis {
-    from: (f64, f64),
-    to: (f64, f64),
+struct Extent {
+    min: f64,
+    max: f64,
+}
+
+/// The finite extent of some values, or 0 to 1 when none is finite.
+fn extent(values: impl Iterator<Item = f64>) -> Extent {
+    let (min, max) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if min <= max {
+        Extent { min, max }
+    } else {
+        Extent { min: 0.0, max: 1.0 }
+    }
+}
+
+/// A chart's axis: maps data values (their log10 for a log axis) linearly onto pixels from
+/// `from_px` to `to_px` (the other way round for y, whose pixels grow downwards).
+#[derive(Debug, Clone, Copy)]
+struct PlotAxis {
+    data: Extent,
+    from_px: f64,
+    to_px: f64,
     log: bool,
 }
 
-impl Axis {
-    fn new(min: f64, max: f64, to: (f64, f64), log: bool) -> Self {
+impl PlotAxis {
+    /// An empty data extent is widened by half a unit each way, so a constant draws mid-axis.
+    fn new(min: f64, max: f64, from_px: f64, to_px: f64, log: bool) -> Self {
         let (min, max) = if log {
             (min.log10(), max.log10())
         } else {
             (min, max)
         };
-        let (min, max) = if max > min {
-            (min, max)
+        let data = if max > min {
+            Extent { min, max }
         } else {
-            (min - 0.5, max + 0.5)
+            Extent {
+                min: min - 0.5,
+                max: max + 0.5,
+            }
         };
-        Axis {
-            from: (min, max),
-            to,
+        PlotAxis {
+            data,
+            from_px,
+            to_px,
             log,
         }
     }
 
     fn px(&self, v: f64) -> f64 {
         let v = if self.log { v.log10() } else { v };
-        self.to.0 + (v - self.from.0) / (self.from.1 - self.from.0) * (self.to.1 - self.to.0)
+        self.from_px
+            + (v - self.data.min) / (self.data.max - self.data.min) * (self.to_px - self.from_px)
     }
-}
-
-/// The finite range of some values, or (0, 1).
-fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = values
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-            (lo.min(v), hi.max(v))
-        });
-    if lo <= hi { (lo, hi) } else { (0.0, 1.0) }
 }
 
 fn number(v: f64) -> String {
@@ -279,8 +306,8 @@ fn number(v: f64) -> String {
 fn bar_chart(title: &str, labels: &[String], values: &[f64]) -> String {
     let height = 260.0;
     let (left, bottom, top) = (60.0, 90.0, 30.0);
-    let max = range(values.iter().copied()).1.max(1e-9);
-    let y = Axis::new(0.0, max * 1.1, (height - bottom, top), false);
+    let max = extent(values.iter().copied()).max.max(1e-9);
+    let y = PlotAxis::new(0.0, max * 1.1, height - bottom, top, false);
     let slot = (WIDTH - left - 10.0) / labels.len().max(1) as f64;
     let mut svg = svg_open(WIDTH, height, title);
     axis_line(&mut svg, left, height - bottom, top);
@@ -327,11 +354,11 @@ fn bar_chart(title: &str, labels: &[String], values: &[f64]) -> String {
 fn line_chart(title: &str, x_label: &str, log_x: bool, series: &[Series]) -> String {
     let height = 300.0;
     let (left, bottom, top, right) = (60.0, 50.0, 30.0, 40.0);
-    let (x0, x1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
-    let (y0, y1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
-    let log_x = log_x && x0 > 0.0;
-    let x = Axis::new(x0, x1, (left, WIDTH - right), log_x);
-    let y = Axis::new(y0.min(0.0), y1, (height - bottom, top), false);
+    let xs = extent(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
+    let ys = extent(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
+    let log_x = log_x && xs.min > 0.0;
+    let x = PlotAxis::new(xs.min, xs.max, left, WIDTH - right, log_x);
+    let y = PlotAxis::new(ys.min.min(0.0), ys.max, height - bottom, top, false);
     let mut svg = svg_open(WIDTH, height, title);
     axis_line(&mut svg, left, height - bottom, top);
     let _ = write!(
@@ -342,15 +369,15 @@ fn line_chart(title: &str, x_label: &str, log_x: bool, series: &[Series]) -> Str
          <text x=\"{left}\" y=\"{top}\" text-anchor=\"end\" dx=\"-4\">{}</text>\
          <text x=\"{left}\" y=\"{b}\" text-anchor=\"end\" dx=\"-4\">{}</text>",
         height - bottom + 16.0,
-        number(x0),
+        number(xs.min),
         WIDTH - right,
         height - bottom + 16.0,
-        number(x1),
+        number(xs.max),
         (left + WIDTH - right) / 2.0,
         height - 10.0,
         escape(x_label),
-        number(y1),
-        number(y0.min(0.0)),
+        number(ys.max),
+        number(ys.min.min(0.0)),
         b = height - bottom,
         r = WIDTH - right,
     );
@@ -384,7 +411,7 @@ fn line_chart(title: &str, x_label: &str, log_x: bool, series: &[Series]) -> Str
 }
 
 /// An SVG path through the points, lifting the pen over NaN values.
-fn path_data(points: &[(f64, f64)], x: &Axis, y: &Axis) -> String {
+fn path_data(points: &[(f64, f64)], x: &PlotAxis, y: &PlotAxis) -> String {
     let mut d = String::new();
     let mut pen_down = false;
     for &(px, py) in points {
@@ -457,171 +484,412 @@ fn detection_table(reports: &[&Report]) -> String {
     html
 }
 
-/// One stream of a trial, decimated for drawing.
-struct Panel {
-    name: String,
-    /// Per channel: its name and the (t, value) points to draw.
-    channels: Vec<(String, Vec<(f64, f64)>)>,
+/// The methods compared, each with its graph and the settings files it ran with.
+fn method_list(reports: &[Report]) -> String {
+    let mut methods = String::from("<ul>");
+    for r in reports {
+        let settings = if r.settings.is_empty() {
+            String::new()
+        } else {
+            format!(", settings from {}", r.settings.join(", "))
+        };
+        let _ = write!(
+            methods,
+            "<li><b>{}</b>: {}{}</li>",
+            escape(&r.method),
+            escape(&r.graph),
+            escape(&settings)
+        );
+    }
+    methods.push_str("</ul>");
+    methods
 }
 
-/// At most this many points per channel: the min and max of each of `WIDTH / 2` columns.
-fn decimate(t: &[f64], v: &[f64], t0: f64, t1: f64) -> Vec<(f64, f64)> {
+/// One stream of a trial, thinned for drawing.
+struct Panel {
+    name: String,
+    /// Per channel, the (t, value) points to draw.
+    channels: Vec<Vec<(f64, f64)>>,
+}
+
+/// The points to draw of a channel sampled at times `t` from `t0` to `t1`: all of them when
+/// there are few, else the lowest and the highest of each of `WIDTH / 2` columns, so that
+/// thinning keeps every spike.
+fn column_extremes(t: &[f64], v: &[f64], t0: f64, t1: f64) -> Vec<(f64, f64)> {
     let columns = (WIDTH / 2.0) as usize;
     if t.len() <= 2 * columns {
         return t.iter().copied().zip(v.iter().copied()).collect();
     }
     let mut out = Vec::with_capacity(2 * columns);
-    let mut bucket: Option<(usize, f64, f64, f64, f64)> = None;
+    let mut current: Option<ColumnExtremes> = None;
     let column = |ti: f64| (((ti - t0) / (t1 - t0).max(1e-9)) * columns as f64) as usize;
     for (&ti, &vi) in t.iter().zip(v) {
         let c = column(ti);
-        match &mut bucket {
-            Some((bc, lo_t, lo, hi_t, hi)) if *bc == c => {
-                if vi < *lo {
-                    (*lo_t, *lo) = (ti, vi);
-                }
-                if vi > *hi {
-                    (*hi_t, *hi) = (ti, vi);
-                }
-            }
+        match &mut current {
+            Some(extremes) if extremes.column == c => extremes.add(ti, vi),
             _ => {
-                flush(&mut out, bucket);
-                bucket = Some((c, ti, vi, ti, vi));
+                let next = ColumnExtremes {
+                    column: c,
+                    low: (ti, vi),
+                    high: (ti, vi),
+                };
+                if let Some(done) = current.replace(next) {
+                    done.push_to(&mut out);
+                }
             }
         }
     }
-    flush(&mut out, bucket);
+    if let Some(done) = current {
+        done.push_to(&mut out);
+    }
     out
 }
 
-/// A column's minimum and maximum, in time order.
-fn flush(out: &mut Vec<(f64, f64)>, bucket: Option<(usize, f64, f64, f64, f64)>) {
-    if let Some((_, lo_t, lo, hi_t, hi)) = bucket {
-        out.extend(if lo_t <= hi_t {
-            [(lo_t, lo), (hi_t, hi)]
+/// The lowest and the highest (t, value) point of one column.
+struct ColumnExtremes {
+    column: usize,
+    low: (f64, f64),
+    high: (f64, f64),
+}
+
+impl ColumnExtremes {
+    fn add(&mut self, t: f64, v: f64) {
+        if v < self.low.1 {
+            self.low = (t, v);
+        }
+        if v > self.high.1 {
+            self.high = (t, v);
+        }
+    }
+
+    /// Both points, in time order.
+    fn push_to(self, out: &mut Vec<(f64, f64)>) {
+        out.extend(if self.low.0 <= self.high.0 {
+            [self.low, self.high]
         } else {
-            [(hi_t, hi), (lo_t, lo)]
+            [self.high, self.low]
         });
     }
 }
 
 /// The trial's CSV streams and its WAV streams (mono or the first channel).
 fn panels(trial: &Trial) -> anyhow::Result<Vec<Panel>> {
-    let mut panels = Vec::new();
-    for name in &trial.csv_streams {
-        let path = trial.dir.join(format!("{name}.csv"));
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-        let mut columns: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
-        for line in lines.filter(|l| !l.trim().is_empty()) {
-            for (c, field) in columns.iter_mut().zip(line.split(',')) {
-                c.push(field.trim().parse().unwrap_or(f64::NAN));
+    let csv = trial.csv_streams.iter().map(|name| csv_panel(trial, name));
+    let wav = trial.wav_streams.iter().map(|name| wav_panel(trial, name));
+    csv.chain(wav).collect()
+}
+
+/// A CSV stream: time in the first column, a channel in each of the others.
+fn csv_panel(trial: &Trial, name: &str) -> anyhow::Result<Panel> {
+    let path = trial.dir.join(format!("{name}.csv"));
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let mut lines = text.lines();
+    let width = lines.next().unwrap_or("").split(',').count();
+    let mut columns: Vec<Vec<f64>> = vec![Vec::new(); width];
+    for line in lines.filter(|l| !l.trim().is_empty()) {
+        for (c, field) in columns.iter_mut().zip(line.split(',')) {
+            c.push(field.trim().parse().unwrap_or(f64::NAN));
+        }
+    }
+    let t = columns.first().cloned().unwrap_or_default();
+    let times = extent(t.iter().copied());
+    Ok(Panel {
+        name: name.to_owned(),
+        channels: columns
+            .iter()
+            .skip(1)
+            .map(|v| column_extremes(&t, v, times.min, times.max))
+            .collect(),
+    })
+}
+
+/// A WAV stream's first channel, scaled to ±1, on the trial clock from the stream's start.
+fn wav_panel(trial: &Trial, name: &str) -> anyhow::Result<Panel> {
+    let path = trial.dir.join(format!("{name}.wav"));
+    let mut reader =
+        hound::WavReader::open(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let spec = reader.spec();
+    let scale = match spec.sample_format {
+        hound::SampleFormat::Float => 1.0,
+        hound::SampleFormat::Int => 2f64.powi(spec.bits_per_sample as i32 - 1),
+    };
+    let values: Vec<f64> = match spec.sample_format {
+        hound::SampleFormat::Float => reader
+            .samples::<f32>()
+            .step_by(spec.channels as usize)
+            .map(|s| s.map(f64::from))
+            .collect::<Result<_, _>>()?,
+        hound::SampleFormat::Int => reader
+            .samples::<i32>()
+            .step_by(spec.channels as usize)
+            .map(|s| s.map(|v| v as f64 / scale))
+            .collect::<Result<_, _>>()?,
+    };
+    let start = trial.info.streams.get(name).map_or(0.0, |s| s.start);
+    let t: Vec<f64> = (0..values.len())
+        .map(|i| start + i as f64 / spec.sample_rate as f64)
+        .collect();
+    let times = extent(t.iter().copied());
+    Ok(Panel {
+        name: name.to_owned(),
+        channels: vec![column_extremes(&t, &values, times.min, times.max)],
+    })
+}
+
+/// Where a trial figure's stream panels start, px.
+const FRAME_TOP: f64 = 24.0;
+
+/// Right of a trial figure's time axis, px.
+const FRAME_RIGHT: f64 = 20.0;
+
+/// The sizes of one kind of trial figure, px.
+#[derive(Debug, Clone, Copy)]
+struct FrameSizes {
+    /// Left of the time axis, where the panels' and bands' names go.
+    left: f64,
+    panel: f64,
+    band: f64,
+    /// A band's name sits this far above the band's bottom.
+    name_inset: f64,
+    /// And its spans' labels this far.
+    label_inset: f64,
+    /// A span is labelled when it is wider than this per byte of its label.
+    label_width: f64,
+    /// Under the bands: the time labels.
+    foot: f64,
+}
+
+/// A labelled stretch of time in a band.
+struct Span {
+    start: f64,
+    end: f64,
+    colour: &'static str,
+    opacity: f64,
+    label: String,
+}
+
+/// What the trial figures share: a panel per stream from the top, bands of spans under the
+/// panels, and one time axis across both.
+struct TrialFrame {
+    time: PlotAxis,
+    times: Extent,
+    sizes: FrameSizes,
+    /// The panels' bottom, the first band's top.
+    bottom: f64,
+    height: f64,
+}
+
+impl TrialFrame {
+    fn new(panels: &[Panel], sizes: FrameSizes, bands: usize) -> Self {
+        let times = extent(
+            panels
+                .iter()
+                .flat_map(|p| p.channels.iter().flatten().map(|q| q.0)),
+        );
+        let bottom = FRAME_TOP + sizes.panel * panels.len() as f64;
+        TrialFrame {
+            time: PlotAxis::new(times.min, times.max, sizes.left, WIDTH - FRAME_RIGHT, false),
+            times,
+            sizes,
+            bottom,
+            height: bottom + sizes.band * bands as f64 + sizes.foot,
+        }
+    }
+
+    fn open(&self, title: &str) -> String {
+        svg_open(WIDTH, self.height, title)
+    }
+
+    fn panel_top(&self, k: usize) -> f64 {
+        FRAME_TOP + self.sizes.panel * k as f64 + 6.0
+    }
+
+    fn panel_bottom(&self, k: usize) -> f64 {
+        FRAME_TOP + self.sizes.panel * (k + 1) as f64 - 6.0
+    }
+
+    fn band_top(&self, row: usize) -> f64 {
+        self.bottom + self.sizes.band * row as f64
+    }
+
+    /// Panel `k`'s channels, each its own hue, with its axis line; the extent of its values.
+    fn draw_panel(&self, svg: &mut String, k: usize, panel: &Panel) -> Extent {
+        let (y_top, y_bottom) = (self.panel_top(k), self.panel_bottom(k));
+        let values = extent(panel.channels.iter().flatten().map(|q| q.1));
+        let y = PlotAxis::new(values.min, values.max, y_bottom, y_top, false);
+        axis_line(svg, self.sizes.left, y_bottom, y_top);
+        for (c, points) in panel.channels.iter().enumerate() {
+            let _ = write!(
+                svg,
+                "<path d=\"{}\" fill=\"none\" stroke=\"hsl({}, 45%, 45%)\" stroke-width=\"0.8\"/>",
+                path_data(points, &self.time, &y),
+                (c * 47) % 360
+            );
+        }
+        values
+    }
+
+    /// Band `row`: its name on the left, its spans along the time axis, labelled where the
+    /// label fits.
+    fn draw_band(&self, svg: &mut String, row: usize, name: &str, spans: &[Span]) {
+        let (left, band) = (self.sizes.left, self.sizes.band);
+        let y = self.band_top(row) + 2.0;
+        let _ = write!(
+            svg,
+            "<text x=\"{left}\" y=\"{:.1}\" text-anchor=\"end\" dx=\"-4\">{}</text>",
+            y + band - self.sizes.name_inset,
+            escape(name)
+        );
+        for span in spans {
+            let (a, b) = (self.time.px(span.start), self.time.px(span.end));
+            let _ = write!(
+                svg,
+                "<rect x=\"{a:.1}\" y=\"{y:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"{}\" \
+                 fill-opacity=\"{}\"><title>{}</title></rect>",
+                (b - a).max(1.0),
+                band - 3.0,
+                span.colour,
+                span.opacity,
+                escape(&span.label)
+            );
+            if b - a > self.sizes.label_width * span.label.len() as f64 {
+                let _ = write!(
+                    svg,
+                    "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"10\">{}</text>",
+                    a + 2.0,
+                    y + band - self.sizes.label_inset,
+                    escape(&span.label)
+                );
             }
         }
-        let t = columns.first().cloned().unwrap_or_default();
-        let (t0, t1) = range(t.iter().copied());
-        panels.push(Panel {
-            name: name.clone(),
-            channels: header
-                .iter()
-                .zip(&columns)
-                .skip(1)
-                .map(|(h, v)| (h.to_string(), decimate(&t, v, t0, t1)))
-                .collect(),
-        });
     }
-    for name in &trial.wav_streams {
-        let path = trial.dir.join(format!("{name}.wav"));
-        let mut reader = hound::WavReader::open(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let spec = reader.spec();
-        let scale = match spec.sample_format {
-            hound::SampleFormat::Float => 1.0,
-            hound::SampleFormat::Int => 2f64.powi(spec.bits_per_sample as i32 - 1),
-        };
-        let values: Vec<f64> = match spec.sample_format {
-            hound::SampleFormat::Float => reader
-                .samples::<f32>()
-                .step_by(spec.channels as usize)
-                .map(|s| s.map(f64::from))
-                .collect::<Result<_, _>>()?,
-            hound::SampleFormat::Int => reader
-                .samples::<i32>()
-                .step_by(spec.channels as usize)
-                .map(|s| s.map(|v| v as f64 / scale))
-                .collect::<Result<_, _>>()?,
-        };
-        let start = trial.info.streams.get(name).map_or(0.0, |s| s.start);
-        let t: Vec<f64> = (0..values.len())
-            .map(|i| start + i as f64 / spec.sample_rate as f64)
-            .collect();
-        let (t0, t1) = range(t.iter().copied());
-        panels.push(Panel {
-            name: name.clone(),
-            channels: vec![(name.clone(), decimate(&t, &values, t0, t1))],
-        });
+
+    /// The first and last time under the axis, and the end of the figure.
+    fn close(&self, mut svg: String) -> String {
+        let y = self.height - 6.0;
+        let _ = write!(
+            svg,
+            "<text x=\"{:.1}\" y=\"{y:.1}\">{} s</text><text x=\"{:.1}\" y=\"{y:.1}\" \
+             text-anchor=\"end\">{} s</text>",
+            self.sizes.left,
+            number(self.times.min),
+            WIDTH - FRAME_RIGHT,
+            number(self.times.max)
+        );
+        svg.push_str("</svg>");
+        svg
     }
-    Ok(panels)
+}
+
+const TRIAL_SIZES: FrameSizes = FrameSizes {
+    left: 60.0,
+    panel: 110.0,
+    band: 16.0,
+    name_inset: 5.0,
+    label_inset: 6.0,
+    label_width: 8.0,
+    foot: 24.0,
+};
+
+/// One method's result on the trial a figure draws.
+struct MethodTrial<'a> {
+    method: &'a str,
+    result: &'a TrialResult,
+}
+
+/// A stage sink's segments, in a band of their method's colour.
+struct StageBand<'a> {
+    method: usize,
+    node: &'a str,
+    segments: &'a [StageSegment],
 }
 
 /// One trial: a panel per stream, shared time axis, every method's change points and stages.
-fn trial_figure(results: &[(&str, &TrialResult)]) -> anyhow::Result<String> {
-    let first = results.first().context("no result")?.1;
+fn trial_figure(results: &[MethodTrial]) -> anyhow::Result<String> {
+    let first = results.first().context("no result")?.result;
     let trial = Trial::load(&first.dir)?;
     let panels = panels(&trial)?;
-    let (t0, t1) = range(
-        panels
-            .iter()
-            .flat_map(|p| p.channels.iter().flat_map(|c| c.1.iter().map(|q| q.0))),
-    );
-    let (left, right, panel_h, band_h) = (60.0, 20.0, 110.0, 16.0);
-    let bands: Vec<(usize, &String, &Vec<StageSegment>)> = results
+    let bands: Vec<StageBand> = results
         .iter()
         .enumerate()
-        .flat_map(|(m, r)| {
-            r.1.stages.iter().filter_map(move |(node, s)| match s {
-                StageOutput::Segments(segs) => Some((m, node, segs)),
+        .flat_map(|(method, r)| {
+            r.result.stages.iter().filter_map(move |(node, s)| match s {
+                StageOutput::Segments(segments) => Some(StageBand {
+                    method,
+                    node,
+                    segments,
+                }),
                 _ => None,
             })
         })
         .collect();
     // One method: its change points dashed across the signals. Several: a row of dashes each.
-    let rows = if results.len() > 1 { results.len() } else { 0 };
-    let height = 24.0 + panel_h * panels.len() as f64 + band_h * (bands.len() + rows) as f64 + 24.0;
-    let x = Axis::new(t0, t1, (left, WIDTH - right), false);
-    let mut svg = svg_open(
-        WIDTH,
-        height,
-        &format!("{} ({})", first.trial, trial.dir.display()),
-    );
-    let (top, bottom) = (24.0, 24.0 + panel_h * panels.len() as f64);
+    let method_rows = if results.len() > 1 { results.len() } else { 0 };
+    let frame = TrialFrame::new(&panels, TRIAL_SIZES, method_rows + bands.len());
+    let mut svg = frame.open(&format!("{} ({})", first.trial, trial.dir.display()));
     // Label windows first, under everything.
-    let mut windows: Vec<(f64, f64)> = trial
-        .labels
-        .point
-        .iter()
-        .map(|p| (p.t - p.before, p.t + p.after))
-        .collect();
-    for (i, c) in trial.labels.cue.iter().enumerate() {
-        let next = trial.labels.cue.get(i + 1).map_or(t1, |n| n.beeps[0]);
-        windows.push((c.beeps[2], (c.beeps[3] + next) / 2.0));
+    draw_label_windows(&mut svg, &frame, &trial);
+    draw_signal_panels(&mut svg, &frame, &panels);
+    draw_change_points(&mut svg, &frame, results);
+    for (b, band) in bands.iter().enumerate() {
+        let colour = COLOURS[band.method % COLOURS.len()];
+        let spans: Vec<Span> = band
+            .segments
+            .iter()
+            .enumerate()
+            .map(|(i, s)| Span {
+                start: s.start,
+                end: s.end,
+                colour,
+                // Neighbouring segments told apart by their shade.
+                opacity: if i % 2 == 0 { 0.55 } else { 0.3 },
+                label: s.label.clone(),
+            })
+            .collect();
+        frame.draw_band(&mut svg, method_rows + b, band.node, &spans);
     }
-    for (a, b) in windows {
+    Ok(frame.close(svg))
+}
+
+/// The labelled windows shaded across the panels: each point's, and each cue's from its
+/// third beep to halfway between its fourth and the next cue's first (the trial's end after
+/// the last).
+fn draw_label_windows(svg: &mut String, frame: &TrialFrame, trial: &Trial) {
+    let labels = &trial.labels;
+    let points = labels.point.iter().map(|p| Extent {
+        min: p.t - p.before,
+        max: p.t + p.after,
+    });
+    let cues = labels.cue.iter().enumerate().map(|(i, c)| {
+        let next = labels
+            .cue
+            .get(i + 1)
+            .map_or(frame.times.max, |n| n.beeps[0]);
+        Extent {
+            min: c.beeps[2],
+            max: (c.beeps[3] + next) / 2.0,
+        }
+    });
+    let (top, x) = (FRAME_TOP, &frame.time);
+    for window in points.chain(cues) {
         let _ = write!(
             svg,
             "<rect x=\"{:.1}\" y=\"{top}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"#000\" \
              fill-opacity=\"0.12\"/>",
-            x.px(a),
-            (x.px(b) - x.px(a)).max(1.0),
-            bottom - top
+            x.px(window.min),
+            (x.px(window.max) - x.px(window.min)).max(1.0),
+            frame.bottom - top
         );
     }
+}
+
+/// Each stream's panel, named at its top left, its value range on the left.
+fn draw_signal_panels(svg: &mut String, frame: &TrialFrame, panels: &[Panel]) {
+    let left = frame.sizes.left;
     for (k, panel) in panels.iter().enumerate() {
-        let y_top = top + panel_h * k as f64 + 6.0;
-        let y_bottom = top + panel_h * (k + 1) as f64 - 6.0;
-        let (v0, v1) = panel_lines(&mut svg, panel, &x, left, y_top, y_bottom);
+        let values = frame.draw_panel(svg, k, panel);
+        let (y_top, y_bottom) = (frame.panel_top(k), frame.panel_bottom(k));
         let _ = write!(
             svg,
             "<text x=\"{left}\" y=\"{:.1}\" dx=\"4\" font-weight=\"bold\">{}</text>\
@@ -629,112 +897,40 @@ fn trial_figure(results: &[(&str, &TrialResult)]) -> anyhow::Result<String> {
              <text x=\"{left}\" y=\"{y_bottom:.1}\" text-anchor=\"end\" dx=\"-4\">{}</text>",
             y_top + 10.0,
             escape(&panel.name),
-            number(v1),
-            number(v0)
+            number(values.max),
+            number(values.min)
         );
     }
-    for (m, (method, r)) in results.iter().enumerate() {
+}
+
+/// Each method's change points, dashed in its colour: across the panels when there is one
+/// method, else in a row of its own under them, named.
+fn draw_change_points(svg: &mut String, frame: &TrialFrame, results: &[MethodTrial]) {
+    let (left, band) = (frame.sizes.left, frame.sizes.band);
+    for (m, r) in results.iter().enumerate() {
         let colour = COLOURS[m % COLOURS.len()];
-        let (y0, y1) = if rows == 0 {
-            (top, bottom)
+        let (y0, y1) = if results.len() == 1 {
+            (FRAME_TOP, frame.bottom)
         } else {
-            let y = bottom + band_h * m as f64;
+            let y = frame.band_top(m);
             let _ = write!(
                 svg,
                 "<text x=\"{left}\" y=\"{:.1}\" text-anchor=\"end\" dx=\"-4\" fill=\"{colour}\" \
                  font-size=\"10\">{}</text>",
-                y + band_h - 4.0,
-                escape(method)
+                y + band - 4.0,
+                escape(r.method)
             );
-            (y + 2.0, y + band_h - 2.0)
+            (y + 2.0, y + band - 2.0)
         };
-        for &t in &r.change_points {
+        for &t in &r.result.change_points {
             let _ = write!(
                 svg,
                 "<line x1=\"{px:.1}\" y1=\"{y0:.1}\" x2=\"{px:.1}\" y2=\"{y1:.1}\" stroke=\"{colour}\" \
                  stroke-dasharray=\"4 3\" stroke-width=\"1\"/>",
-                px = x.px(t)
+                px = frame.time.px(t)
             );
         }
     }
-    for (b, (m, node, segments)) in bands.iter().enumerate() {
-        let y = bottom + band_h * (rows + b) as f64 + 2.0;
-        let _ = write!(
-            svg,
-            "<text x=\"{left}\" y=\"{:.1}\" text-anchor=\"end\" dx=\"-4\">{}</text>",
-            y + band_h - 5.0,
-            escape(node)
-        );
-        for (
-            i,
-            StageSegment {
-                start: a,
-                end: e,
-                label,
-            },
-        ) in segments.iter().enumerate()
-        {
-            let _ = write!(
-                svg,
-                "<rect x=\"{:.1}\" y=\"{y:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"{}\" \
-                 fill-opacity=\"{}\"><title>{}</title></rect>",
-                x.px(*a),
-                (x.px(*e) - x.px(*a)).max(1.0),
-                band_h - 3.0,
-                COLOURS[*m % COLOURS.len()],
-                if i % 2 == 0 { 0.55 } else { 0.3 },
-                escape(label)
-            );
-            if x.px(*e) - x.px(*a) > 8.0 * label.len() as f64 {
-                let _ = write!(
-                    svg,
-                    "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"10\">{}</text>",
-                    x.px(*a) + 2.0,
-                    y + band_h - 6.0,
-                    escape(label)
-                );
-            }
-        }
-    }
-    time_labels(&mut svg, (left, WIDTH - right), height - 6.0, (t0, t1));
-    svg.push_str("</svg>");
-    Ok(svg)
-}
-
-/// The first and last time under a time axis from `x.0` to `x.1`.
-fn time_labels(svg: &mut String, x: (f64, f64), y: f64, (t0, t1): (f64, f64)) {
-    let _ = write!(
-        svg,
-        "<text x=\"{:.1}\" y=\"{y:.1}\">{} s</text><text x=\"{:.1}\" y=\"{y:.1}\" \
-         text-anchor=\"end\">{} s</text>",
-        x.0,
-        number(t0),
-        x.1,
-        number(t1)
-    );
-}
-
-/// One panel's channels between `y_top` and `y_bottom`, each its own hue, with its axis line.
-fn panel_lines(
-    svg: &mut String,
-    panel: &Panel,
-    x: &Axis,
-    left: f64,
-    y_top: f64,
-    y_bottom: f64,
-) -> (f64, f64) {
-    let (v0, v1) = range(panel.channels.iter().flat_map(|c| c.1.iter().map(|q| q.1)));
-    let y = Axis::new(v0, v1, (y_bottom, y_top), false);
-    axis_line(svg, left, y_bottom, y_top);
-    for (c, (_, points)) in panel.channels.iter().enumerate() {
-        let _ = write!(
-            svg,
-            "<path d=\"{}\" fill=\"none\" stroke=\"hsl({}, 45%, 45%)\" stroke-width=\"0.8\"/>",
-            path_data(points, x, &y),
-            (c * 47) % 360
-        );
-    }
-    (v0, v1)
 }
 
 #[cfg(test)]
@@ -742,12 +938,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn decimation_keeps_each_columns_extremes() {
+    fn thinning_keeps_each_columns_extremes() {
         let t: Vec<f64> = (0..100_000).map(|i| i as f64 * 1e-4).collect();
         let v: Vec<f64> = t.iter().map(|t| (t * 50.0).sin()).collect();
-        let d = decimate(&t, &v, 0.0, 10.0);
+        let d = column_extremes(&t, &v, 0.0, 10.0);
         assert!(d.len() <= WIDTH as usize + 2, "{}", d.len());
-        let (lo, hi) = range(d.iter().map(|p| p.1));
+        let Extent { min: lo, max: hi } = extent(d.iter().map(|p| p.1));
         assert!(lo < -0.999 && hi > 0.999, "{lo} {hi}");
         assert!(d.windows(2).all(|w| w[0].0 <= w[1].0), "time order kept");
     }

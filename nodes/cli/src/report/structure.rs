@@ -7,11 +7,11 @@ use anyhow::Context;
 use std::fmt::Write as _;
 
 use super::{
-    Axis, COLOURS, Page, WIDTH, axis_line, escape, number, panel_lines, panels, path_data, range,
-    svg_open, time_labels,
+    COLOURS, Extent, FrameSizes, Page, PlotAxis, Span, TrialFrame, WIDTH, axis_line, escape,
+    extent, number, panels, path_data, svg_open,
 };
 use crate::eval::StageOutput;
-use crate::eval::dataset::{DatasetReport, DatasetTrial};
+use crate::eval::dataset::{ClassScores, DatasetReport, DatasetTrial};
 use segflow_nodes::dataset::Trial;
 use segflow_nodes::maths::cluster::subgoals::Subgoals;
 
@@ -38,45 +38,7 @@ impl Page {
                  phase; the two labellings are compared by the adjusted Rand index, the \
                  normalised mutual information and purity.",
             );
-            let mut rows = vec![vec![
-                "method".to_owned(),
-                "trial".into(),
-                "segments".into(),
-                "ARI".into(),
-                "NMI".into(),
-                "purity".into(),
-            ]];
-            for r in reports {
-                let cells = |c: Option<&crate::eval::dataset::ClassScores>| match c {
-                    Some(c) => vec![
-                        format!("{:.3}", c.ari),
-                        format!("{:.3}", c.nmi),
-                        format!("{:.3}", c.purity),
-                    ],
-                    None => vec!["-".into(); 3],
-                };
-                for t in &r.trials {
-                    let mut row = vec![
-                        r.method.clone(),
-                        t.trial.clone(),
-                        t.segments.len().to_string(),
-                    ];
-                    row.extend(cells(t.classes.as_ref()));
-                    rows.push(row);
-                }
-                let mut row = vec![
-                    r.method.clone(),
-                    "dataset".into(),
-                    r.trials
-                        .iter()
-                        .map(|t| t.segments.len())
-                        .sum::<usize>()
-                        .to_string(),
-                ];
-                row.extend(cells(r.classes.as_ref()));
-                rows.push(row);
-            }
-            page.add_table(&rows);
+            page.add_table(&class_rows(reports));
         }
         for r in reports {
             if let Some(goals) = &r.subgoals {
@@ -87,13 +49,7 @@ impl Page {
                      their most probable order) and the command trajectory through them \
                      (thick); right, the command over time.",
                 );
-                match subgoal_figure(r, goals) {
-                    Ok(svg) => page.push(svg),
-                    Err(e) => page.push(format!(
-                        "<p class=\"error\">{}</p>",
-                        escape(&format!("{e:#}"))
-                    )),
-                }
+                page.push_figure(subgoal_figure(r, goals));
             }
             page.section(
                 &format!("Trials: {}", r.method),
@@ -101,23 +57,58 @@ impl Page {
                  beneath, and the labelled phases (one colour per phase name) under them.",
             );
             for t in &r.trials {
-                match class_figure(t) {
-                    Ok(svg) => page.push(svg),
-                    Err(e) => page.push(format!(
-                        "<p class=\"error\">{}: {}</p>",
-                        escape(&t.trial),
-                        escape(&format!("{e:#}"))
-                    )),
-                }
+                page.push_figure(class_figure(t).with_context(|| t.trial.clone()));
             }
         }
         Ok(page)
     }
 }
 
-/// A trial's CSV stream that holds every one of `headers`: its rows, times first, with the
-/// columns in `headers` order.
-fn stream_columns(trial: &Trial, headers: &[String]) -> anyhow::Result<Vec<(f64, Vec<f64>)>> {
+/// The class scores table: per method, a row per trial, then one over the dataset.
+fn class_rows(reports: &[DatasetReport]) -> Vec<Vec<String>> {
+    let scores = |c: Option<&ClassScores>| match c {
+        Some(c) => vec![
+            format!("{:.3}", c.ari),
+            format!("{:.3}", c.nmi),
+            format!("{:.3}", c.purity),
+        ],
+        None => vec!["-".into(); 3],
+    };
+    let mut rows = vec![vec![
+        "method".to_owned(),
+        "trial".into(),
+        "segments".into(),
+        "ARI".into(),
+        "NMI".into(),
+        "purity".into(),
+    ]];
+    for r in reports {
+        for t in &r.trials {
+            let mut row = vec![
+                r.method.clone(),
+                t.trial.clone(),
+                t.segments.len().to_string(),
+            ];
+            row.extend(scores(t.classes.as_ref()));
+            rows.push(row);
+        }
+        let segments: usize = r.trials.iter().map(|t| t.segments.len()).sum();
+        let mut row = vec![r.method.clone(), "dataset".into(), segments.to_string()];
+        row.extend(scores(r.classes.as_ref()));
+        rows.push(row);
+    }
+    rows
+}
+
+/// One row of a stream: its time and the values of the columns asked for.
+struct StreamRow {
+    time: f64,
+    values: Vec<f64>,
+}
+
+/// The rows of the trial's first CSV stream that holds every one of `headers`, the values
+/// in `headers` order.
+fn stream_columns(trial: &Trial, headers: &[String]) -> anyhow::Result<Vec<StreamRow>> {
     for name in &trial.csv_streams {
         let path = trial.dir.join(format!("{name}.csv"));
         let text = std::fs::read_to_string(&path)
@@ -143,13 +134,13 @@ fn stream_columns(trial: &Trial, headers: &[String]) -> anyhow::Result<Vec<(f64,
                     .split(',')
                     .map(|f| f.trim().parse().unwrap_or(f64::NAN))
                     .collect();
-                Some((
-                    *fields.first()?,
-                    columns
+                Some(StreamRow {
+                    time: *fields.first()?,
+                    values: columns
                         .iter()
                         .map(|&c| fields.get(c).copied().unwrap_or(f64::NAN))
                         .collect(),
-                ))
+                })
             })
             .collect();
         return Ok(rows);
@@ -161,280 +152,355 @@ fn stream_columns(trial: &Trial, headers: &[String]) -> anyhow::Result<Vec<(f64,
     )
 }
 
+/// Paper 000 Fig. 16's sizes, px: the plane a square on the left, the command over time on
+/// its right.
+const FIG16_HEIGHT: f64 = 420.0;
+const FIG16_SIDE: f64 = 400.0;
+const FIG16_MARGIN: f64 = 50.0;
+
+/// The two features a plane shows, as indices into the subgoals' axes.
+#[derive(Debug, Clone, Copy)]
+struct PlaneAxes {
+    x: usize,
+    y: usize,
+}
+
+/// The demonstrations on the plane, at most 1500 points each, and where their segments end.
+struct Demonstrations {
+    paths: Vec<Vec<(f64, f64)>>,
+    ends: Vec<SegmentEnd>,
+}
+
+/// Where a segment ends on the plane, and its cluster.
+struct SegmentEnd {
+    x: f64,
+    y: f64,
+    cluster: i64,
+}
+
+/// The command trajectory a stage wrote: per sample, its time and its position on every
+/// subgoal axis.
+struct CommandTrajectory {
+    time: Vec<f64>,
+    positions: Vec<Vec<f64>>,
+}
+
+/// The plane of Fig. 16, left.
+struct Plane {
+    axes: PlaneAxes,
+    xs: Extent,
+    ys: Extent,
+    x: PlotAxis,
+    y: PlotAxis,
+}
+
 /// Paper 000 Fig. 16: the two axes along which the subgoals spread most, then the command.
 fn subgoal_figure(report: &DatasetReport, goals: &Subgoals) -> anyhow::Result<String> {
-    let relative = report.relative;
-    let dims = goals.axes.len();
-    let spread = |a: usize| {
-        let (lo, hi) = range(goals.subgoals.iter().map(|s| s.centre[a]));
-        hi - lo
-    };
-    let mut order: Vec<usize> = (0..dims).collect();
-    order.sort_by(|&a, &b| spread(b).total_cmp(&spread(a)));
-    let (ax, ay) = match order.as_slice() {
-        [a, b, ..] => (*a.min(b), *a.max(b)),
-        [a] => (*a, *a),
-        [] => anyhow::bail!("the subgoals have no axes"),
-    };
-    // The demonstrations, thinned to at most 1500 points each, and their segments' ends.
-    let mut demos: Vec<Vec<(f64, f64)>> = Vec::new();
-    let mut ends: Vec<(f64, f64, i64)> = Vec::new();
-    for t in &report.trials {
-        let trial = Trial::load(&t.dir)?;
-        let rows = stream_columns(&trial, &goals.axes)?;
-        let Some(first) = rows.first().map(|r| r.1.clone()) else {
-            continue;
-        };
-        let base = |v: &[f64], a: usize| v[a] - if relative { first[a] } else { 0.0 };
-        let step = (rows.len() / 1500).max(1);
-        demos.push(
-            rows.iter()
-                .step_by(step)
-                .map(|(_, v)| (base(v, ax), base(v, ay)))
-                .collect(),
-        );
-        for s in &t.segments {
-            let at = rows.partition_point(|(time, _)| *time <= s.end + 1e-9);
-            if let Some((_, v)) = rows.get(at.saturating_sub(1)) {
-                ends.push((base(v, ax), base(v, ay), s.cluster));
-            }
-        }
-    }
-    let command: Option<(Vec<f64>, Vec<Vec<f64>>)> =
-        report.stages.iter().find_map(|(_, s)| match s {
-            StageOutput::Samples(headers, rows) => {
-                let columns: Option<Vec<usize>> = goals
-                    .axes
-                    .iter()
-                    .map(|a| headers.iter().position(|h| h == a))
-                    .collect();
-                let columns = columns?;
-                Some((
-                    rows.iter().map(|r| r[0]).collect(),
-                    rows.iter()
-                        .map(|r| columns.iter().map(|&c| r[c + 1]).collect())
-                        .collect(),
-                ))
-            }
-            _ => None,
-        });
+    let axes = widest_axes(goals)?;
+    let demonstrations = demonstrations(report, goals, axes)?;
+    let command = command_trajectory(report, goals);
     let centres = goals.ordered_centres();
-    let all_x = demos
-        .iter()
-        .flatten()
-        .map(|p| p.0)
-        .chain(centres.iter().map(|c| c[ax]));
-    let all_y = demos
-        .iter()
-        .flatten()
-        .map(|p| p.1)
-        .chain(centres.iter().map(|c| c[ay]));
-    let (x0, x1) = range(all_x);
-    let (y0, y1) = range(all_y);
-    let (height, side, margin) = (420.0, 400.0, 50.0);
-    let x = Axis::new(x0, x1, (margin, side - 10.0), false);
-    let y = Axis::new(y0, y1, (height - margin, 30.0), false);
+    let plane = Plane::new(axes, &demonstrations, &centres);
     let mut svg = svg_open(
         WIDTH,
-        height,
+        FIG16_HEIGHT,
         &format!("{}: subgoals and command", report.method),
     );
-    axis_line(&mut svg, margin, height - margin, 30.0);
-    let _ = write!(
-        svg,
-        "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{} ({}…{})</text>\
-         <text transform=\"translate(14,{:.1}) rotate(-90)\" text-anchor=\"middle\">{} ({}…{})</text>",
-        (margin + side) / 2.0,
-        height - 14.0,
-        escape(&goals.axes[ax]),
-        number(x0),
-        number(x1),
-        height / 2.0,
-        escape(&goals.axes[ay]),
-        number(y0),
-        number(y1)
-    );
-    for demo in &demos {
-        let _ = write!(
-            svg,
-            "<path d=\"{}\" fill=\"none\" stroke=\"#777\" stroke-width=\"0.7\"/>",
-            points_path(demo, &x, &y)
-        );
+    plane.draw_axes(&mut svg, goals);
+    plane.draw_demonstrations(&mut svg, &demonstrations);
+    if let Some(command) = &command {
+        plane.draw_command(&mut svg, command);
     }
-    for &(px, py, cluster) in &ends {
-        let _ = write!(
-            svg,
-            "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"3\" fill=\"{}\" fill-opacity=\"0.8\"/>",
-            x.px(px),
-            y.px(py),
-            cluster_colour(cluster)
-        );
-    }
-    if let Some((_, positions)) = &command {
-        let line: Vec<(f64, f64)> = positions.iter().map(|p| (p[ax], p[ay])).collect();
-        let _ = write!(
-            svg,
-            "<path d=\"{}\" fill=\"none\" stroke=\"#E69F00\" stroke-width=\"2.5\"/>",
-            points_path(&line, &x, &y)
-        );
-    }
-    for (rank, (c, cluster)) in centres.iter().zip(&goals.transitions.sequence).enumerate() {
-        let _ = write!(
-            svg,
-            "<circle cx=\"{cx:.1}\" cy=\"{cy:.1}\" r=\"7\" fill=\"none\" stroke=\"{}\" stroke-width=\"2.5\"/>\
-             <text x=\"{cx:.1}\" y=\"{cy:.1}\" dx=\"9\" dy=\"-6\" font-weight=\"bold\">{}</text>",
-            cluster_colour(*cluster as i64),
-            rank + 1,
-            cx = x.px(c[ax]),
-            cy = y.px(c[ay]),
-        );
-    }
-    if let Some((time, positions)) = &command {
-        let left = side + margin + 20.0;
-        let t = Axis::new(
-            time[0],
-            *time.last().unwrap_or(&1.0),
-            (left, WIDTH - 20.0),
-            false,
-        );
-        let (v0, v1) = range(positions.iter().flatten().copied());
-        let v = Axis::new(v0, v1, (height - margin, 30.0), false);
-        axis_line(&mut svg, left, height - margin, 30.0);
-        for a in 0..dims {
-            let series: Vec<(f64, f64)> = time
-                .iter()
-                .zip(positions)
-                .map(|(t, p)| (*t, p[a]))
-                .collect();
-            let colour = COLOURS[a % COLOURS.len()];
-            let _ = write!(
-                svg,
-                "<path d=\"{}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"1.5\"/>\
-                 <text x=\"{:.1}\" y=\"{:.1}\" fill=\"{colour}\">{}</text>",
-                path_data(&series, &t, &v),
-                left + 8.0,
-                44.0 + 14.0 * a as f64,
-                escape(&format!("{} command", goals.axes[a]))
-            );
-        }
-        let _ = write!(
-            svg,
-            "<text x=\"{left}\" y=\"{:.1}\">0 s</text><text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{} s</text>\
-             <text x=\"{left}\" y=\"30\" text-anchor=\"end\" dx=\"-4\">{}</text>\
-             <text x=\"{left}\" y=\"{:.1}\" text-anchor=\"end\" dx=\"-4\">{}</text>",
-            height - margin + 16.0,
-            WIDTH - 20.0,
-            height - margin + 16.0,
-            number(*time.last().unwrap_or(&0.0)),
-            number(v1),
-            height - margin,
-            number(v0)
-        );
+    plane.draw_subgoals(&mut svg, &centres, &goals.transitions.sequence);
+    if let Some(command) = &command {
+        draw_command_over_time(&mut svg, command, goals);
     }
     svg.push_str("</svg>");
     Ok(svg)
 }
 
-/// A polyline through 2-D points.
-fn points_path(points: &[(f64, f64)], x: &Axis, y: &Axis) -> String {
-    let mut d = String::new();
-    for (i, &(px, py)) in points
-        .iter()
-        .filter(|p| p.0.is_finite() && p.1.is_finite())
-        .enumerate()
-    {
+/// The two axes along which the subgoal centres spread most, in feature order (the one axis
+/// twice when there is only one).
+fn widest_axes(goals: &Subgoals) -> anyhow::Result<PlaneAxes> {
+    let spread = |a: usize| {
+        let centres = extent(goals.subgoals.iter().map(|s| s.centre[a]));
+        centres.max - centres.min
+    };
+    let mut order: Vec<usize> = (0..goals.axes.len()).collect();
+    order.sort_by(|&a, &b| spread(b).total_cmp(&spread(a)));
+    match order.as_slice() {
+        [a, b, ..] => Ok(PlaneAxes {
+            x: *a.min(b),
+            y: *a.max(b),
+        }),
+        [a] => Ok(PlaneAxes { x: *a, y: *a }),
+        [] => anyhow::bail!("the subgoals have no axes"),
+    }
+}
+
+/// Each trial's demonstration on the plane, relative to its start when the subgoals are.
+fn demonstrations(
+    report: &DatasetReport,
+    goals: &Subgoals,
+    axes: PlaneAxes,
+) -> anyhow::Result<Demonstrations> {
+    let mut paths = Vec::new();
+    let mut ends = Vec::new();
+    for t in &report.trials {
+        let trial = Trial::load(&t.dir)?;
+        let rows = stream_columns(&trial, &goals.axes)?;
+        let Some(first) = rows.first().map(|r| r.values.clone()) else {
+            continue;
+        };
+        let base = |v: &[f64], a: usize| v[a] - if report.relative { first[a] } else { 0.0 };
+        let step = (rows.len() / 1500).max(1);
+        paths.push(
+            rows.iter()
+                .step_by(step)
+                .map(|r| (base(&r.values, axes.x), base(&r.values, axes.y)))
+                .collect(),
+        );
+        for s in &t.segments {
+            let at = rows.partition_point(|r| r.time <= s.end + 1e-9);
+            if let Some(r) = rows.get(at.saturating_sub(1)) {
+                ends.push(SegmentEnd {
+                    x: base(&r.values, axes.x),
+                    y: base(&r.values, axes.y),
+                    cluster: s.cluster,
+                });
+            }
+        }
+    }
+    Ok(Demonstrations { paths, ends })
+}
+
+/// The first stage that wrote samples of every subgoal axis: the command.
+fn command_trajectory(report: &DatasetReport, goals: &Subgoals) -> Option<CommandTrajectory> {
+    report.stages.iter().find_map(|(_, s)| match s {
+        StageOutput::Samples(headers, rows) => {
+            let columns: Vec<usize> = goals
+                .axes
+                .iter()
+                .map(|a| headers.iter().position(|h| h == a))
+                .collect::<Option<_>>()?;
+            Some(CommandTrajectory {
+                time: rows.iter().map(|r| r[0]).collect(),
+                positions: rows
+                    .iter()
+                    .map(|r| columns.iter().map(|&c| r[c + 1]).collect())
+                    .collect(),
+            })
+        }
+        _ => None,
+    })
+}
+
+impl Plane {
+    /// Wide enough for the demonstrations and the subgoals.
+    fn new(axes: PlaneAxes, demonstrations: &Demonstrations, centres: &[&[f64]]) -> Self {
+        let points = || demonstrations.paths.iter().flatten();
+        let xs = extent(
+            points()
+                .map(|p| p.0)
+                .chain(centres.iter().map(|c| c[axes.x])),
+        );
+        let ys = extent(
+            points()
+                .map(|p| p.1)
+                .chain(centres.iter().map(|c| c[axes.y])),
+        );
+        Plane {
+            axes,
+            xs,
+            ys,
+            x: PlotAxis::new(xs.min, xs.max, FIG16_MARGIN, FIG16_SIDE - 10.0, false),
+            y: PlotAxis::new(ys.min, ys.max, FIG16_HEIGHT - FIG16_MARGIN, 30.0, false),
+        }
+    }
+
+    /// The y axis line, and both axes' names and extents.
+    fn draw_axes(&self, svg: &mut String, goals: &Subgoals) {
+        let (height, margin) = (FIG16_HEIGHT, FIG16_MARGIN);
+        axis_line(svg, margin, height - margin, 30.0);
         let _ = write!(
-            d,
-            "{}{:.1},{:.1}",
-            if i == 0 { 'M' } else { 'L' },
-            x.px(px),
-            y.px(py)
+            svg,
+            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{} ({}…{})</text>\
+             <text transform=\"translate(14,{:.1}) rotate(-90)\" text-anchor=\"middle\">{} ({}…{})</text>",
+            (margin + FIG16_SIDE) / 2.0,
+            height - 14.0,
+            escape(&goals.axes[self.axes.x]),
+            number(self.xs.min),
+            number(self.xs.max),
+            height / 2.0,
+            escape(&goals.axes[self.axes.y]),
+            number(self.ys.min),
+            number(self.ys.max)
         );
     }
-    d
+
+    fn draw_demonstrations(&self, svg: &mut String, demonstrations: &Demonstrations) {
+        for path in &demonstrations.paths {
+            let _ = write!(
+                svg,
+                "<path d=\"{}\" fill=\"none\" stroke=\"#777\" stroke-width=\"0.7\"/>",
+                self.polyline(path)
+            );
+        }
+        for end in &demonstrations.ends {
+            let _ = write!(
+                svg,
+                "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"3\" fill=\"{}\" fill-opacity=\"0.8\"/>",
+                self.x.px(end.x),
+                self.y.px(end.y),
+                cluster_colour(end.cluster)
+            );
+        }
+    }
+
+    fn draw_command(&self, svg: &mut String, command: &CommandTrajectory) {
+        let line: Vec<(f64, f64)> = command
+            .positions
+            .iter()
+            .map(|p| (p[self.axes.x], p[self.axes.y]))
+            .collect();
+        let _ = write!(
+            svg,
+            "<path d=\"{}\" fill=\"none\" stroke=\"#E69F00\" stroke-width=\"2.5\"/>",
+            self.polyline(&line)
+        );
+    }
+
+    /// Each subgoal ringed in its cluster's colour and numbered by its place in `sequence`.
+    fn draw_subgoals(&self, svg: &mut String, centres: &[&[f64]], sequence: &[usize]) {
+        for (rank, (c, cluster)) in centres.iter().zip(sequence).enumerate() {
+            let _ = write!(
+                svg,
+                "<circle cx=\"{cx:.1}\" cy=\"{cy:.1}\" r=\"7\" fill=\"none\" stroke=\"{}\" stroke-width=\"2.5\"/>\
+                 <text x=\"{cx:.1}\" y=\"{cy:.1}\" dx=\"9\" dy=\"-6\" font-weight=\"bold\">{}</text>",
+                cluster_colour(*cluster as i64),
+                rank + 1,
+                cx = self.x.px(c[self.axes.x]),
+                cy = self.y.px(c[self.axes.y]),
+            );
+        }
+    }
+
+    /// A path through the finite points (unlike `path_data`, which lifts the pen at a gap,
+    /// this joins across it).
+    fn polyline(&self, points: &[(f64, f64)]) -> String {
+        let mut d = String::new();
+        for (i, &(px, py)) in points
+            .iter()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .enumerate()
+        {
+            let _ = write!(
+                d,
+                "{}{:.1},{:.1}",
+                if i == 0 { 'M' } else { 'L' },
+                self.x.px(px),
+                self.y.px(py)
+            );
+        }
+        d
+    }
 }
+
+/// Fig. 16, right: every axis of the command over time, right of the plane.
+fn draw_command_over_time(svg: &mut String, command: &CommandTrajectory, goals: &Subgoals) {
+    let (height, margin) = (FIG16_HEIGHT, FIG16_MARGIN);
+    let time = &command.time;
+    let left = FIG16_SIDE + margin + 20.0;
+    let t = PlotAxis::new(
+        time[0],
+        *time.last().unwrap_or(&1.0),
+        left,
+        WIDTH - 20.0,
+        false,
+    );
+    let values = extent(command.positions.iter().flatten().copied());
+    let v = PlotAxis::new(values.min, values.max, height - margin, 30.0, false);
+    axis_line(svg, left, height - margin, 30.0);
+    for (a, name) in goals.axes.iter().enumerate() {
+        let series: Vec<(f64, f64)> = time
+            .iter()
+            .zip(&command.positions)
+            .map(|(t, p)| (*t, p[a]))
+            .collect();
+        let colour = COLOURS[a % COLOURS.len()];
+        let _ = write!(
+            svg,
+            "<path d=\"{}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"1.5\"/>\
+             <text x=\"{:.1}\" y=\"{:.1}\" fill=\"{colour}\">{}</text>",
+            path_data(&series, &t, &v),
+            left + 8.0,
+            44.0 + 14.0 * a as f64,
+            escape(&format!("{name} command"))
+        );
+    }
+    let _ = write!(
+        svg,
+        "<text x=\"{left}\" y=\"{:.1}\">0 s</text><text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{} s</text>\
+         <text x=\"{left}\" y=\"30\" text-anchor=\"end\" dx=\"-4\">{}</text>\
+         <text x=\"{left}\" y=\"{:.1}\" text-anchor=\"end\" dx=\"-4\">{}</text>",
+        height - margin + 16.0,
+        WIDTH - 20.0,
+        height - margin + 16.0,
+        number(*time.last().unwrap_or(&0.0)),
+        number(values.max),
+        height - margin,
+        number(values.min)
+    );
+}
+
+const CLASS_SIZES: FrameSizes = FrameSizes {
+    left: 90.0,
+    panel: 90.0,
+    band: 18.0,
+    name_inset: 6.0,
+    label_inset: 7.0,
+    label_width: 7.0,
+    foot: 30.0,
+};
+
+const CLASS_OPACITY: f64 = 0.75;
 
 /// Paper 001 Fig. 6: one trial's streams, its segments coloured by class, the labelled phases.
 fn class_figure(result: &DatasetTrial) -> anyhow::Result<String> {
     let trial = Trial::load(&result.dir)?;
     let panels = panels(&trial)?;
-    let (t0, t1) = range(
-        panels
-            .iter()
-            .flat_map(|p| p.channels.iter().flat_map(|c| c.1.iter().map(|q| q.0))),
-    );
-    let (left, right, panel_h, band_h) = (90.0, 20.0, 90.0, 18.0);
-    let top = 24.0;
-    let bottom = top + panel_h * panels.len() as f64;
-    let height = bottom + 2.0 * band_h + 30.0;
-    let x = Axis::new(t0, t1, (left, WIDTH - right), false);
-    let mut svg = svg_open(
-        WIDTH,
-        height,
-        &format!("{} ({})", result.trial, trial.dir.display()),
-    );
+    let frame = TrialFrame::new(&panels, CLASS_SIZES, 2);
+    let mut svg = frame.open(&format!("{} ({})", result.trial, trial.dir.display()));
+    let left = CLASS_SIZES.left;
     for (k, panel) in panels.iter().enumerate() {
-        let y_top = top + panel_h * k as f64 + 6.0;
-        let y_bottom = top + panel_h * (k + 1) as f64 - 6.0;
-        panel_lines(&mut svg, panel, &x, left, y_top, y_bottom);
+        frame.draw_panel(&mut svg, k, panel);
         let _ = write!(
             svg,
             "<text x=\"{left}\" y=\"{:.1}\" text-anchor=\"end\" dx=\"-4\" font-weight=\"bold\">{}</text>",
-            (y_top + y_bottom) / 2.0,
+            (frame.panel_top(k) + frame.panel_bottom(k)) / 2.0,
             escape(&panel.name)
         );
     }
-    let band = |svg: &mut String,
-                row: usize,
-                name: &str,
-                spans: Vec<(f64, f64, String, String)>| {
-        let y = bottom + band_h * row as f64 + 2.0;
-        let _ = write!(
-            svg,
-            "<text x=\"{left}\" y=\"{:.1}\" text-anchor=\"end\" dx=\"-4\">{}</text>",
-            y + band_h - 6.0,
-            escape(name)
-        );
-        for (a, b, colour, label) in spans {
-            let _ = write!(
-                svg,
-                "<rect x=\"{:.1}\" y=\"{y:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"{colour}\" \
-                 fill-opacity=\"0.75\"><title>{}</title></rect>",
-                x.px(a),
-                (x.px(b) - x.px(a)).max(1.0),
-                band_h - 3.0,
-                escape(&label)
-            );
-            if x.px(b) - x.px(a) > 7.0 * label.len() as f64 {
-                let _ = write!(
-                    svg,
-                    "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"10\">{}</text>",
-                    x.px(a) + 2.0,
-                    y + band_h - 7.0,
-                    escape(&label)
-                );
-            }
-        }
-    };
-    band(
-        &mut svg,
-        0,
-        "classes",
-        result
-            .segments
-            .iter()
-            .map(|s| {
-                (
-                    s.start,
-                    s.end,
-                    cluster_colour(s.cluster).to_owned(),
-                    s.cluster.to_string(),
-                )
-            })
-            .collect(),
-    );
+    let classes: Vec<Span> = result
+        .segments
+        .iter()
+        .map(|s| Span {
+            start: s.start,
+            end: s.end,
+            colour: cluster_colour(s.cluster),
+            opacity: CLASS_OPACITY,
+            label: s.cluster.to_string(),
+        })
+        .collect();
+    frame.draw_band(&mut svg, 0, "classes", &classes);
+    frame.draw_band(&mut svg, 1, "labelled phases", &phase_spans(&trial));
+    Ok(frame.close(svg))
+}
+
+/// The labelled phases, a colour per phase name.
+fn phase_spans(trial: &Trial) -> Vec<Span> {
     let mut names: Vec<&str> = Vec::new();
-    let phases = trial
+    trial
         .labels
         .phase
         .iter()
@@ -445,11 +511,13 @@ fn class_figure(result: &DatasetTrial) -> anyhow::Result<String> {
             });
             // Phase names take the palette from its far end, so they are not read as clusters.
             let colour = COLOURS[(COLOURS.len() - 1 - k % COLOURS.len()) % COLOURS.len()];
-            (p.start, p.end, colour.to_owned(), p.name.clone())
+            Span {
+                start: p.start,
+                end: p.end,
+                colour,
+                opacity: CLASS_OPACITY,
+                label: p.name.clone(),
+            }
         })
-        .collect();
-    band(&mut svg, 1, "labelled phases", phases);
-    time_labels(&mut svg, (left, WIDTH - right), height - 6.0, (t0, t1));
-    svg.push_str("</svg>");
-    Ok(svg)
+        .collect()
 }
