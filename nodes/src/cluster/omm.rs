@@ -368,32 +368,79 @@ impl OmmNode {
                 self.params.min_frames
             );
         }
-        let d = columns.len();
-        let (mut offset, mut scale) = (vec![0.0; d], vec![1.0; d]);
-        if self.params.standardize {
-            let rows: Vec<usize> = pieces.iter().flat_map(|p| p.rows.clone()).collect();
-            for (j, &c) in columns.iter().enumerate() {
-                let n = rows.len() as f64;
-                let mean = rows.iter().map(|&r| self.gathered.row(r)[c]).sum::<f64>() / n;
-                let var = rows
-                    .iter()
-                    .map(|&r| (self.gathered.row(r)[c] - mean).powi(2))
-                    .sum::<f64>()
-                    / n;
-                offset[j] = mean;
-                // A constant channel (an idle hand's, masked) stays as it is: nothing to scale.
-                scale[j] = if var > 1e-24 { var.sqrt() } else { 1.0 };
-            }
-        }
+        let (offset, scale) = self.standardisation(&pieces, &columns);
         let values: Vec<Vec<f64>> = pieces
             .iter()
             .map(|p| self.values(p, &columns, &offset, &scale))
             .collect();
         let segments = values
             .iter()
-            .map(|v| Segment::new(v, d))
+            .map(|v| Segment::new(v, columns.len()))
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;
+        let fit = self.best_fit(&segments, k)?;
+        for (p, &label) in pieces.iter().zip(&fit.labels) {
+            self.sent += 1;
+            out.send(OUT, self.label(p, label));
+        }
+        self.summary = format!(
+            "{} segments of {} demonstrations in {k} classes (best of {} starts), {} rounds ({}), mean distance {:.3}",
+            pieces.len(),
+            self.gathered.demonstrations(true).len(),
+            self.params.restarts,
+            fit.iterations,
+            if fit.converged {
+                "converged"
+            } else {
+                "stopped at `iterations`"
+            },
+            fit.objective / pieces.len() as f64
+        );
+        if let Some(path) = &self.params.save {
+            let channels = self
+                .gathered
+                .channels
+                .clone()
+                .unwrap_or_else(|| vec![].into());
+            let models = Models {
+                set: fit.models,
+                channels: columns.iter().map(|&c| channels[c].name.clone()).collect(),
+                offset,
+                scale,
+            };
+            let text = models
+                .to_toml()
+                .map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;
+            super::write_file(&id, path, &text, "the models")?;
+            self.summary
+                .push_str(&format!("; wrote {}", path.display()));
+        }
+        Ok(())
+    }
+
+    /// Each column's offset and scale: its mean and population standard deviation over every
+    /// segment's rows with `standardize`, else none.
+    fn standardisation(&self, pieces: &[Piece], columns: &[usize]) -> (Vec<f64>, Vec<f64>) {
+        let d = columns.len();
+        let (mut offset, mut scale) = (vec![0.0; d], vec![1.0; d]);
+        if !self.params.standardize {
+            return (offset, scale);
+        }
+        let rows: Vec<usize> = pieces.iter().flat_map(|p| p.rows.clone()).collect();
+        let n = rows.len() as f64;
+        for (j, &c) in columns.iter().enumerate() {
+            let value = |r: usize| self.gathered.row(r)[c];
+            let mean = rows.iter().map(|&r| value(r)).sum::<f64>() / n;
+            let var = rows.iter().map(|&r| (value(r) - mean).powi(2)).sum::<f64>() / n;
+            offset[j] = mean;
+            // A constant channel (an idle hand's, masked) stays as it is: nothing to scale.
+            scale[j] = if var > 1e-24 { var.sqrt() } else { 1.0 };
+        }
+        (offset, scale)
+    }
+
+    /// The fit with the lowest objective over `restarts` seeds.
+    fn best_fit(&self, segments: &[Segment<'_>], k: usize) -> Result<KOmmsFit, NodeError> {
         let variance = if self.params.estimate_variance {
             Variance::Estimated {
                 initial: self.params.variance,
@@ -417,51 +464,13 @@ impl OmmNode {
                 max_iterations: self.params.iterations,
                 ..KOmmsConfig::new(k, model, seed)
             };
-            let fit =
-                k_omms(&segments, &config).map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;
+            let fit = k_omms(segments, &config)
+                .map_err(|e| anyhow::anyhow!("node `{}`: {e}", self.id()))?;
             if best.as_ref().is_none_or(|b| fit.objective < b.objective) {
                 best = Some(fit);
             }
         }
-        let fit = best.expect("at least one start");
-        for (p, &label) in pieces.iter().zip(&fit.labels) {
-            self.sent += 1;
-            out.send(OUT, self.label(p, label));
-        }
-        let channels = self
-            .gathered
-            .channels
-            .clone()
-            .unwrap_or_else(|| vec![].into());
-        let names: Vec<String> = columns.iter().map(|&c| channels[c].name.clone()).collect();
-        self.summary = format!(
-            "{} segments of {} demonstrations in {k} classes (best of {} starts), {} rounds ({}), mean distance {:.3}",
-            pieces.len(),
-            self.gathered.demonstrations(true).len(),
-            self.params.restarts,
-            fit.iterations,
-            if fit.converged {
-                "converged"
-            } else {
-                "stopped at `iterations`"
-            },
-            fit.objective / pieces.len() as f64
-        );
-        if let Some(path) = &self.params.save {
-            let models = Models {
-                set: fit.models,
-                channels: names,
-                offset,
-                scale,
-            };
-            let text = models
-                .to_toml()
-                .map_err(|e| anyhow::anyhow!("node `{id}`: {e}"))?;
-            super::write_file(&id, path, &text, "the models")?;
-            self.summary
-                .push_str(&format!("; wrote {}", path.display()));
-        }
-        Ok(())
+        Ok(best.expect("at least one start"))
     }
 }
 
