@@ -529,6 +529,94 @@ fn k_omms_fits_classes_that_match_the_phases_and_classifies_with_the_saved_model
     assert!(!ok && stderr.contains("variance"), "{stderr}");
 }
 
+#[test]
+fn per_trial_standardisation_takes_out_each_demonstrations_offset_and_is_refused_live() {
+    let dir = tempfile::tempdir().unwrap();
+    // The same three plateaus, each demonstration 10 m above the last: over the dataset the
+    // offsets dominate and the classes form by trial; each trial standardised on its own,
+    // the plateaus are the classes.
+    let data = dataset(dir.path(), PLATEAUS);
+    let models = dir.path().join("models.toml");
+    let scores = |over: &str| {
+        let graph = omm_graph(
+            dir.path(),
+            &format!("{over}.toml"),
+            &format!(
+                "k = 3\nstandardize_over = \"{over}\"\nshort_segments = \"merge\"\nsave = {:?}",
+                models.display().to_string()
+            ),
+            &dir.path().join(format!("{over}.csv")),
+        );
+        let (ok, stdout, stderr) = segflow(&args(&[
+            "eval",
+            graph.to_str().unwrap(),
+            "--dataset",
+            data.to_str().unwrap(),
+            "--json",
+        ]));
+        assert!(ok, "{stdout}\n{stderr}");
+        let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        report["classes"]["ari"].as_f64().unwrap()
+    };
+    let over_dataset = scores("dataset");
+    let over_trial = scores("trial");
+    assert!(over_dataset < 0.5, "over the dataset: ARI {over_dataset}");
+    assert_eq!(over_trial, 1.0);
+    // Live classification cannot scale a trial it has not seen whole: both the option and a
+    // model file fitted with it are refused, saying why.
+    let saved_models = dir.path().join("trial_models.toml");
+    let fit = omm_graph(
+        dir.path(),
+        "fit.toml",
+        &format!(
+            "k = 3\nstandardize_over = \"trial\"\nsave = {:?}",
+            saved_models.display().to_string()
+        ),
+        &dir.path().join("fit.csv"),
+    );
+    let data_set = format!("source.path={:?}", data.display().to_string());
+    let fit_over = |over: &str| {
+        let set = format!("classes.standardize_over={over}");
+        let run = [
+            "run",
+            fit.to_str().unwrap(),
+            "--set",
+            &data_set,
+            "--set",
+            &set,
+        ];
+        let (ok, _, stderr) = segflow(&args(&run));
+        assert!(ok, "{stderr}");
+        std::fs::read_to_string(&saved_models).unwrap()
+    };
+    let classify = |extra: &str| {
+        let graph = omm_graph(
+            dir.path(),
+            "classify.toml",
+            &format!("model = {:?}{extra}", saved_models.display().to_string()),
+            &dir.path().join("classified.csv"),
+        );
+        segflow(&args(&[
+            "check",
+            graph.to_str().unwrap(),
+            "--set",
+            &data_set,
+        ]))
+    };
+    fit_over("dataset");
+    let (ok, _, stderr) = classify("\nshort_segments = \"merge\"");
+    assert!(!ok && stderr.contains("short_segments"), "{stderr}");
+    let (ok, _, stderr) = classify("\nstandardize_over = \"trial\"");
+    assert!(!ok && stderr.contains("standardize_over"), "{stderr}");
+    let saved = fit_over("trial");
+    assert!(saved.contains("standardize_over = \"trial\""), "{saved}");
+    let (ok, _, stderr) = classify("");
+    assert!(
+        !ok && stderr.contains("fitted with `standardize_over = \"trial\"`"),
+        "{stderr}"
+    );
+}
+
 /// `segflow eval GRAPH --dataset DIR --json`, run in the workspace root.
 fn eval_shipped(graph: &str, dataset: &Path) -> serde_json::Value {
     let out = output(

@@ -8,8 +8,9 @@ node was fed (a CSV sink of samples, `t,<channel>[unit],...`), the OMM's segment
 (`start,end,cluster,label`: the segments it kept, on the dataset clock) and the trials' spans
 (`start,end,start_index,end_index,label`, label = the trial folder). Each segment's frames
 are the feature rows with t in [start, end] (non-finite rows dropped), standardised as the
-OMM node does (per-channel mean and population standard deviation over every segment's rows;
-a constant channel is left unscaled). Two baselines cluster the same segments:
+OMM node does (per-channel mean and population standard deviation over every segment's rows,
+or with `--standardize-over trial` over the rows of each trial's segments; a constant channel
+is left unscaled). Two baselines cluster the same segments:
 
 - kmeans: sklearn KMeans (k clusters, n_init=10, seeded) on each segment's mean frame;
 - hmm: hmmlearn GaussianHMM (k states, diagonal covariances, seeded) fitted on every
@@ -113,6 +114,14 @@ def read_trials(path):
             for r in rows]
 
 
+def trial_of(trials, t):
+    """The index of the trial whose span holds dataset time t (s)."""
+    for i, trial in enumerate(trials):
+        if trial["start"] <= t <= trial["end"]:
+            return i
+    sys.exit(f"a segment starts at {t} s, in no trial of the trials file")
+
+
 def read_phases(trial_dir):
     path = Path(trial_dir) / "labels.toml"
     if not path.is_file():
@@ -214,6 +223,9 @@ def main():
     ap.add_argument("--hmm-iterations", type=int, default=100)
     ap.add_argument("--hmm-restarts", type=int, default=10,
                     help="fits from seeds seed, seed + 1, ...; the most likely kept")
+    ap.add_argument("--standardize-over", choices=["dataset", "trial"], default="dataset",
+                    help="as cluster.omm's standardize_over: statistics over every segment, or "
+                    "over each trial's segments (a segment's trial: the one its start lies in)")
     ap.add_argument("--eval-json", help="also score the segments of this `segflow eval --json` "
                     "report (its own run) the same way: `omm_eval`")
     args = ap.parse_args()
@@ -231,11 +243,18 @@ def main():
     if empty:
         sys.exit(f"{len(empty)} segments hold no feature row (first: {labels[empty[0]]})")
     rows = np.concatenate([np.arange(a, b) for a, b in ranges])
-    pooled = values[rows]
-    mean = pooled.mean(axis=0)
-    var = ((pooled - mean) ** 2).mean(axis=0)
-    scale = np.where(var > 1e-24, np.sqrt(var), 1.0)
-    frames = [(values[a:b] - mean) / scale for a, b in ranges]
+    if args.standardize_over == "trial":
+        group = [trial_of(trials, l["start"]) for l in labels]
+    else:
+        group = [0] * len(labels)
+    scaling = {}
+    for g in set(group):
+        pooled = values[np.concatenate([np.arange(a, b) for (a, b), h in zip(ranges, group)
+                                        if h == g])]
+        mean = pooled.mean(axis=0)
+        var = ((pooled - mean) ** 2).mean(axis=0)
+        scaling[g] = (mean, np.where(var > 1e-24, np.sqrt(var), 1.0))
+    frames = [(values[a:b] - scaling[g][0]) / scaling[g][1] for (a, b), g in zip(ranges, group)]
 
     seg_ids, truth = grid(by_trial(labels, trials), args.dataset)
     if len(seg_ids) == 0:

@@ -319,6 +319,7 @@ fn baselines(
     k: i64,
     seed: i64,
     channels: Option<String>,
+    standardize_over: &str,
 ) -> Result<Baselines, String> {
     let mut cmd = Command::new("python3");
     cmd.arg(workspace().join("nodes/benches/peers/class_baselines.py"))
@@ -331,6 +332,7 @@ fn baselines(
         .arg("--dataset")
         .arg(dataset)
         .args(["--k", &k.to_string(), "--seed", &seed.to_string()])
+        .args(["--standardize-over", standardize_over])
         .arg("--eval-json")
         .arg(out.join("eval.json"));
     if let Some(c) = channels {
@@ -402,6 +404,13 @@ fn compare(set: &DataSet, segflow: &Path, dataset: &Path, scratch: &Path) -> Res
                 .collect::<Vec<_>>()
                 .join(",")
         });
+    // The baselines scale the features as the OMM node does.
+    let standardize_over = classes
+        .params
+        .get("standardize_over")
+        .and_then(toml::Value::as_str)
+        .unwrap_or("dataset")
+        .to_owned();
     let segments_wire = classes
         .inputs
         .iter()
@@ -475,7 +484,7 @@ fn compare(set: &DataSet, segflow: &Path, dataset: &Path, scratch: &Path) -> Res
     let trials = out.join("trials.csv");
     let segments = csv_rows(&labels)?;
     let same_run = same_segments(&labels, &eval_trials)?;
-    let baselines = baselines(&out, &dataset, k, seed, channels);
+    let baselines = baselines(&out, &dataset, k, seed, channels, &standardize_over);
     let trials = csv_rows(&trials)?;
     // Segments, or change points that cut each trial (one segment more than its cuts; a
     // sink sent nothing writes no file).

@@ -67,6 +67,38 @@ pub(crate) struct Piece {
     pub closed: bool,
 }
 
+/// Joins every piece with fewer than `min_rows` rows to the shorter of the pieces it touches
+/// (same demonstration, no feature row between them), the earlier on a tie, until it is long
+/// enough or touches none: the detector's fragments of one action become one segment.
+pub(crate) fn merge_short(mut pieces: Vec<Piece>, min_rows: usize) -> Vec<Piece> {
+    let touch = |a: &Piece, b: &Piece| a.demo == b.demo && a.rows.end == b.rows.start;
+    loop {
+        let neighbour = (0..pieces.len()).find_map(|i| {
+            if pieces[i].rows.len() >= min_rows {
+                return None;
+            }
+            let before = (i > 0 && touch(&pieces[i - 1], &pieces[i])).then(|| i - 1);
+            let after =
+                (i + 1 < pieces.len() && touch(&pieces[i], &pieces[i + 1])).then_some(i + 1);
+            match (before, after) {
+                (Some(b), Some(a)) if pieces[a].rows.len() < pieces[b].rows.len() => Some(i),
+                (Some(b), _) => Some(b),
+                (None, Some(_)) => Some(i),
+                (None, None) => None,
+            }
+        });
+        // `neighbour` is the first of the two pieces to join.
+        let Some(first) = neighbour else {
+            return pieces;
+        };
+        let second = pieces.remove(first + 1);
+        let joined = &mut pieces[first];
+        joined.end_ns = second.end_ns;
+        joined.rows = joined.rows.start..second.rows.end;
+        joined.closed &= second.closed;
+    }
+}
+
 /// Everything a clustering node has been sent.
 #[derive(Debug, Default)]
 pub(crate) struct Gathered {
@@ -306,6 +338,41 @@ pub(crate) fn write_file(node: &str, path: &Path, text: &str, what: &str) -> Res
 
 #[cfg(test)]
 mod tests {
+    fn piece(demo: usize, rows: Range<usize>) -> Piece {
+        Piece {
+            demo,
+            start_ns: rows.start as i64 * 10,
+            end_ns: rows.end as i64 * 10 - 1,
+            rows,
+            closed: true,
+        }
+    }
+
+    #[test]
+    fn short_pieces_join_the_shorter_neighbour_within_their_demonstration() {
+        let rows = |ps: &[Piece]| ps.iter().map(|p| p.rows.clone()).collect::<Vec<_>>();
+        // 1 row between 5 and 3 rows: joins the 3; a 2-row piece alone after a hole stays.
+        let merged = merge_short(
+            vec![
+                piece(0, 0..5),
+                piece(0, 5..6),
+                piece(0, 6..9),
+                piece(0, 12..14),
+            ],
+            3,
+        );
+        assert_eq!(rows(&merged), vec![0..5, 5..9, 12..14]);
+        assert_eq!((merged[1].start_ns, merged[1].end_ns), (50, 89));
+        // A tie goes to the earlier piece; two fragments in a row join each other first.
+        let tie = merge_short(vec![piece(0, 0..4), piece(0, 4..5), piece(0, 5..9)], 3);
+        assert_eq!(rows(&tie), vec![0..5, 5..9]);
+        let fragments = merge_short(vec![piece(0, 0..1), piece(0, 1..2), piece(0, 2..8)], 3);
+        assert_eq!(rows(&fragments), vec![0..8]);
+        // Pieces of two demonstrations never join, even when their rows touch.
+        let apart = merge_short(vec![piece(0, 0..5), piece(1, 5..6)], 3);
+        assert_eq!(rows(&apart), vec![0..5, 5..6]);
+    }
+
     use super::*;
     use segflow::Samples;
     use segflow::message::{ChangePoint, Gap, Segment};

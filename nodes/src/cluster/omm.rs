@@ -20,7 +20,7 @@ use std::path::PathBuf;
 use segflow::message::{Body, ClusterLabel};
 use segflow::prelude::*;
 
-use super::{Gathered, Piece};
+use super::{Gathered, Piece, merge_short};
 use crate::maths::cluster::omm::{
     Alignment, Distance, KOmmsConfig, KOmmsFit, OmmConfig, OmmSet, Segment, Variance, k_omms,
 };
@@ -71,6 +71,17 @@ pub struct Params {
     /// Fit: standardise each channel over the segments' samples; default true.
     #[serde(default = "yes")]
     pub standardize: bool,
+    /// Fit: whose samples a channel's mean and standard deviation come from: `dataset` (every
+    /// segment's, default; kept in `save`'s file for classifying) or `trial` (each
+    /// demonstration's own segments, which takes out what differs from trial to trial, such
+    /// as a resting posture; a file saved so cannot classify live).
+    #[serde(default)]
+    pub standardize_over: StandardizeOver,
+    /// Fit: what happens to a segment shorter than `min_frames`: `drop` (left out and
+    /// counted, default) or `merge` (joined to the shorter of the segments it touches in its
+    /// demonstration, the earlier on a tie, until it is long enough or touches none).
+    #[serde(default)]
+    pub short_segments: ShortSegments,
     /// The channels that make the feature (`name*` for every channel starting with `name`);
     /// default every channel.
     #[serde(default)]
@@ -101,6 +112,46 @@ pub enum AlignmentParam {
     Strict,
 }
 
+/// Where standardisation's statistics come from.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum StandardizeOver {
+    /// Every segment of the run.
+    #[default]
+    Dataset,
+    /// Each demonstration's segments.
+    Trial,
+}
+
+/// What becomes of segments too short to cluster.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum ShortSegments {
+    /// Left out and counted.
+    #[default]
+    Drop,
+    /// Joined to a neighbour.
+    Merge,
+}
+
 fn default_states() -> usize {
     30
 }
@@ -129,6 +180,10 @@ fn default_min_frames() -> usize {
 struct ModelFile {
     /// The channels, in the models' order.
     channels: Vec<String>,
+    /// `trial`: each demonstration was scaled by its own statistics, which a live segment's
+    /// demonstration does not have yet; such models are refused for classifying.
+    #[serde(default)]
+    standardize_over: StandardizeOver,
     /// Subtracted from each channel before clustering.
     offset: Vec<f64>,
     /// Then divided by.
@@ -141,8 +196,42 @@ struct ModelFile {
 struct Models {
     set: OmmSet,
     channels: Vec<String>,
+    standardize_over: StandardizeOver,
+    scaling: Scaling,
+}
+
+/// How a channel's values are scaled: `(x - offset[c]) / scale[c]`.
+#[derive(Debug, Clone, PartialEq)]
+struct Scaling {
     offset: Vec<f64>,
     scale: Vec<f64>,
+}
+
+impl Scaling {
+    fn none(d: usize) -> Scaling {
+        Scaling {
+            offset: vec![0.0; d],
+            scale: vec![1.0; d],
+        }
+    }
+
+    /// Each column's mean and population standard deviation over `rows` of `gathered`.
+    fn of(gathered: &Gathered, rows: &[usize], columns: &[usize]) -> Scaling {
+        let mut scaling = Scaling::none(columns.len());
+        if rows.is_empty() {
+            return scaling;
+        }
+        let n = rows.len() as f64;
+        for (j, &c) in columns.iter().enumerate() {
+            let value = |r: usize| gathered.row(r)[c];
+            let mean = rows.iter().map(|&r| value(r)).sum::<f64>() / n;
+            let var = rows.iter().map(|&r| (value(r) - mean).powi(2)).sum::<f64>() / n;
+            scaling.offset[j] = mean;
+            // A constant channel (an idle hand's, masked) stays as it is: nothing to scale.
+            scaling.scale[j] = if var > 1e-24 { var.sqrt() } else { 1.0 };
+        }
+        scaling
+    }
 }
 
 impl Models {
@@ -160,11 +249,23 @@ impl Models {
         if let Some(bad) = file.scale.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
             return Err(format!("scale {bad} is not a positive number"));
         }
+        if file.standardize_over == StandardizeOver::Trial {
+            return Err(
+                "these models were fitted with `standardize_over = \"trial\"`: \
+                 each demonstration scaled by its own statistics, which a segment being \
+                 classified live does not have; fit with `standardize_over = \"dataset\"` \
+                 to classify"
+                    .into(),
+            );
+        }
         Ok(Models {
             set,
             channels: file.channels,
-            offset: file.offset,
-            scale: file.scale,
+            standardize_over: file.standardize_over,
+            scaling: Scaling {
+                offset: file.offset,
+                scale: file.scale,
+            },
         })
     }
 
@@ -173,8 +274,9 @@ impl Models {
             .map_err(|e| e.to_string())?;
         let file = ModelFile {
             channels: self.channels.clone(),
-            offset: self.offset.clone(),
-            scale: self.scale.clone(),
+            standardize_over: self.standardize_over,
+            offset: self.scaling.offset.clone(),
+            scale: self.scaling.scale.clone(),
             omm,
         };
         Ok(format!(
@@ -233,6 +335,18 @@ impl NodeKind for OmmNode {
             (None, Some(0)) => return Err(ParamError::field("k", "must be at least 1")),
             (None, Some(_)) => None,
         };
+        if models.is_some() && params.standardize_over == StandardizeOver::Trial {
+            return Err(ParamError::field(
+                "standardize_over",
+                "`trial` needs each demonstration whole, and classifying with `model` labels segments as they close; the model file holds the scaling",
+            ));
+        }
+        if models.is_some() && params.short_segments == ShortSegments::Merge {
+            return Err(ParamError::field(
+                "short_segments",
+                "`merge` joins segments after the stream ends, and classifying with `model` labels each as it closes; use it when fitting",
+            ));
+        }
         if models.is_some() && params.save.is_some() {
             return Err(ParamError::field(
                 "save",
@@ -276,7 +390,7 @@ impl OmmNode {
     }
 
     /// A piece's rows of the chosen columns, scaled, row-major.
-    fn values(&self, piece: &Piece, columns: &[usize], offset: &[f64], scale: &[f64]) -> Vec<f64> {
+    fn values(&self, piece: &Piece, columns: &[usize], scaling: &Scaling) -> Vec<f64> {
         let mut v = Vec::with_capacity(piece.rows.len() * columns.len());
         for r in piece.rows.clone() {
             let row = self.gathered.row(r);
@@ -284,7 +398,7 @@ impl OmmNode {
                 columns
                     .iter()
                     .enumerate()
-                    .map(|(j, &c)| (row[c] - offset[j]) / scale[j]),
+                    .map(|(j, &c)| (row[c] - scaling.offset[j]) / scaling.scale[j]),
             );
         }
         v
@@ -335,7 +449,7 @@ impl OmmNode {
                 self.short += 1;
                 continue;
             }
-            let values = self.values(piece, &columns, &models.offset, &models.scale);
+            let values = self.values(piece, &columns, &models.scaling);
             let segment = Segment::new(&values, columns.len())
                 .map_err(|e| anyhow::anyhow!("node `{}`: {e}", self.id()))?;
             let class = models
@@ -355,7 +469,10 @@ impl OmmNode {
     fn fit(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
         let id = self.id().to_owned();
         let columns = self.gathered.select(self.params.channels.as_deref())?;
-        let all = self.gathered.pieces(true);
+        let mut all = self.gathered.pieces(true);
+        if self.params.short_segments == ShortSegments::Merge {
+            all = merge_short(all, self.params.min_frames);
+        }
         let (pieces, short): (Vec<Piece>, Vec<Piece>) = all
             .into_iter()
             .partition(|p| p.rows.len() >= self.params.min_frames);
@@ -368,10 +485,10 @@ impl OmmNode {
                 self.params.min_frames
             );
         }
-        let (offset, scale) = self.standardisation(&pieces, &columns);
+        let scalings = self.standardisation(&pieces, &columns);
         let values: Vec<Vec<f64>> = pieces
             .iter()
-            .map(|p| self.values(p, &columns, &offset, &scale))
+            .map(|p| self.values(p, &columns, &scalings[p.demo]))
             .collect();
         let segments = values
             .iter()
@@ -402,11 +519,17 @@ impl OmmNode {
                 .channels
                 .clone()
                 .unwrap_or_else(|| vec![].into());
+            let over = self.params.standardize_over;
             let models = Models {
                 set: fit.models,
                 channels: columns.iter().map(|&c| channels[c].name.clone()).collect(),
-                offset,
-                scale,
+                standardize_over: over,
+                scaling: match over {
+                    StandardizeOver::Dataset => {
+                        scalings.into_iter().next().expect("a demonstration")
+                    }
+                    StandardizeOver::Trial => Scaling::none(columns.len()),
+                },
             };
             let text = models
                 .to_toml()
@@ -418,25 +541,27 @@ impl OmmNode {
         Ok(())
     }
 
-    /// Each column's offset and scale: its mean and population standard deviation over every
-    /// segment's rows with `standardize`, else none.
-    fn standardisation(&self, pieces: &[Piece], columns: &[usize]) -> (Vec<f64>, Vec<f64>) {
-        let d = columns.len();
-        let (mut offset, mut scale) = (vec![0.0; d], vec![1.0; d]);
-        if !self.params.standardize {
-            return (offset, scale);
+    /// The scaling of each demonstration's rows: one over every segment (`dataset`), each
+    /// demonstration's own (`trial`), or none without `standardize`.
+    fn standardisation(&self, pieces: &[Piece], columns: &[usize]) -> Vec<Scaling> {
+        let demos = self.gathered.demonstrations(true).len().max(1);
+        let rows_of = |keep: &dyn Fn(&Piece) -> bool| -> Vec<usize> {
+            pieces
+                .iter()
+                .filter(|p| keep(p))
+                .flat_map(|p| p.rows.clone())
+                .collect()
+        };
+        match (self.params.standardize, self.params.standardize_over) {
+            (false, _) => vec![Scaling::none(columns.len()); demos],
+            (true, StandardizeOver::Dataset) => {
+                let all = Scaling::of(&self.gathered, &rows_of(&|_| true), columns);
+                vec![all; demos]
+            }
+            (true, StandardizeOver::Trial) => (0..demos)
+                .map(|d| Scaling::of(&self.gathered, &rows_of(&|p| p.demo == d), columns))
+                .collect(),
         }
-        let rows: Vec<usize> = pieces.iter().flat_map(|p| p.rows.clone()).collect();
-        let n = rows.len() as f64;
-        for (j, &c) in columns.iter().enumerate() {
-            let value = |r: usize| self.gathered.row(r)[c];
-            let mean = rows.iter().map(|&r| value(r)).sum::<f64>() / n;
-            let var = rows.iter().map(|&r| (value(r) - mean).powi(2)).sum::<f64>() / n;
-            offset[j] = mean;
-            // A constant channel (an idle hand's, masked) stays as it is: nothing to scale.
-            scale[j] = if var > 1e-24 { var.sqrt() } else { 1.0 };
-        }
-        (offset, scale)
     }
 
     /// The fit with the lowest objective over `restarts` seeds.
