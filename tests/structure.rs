@@ -575,6 +575,10 @@ fn per_trial_standardisation_takes_out_each_demonstrations_offset_and_is_refused
         &dir.path().join("fit.csv"),
     );
     let data_set = format!("source.path={:?}", data.display().to_string());
+    let trials_set = format!(
+        "trials.path={:?}",
+        dir.path().join("trials.csv").display().to_string()
+    );
     let fit_over = |over: &str| {
         let set = format!("classes.standardize_over={over}");
         let run = [
@@ -582,6 +586,8 @@ fn per_trial_standardisation_takes_out_each_demonstrations_offset_and_is_refused
             fit.to_str().unwrap(),
             "--set",
             &data_set,
+            "--set",
+            &trials_set,
             "--set",
             &set,
         ];
