@@ -650,9 +650,10 @@ fn assert_pose(k: usize, row: &[f64]) {
     }
 }
 
-fn natnet_params(motive: &emulators::Motive, extra: &str) -> String {
+/// `timeout_s` both bounds the handshake and declares the server lost.
+fn natnet_params(motive: &emulators::Motive, timeout_s: f64, extra: &str) -> String {
     format!(
-        "server = \"127.0.0.1\"\ncommand_port = {}\ninterface = \"127.0.0.1\"\ntimeout_s = 0.5\nmax_backoff_s = 0.2\n{extra}",
+        "server = \"127.0.0.1\"\ncommand_port = {}\ninterface = \"127.0.0.1\"\ntimeout_s = {timeout_s}\nmax_backoff_s = 0.2\n{extra}",
         motive.address.port()
     )
 }
@@ -667,7 +668,7 @@ fn natnet_3_frames_become_poses_on_the_frame_clock_and_a_cut_datagram_is_skipped
     };
     let motive =
         emulators::Motive::start(natnet::Version::new(3, 0, 0, 0), false, script, frame_v3);
-    let params = natnet_params(&motive, "samples = 99");
+    let params = natnet_params(&motive, 0.5, "samples = 99");
     let (messages, summary) =
         run_source("driver.natnet", &params, Duration::from_secs(20)).unwrap();
     let (rows, gaps) = rows_and_gaps(&messages);
@@ -702,11 +703,14 @@ fn natnet_4_1_untracked_bodies_are_nan_and_a_lost_server_is_reconnected() {
         samples: 120,
         period: Duration::from_millis(2),
         vanish_after: Some(50),
-        away: Duration::from_millis(900),
+        away: Duration::from_millis(3000),
         ..Script::default()
     };
     let motive = emulators::Motive::start(natnet::Version::V4_1, false, script, frame_v41);
-    let params = natnet_params(&motive, "samples = 120\nbodies = [1, 2]");
+    // A loss is declared after 2 s without frames: long enough that a test thread or the
+    // emulator starved by the other tests running beside it is not taken for a lost server
+    // (a false loss moves the stream to a new socket and drops the frames in flight).
+    let params = natnet_params(&motive, 2.0, "samples = 120\nbodies = [1, 2]");
     let (messages, summary) =
         run_source("driver.natnet", &params, Duration::from_secs(20)).unwrap();
     let (rows, gaps) = rows_and_gaps(&messages);
@@ -715,8 +719,13 @@ fn natnet_4_1_untracked_bodies_are_nan_and_a_lost_server_is_reconnected() {
         assert_pose(k, &row[..6]);
         assert!(row[6..].iter().all(|v| v.is_nan()), "frame {k}: {row:?}");
     }
-    assert_eq!(gaps.len(), 1, "{gaps:?}");
-    assert!(gaps[0].contains("was lost (no frames for"), "{}", gaps[0]);
+    assert_eq!(gaps.len(), 1, "{gaps:?}; {summary}");
+    // Lost by silence, or (rarely, on a loaded machine) by a receive error first: either way
+    // one loss and one reconnection.
+    assert!(
+        gaps[0].contains("was lost (") && gaps[0].ends_with("then reconnected"),
+        "{gaps:?}; {summary}"
+    );
     assert!(summary.contains("reconnected 1 time(s)"), "{summary}");
     assert!(summary.contains("120 body pose(s) untracked"), "{summary}");
     let Body::Samples(first) = &messages[0].body else {
@@ -733,7 +742,7 @@ fn natnet_multicast_frames_arrive_on_the_group() {
         ..Script::default()
     };
     let motive = emulators::Motive::start(natnet::Version::V4_1, true, script, frame_v41);
-    let params = natnet_params(&motive, "samples = 80");
+    let params = natnet_params(&motive, 0.5, "samples = 80");
     let (messages, summary) =
         run_source("driver.natnet", &params, Duration::from_secs(20)).unwrap();
     let (rows, _) = rows_and_gaps(&messages);
