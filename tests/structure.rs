@@ -411,6 +411,19 @@ input = "source.trials"
     path
 }
 
+/// `segflow eval GRAPH --dataset DATA --json`, which must succeed.
+fn eval_json(graph: &Path, data: &Path) -> serde_json::Value {
+    let (ok, stdout, stderr) = segflow(&args(&[
+        "eval",
+        graph.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+        "--json",
+    ]));
+    assert!(ok, "{stdout}\n{stderr}");
+    serde_json::from_str(&stdout).unwrap()
+}
+
 #[test]
 fn k_omms_fits_classes_that_match_the_phases_and_classifies_with_the_saved_models() {
     let dir = tempfile::tempdir().unwrap();
@@ -432,15 +445,7 @@ fn k_omms_fits_classes_that_match_the_phases_and_classifies_with_the_saved_model
         "trials.path={:?}",
         dir.path().join("trials.csv").display().to_string()
     );
-    let (ok, stdout, stderr) = segflow(&args(&[
-        "eval",
-        fit.to_str().unwrap(),
-        "--dataset",
-        data.to_str().unwrap(),
-        "--json",
-    ]));
-    assert!(ok, "{stdout}\n{stderr}");
-    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let report = eval_json(&fit, &data);
     for key in ["ari", "nmi", "purity"] {
         assert_eq!(report["classes"][key], 1.0, "{key}: {report}");
     }
@@ -547,16 +552,7 @@ fn per_trial_standardisation_takes_out_each_demonstrations_offset_and_is_refused
             ),
             &dir.path().join(format!("{over}.csv")),
         );
-        let (ok, stdout, stderr) = segflow(&args(&[
-            "eval",
-            graph.to_str().unwrap(),
-            "--dataset",
-            data.to_str().unwrap(),
-            "--json",
-        ]));
-        assert!(ok, "{stdout}\n{stderr}");
-        let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
-        report["classes"]["ari"].as_f64().unwrap()
+        eval_json(&graph, &data)["classes"]["ari"].as_f64().unwrap()
     };
     let over_dataset = scores("dataset");
     let over_trial = scores("trial");

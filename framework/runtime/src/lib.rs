@@ -14,3 +14,9 @@ pub mod transport;
 
 /// The core crate, so that a program built on the runtime needs one dependency.
 pub use segflow as core;
+
+/// A mutex's guard even after a thread panicked holding it: the state it guards (sets of node
+/// names) stays meaningful, and a run must still report and end.
+pub(crate) fn lock<T>(mutex: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|e| e.into_inner())
+}

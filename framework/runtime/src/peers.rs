@@ -11,6 +11,8 @@ use zenoh::sample::SampleKind;
 use segflow::graph::spec::PeerLoss;
 use segflow::message::{Body, Gap, Message, now_ns};
 
+use crate::lock;
+
 /// The liveliness key of a running node.
 pub fn token_key(graph: &str, node: &str) -> String {
     format!("segflow/{graph}/@alive/{node}")
@@ -90,7 +92,7 @@ impl Peers {
                 let Some(node) = sample.key_expr().as_str().strip_prefix(&prefix) else {
                     return;
                 };
-                let mut state = shared.lock().unwrap_or_else(|e| e.into_inner());
+                let mut state = lock(&shared);
                 // Every token seen is remembered (for `segflow status`); only the nodes this
                 // machine exchanges data with are acted upon.
                 let Some(peer) = watched.get(node) else {
@@ -160,7 +162,7 @@ impl Peers {
         let deadline = Instant::now() + timeout;
         loop {
             let missing: Vec<(String, String)> = {
-                let state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+                let state = lock(&self.state);
                 self.remote
                     .iter()
                     .filter(|(n, _)| !state.alive.contains(*n))
@@ -184,7 +186,7 @@ impl Peers {
         let deadline = Instant::now() + timeout;
         while Instant::now() < deadline {
             let any_alive = {
-                let state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+                let state = lock(&self.state);
                 nodes.iter().any(|n| state.alive.contains(n))
             };
             if !any_alive {
@@ -197,19 +199,11 @@ impl Peers {
 
     /// The nodes of other machines seen alive now.
     pub fn alive(&self) -> BTreeSet<String> {
-        self.state
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .alive
-            .clone()
+        lock(&self.state).alive.clone()
     }
 
     /// The nodes lost before they finished, `(node, machine)`.
     pub fn lost(&self) -> Vec<(String, String)> {
-        self.state
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .lost
-            .clone()
+        lock(&self.state).lost.clone()
     }
 }

@@ -17,6 +17,7 @@ use zenoh::sample::Sample;
 pub use segflow::node::StopSignal;
 
 use crate::external::{self, Handoff};
+use crate::lock;
 use crate::peers::{Inject, InputLink, Peers, Remote, status_key, token_key};
 use segflow::graph::links::Endpoints;
 use segflow::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, PlannedOutput};
@@ -128,20 +129,6 @@ pub enum RunError {
         /// `node` on `machine`, listed.
         lost: String,
     },
-}
-
-fn remote_peer<'a>(
-    remote: &'a mut BTreeMap<String, Remote>,
-    deployment: &Deployment,
-    machine_of: &HashMap<&str, &str>,
-    node: &str,
-) -> &'a mut Remote {
-    remote.entry(node.to_owned()).or_insert_with(|| Remote {
-        machine: machine_of.get(node).copied().unwrap_or("?").to_owned(),
-        policy: external::loss_policy(deployment.node(node), deployment.on_peer_loss),
-        inputs: Vec::new(),
-        outputs: Vec::new(),
-    })
 }
 
 fn list_nodes(nodes: &[(String, String)]) -> String {
@@ -830,8 +817,17 @@ impl<'a> Wiring<'a> {
         }
     }
 
+    /// The entry of a node on another machine, made on first use.
     fn remote_peer(&mut self, node: &str) -> &mut Remote {
-        remote_peer(&mut self.remote, self.deployment, &self.machine_of, node)
+        let (deployment, machine_of) = (self.deployment, &self.machine_of);
+        self.remote
+            .entry(node.to_owned())
+            .or_insert_with(|| Remote {
+                machine: machine_of.get(node).copied().unwrap_or("?").to_owned(),
+                policy: external::loss_policy(deployment.node(node), deployment.on_peer_loss),
+                inputs: Vec::new(),
+                outputs: Vec::new(),
+            })
     }
 
     /// Inputs first: an input whose producer runs in this process gets a direct queue, which
@@ -1008,10 +1004,6 @@ impl Announced {
             status,
         })
     }
-}
-
-fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    mutex.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Waits until every remote node is alive and every remote consumer subscribed.

@@ -86,7 +86,8 @@ pub struct Params {
     /// default every channel.
     #[serde(default)]
     pub channels: Option<Vec<String>>,
-    /// Segments with fewer samples than this are left out (and counted), ≥ 1; default 3.
+    /// Segments with fewer samples than this are too short to cluster (see `short_segments`),
+    /// ≥ 1; default 3.
     #[serde(default = "default_min_frames")]
     #[schemars(range(min = 1))]
     pub min_frames: usize,
