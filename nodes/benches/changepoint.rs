@@ -24,7 +24,9 @@ use segflow_nodes::maths::changepoint::zero_mean::ZeroMean;
 
 mod common;
 
-use common::Rng;
+use common::{Rng, node};
+use segflow::message::Body;
+use segflow::{Flow, Message};
 
 /// Zero-mean noise, `channels` wide, whose per-channel scale (uniform in 0.2..3) changes at
 /// five evenly spaced points: the reference's test signal.
@@ -225,7 +227,7 @@ fn main() {
     let quick = args.iter().any(|a| a == "--quick");
     let slow = args.iter().any(|a| a == "--slow");
     let repeats = if quick { 1 } else { 5 };
-    // `--only online|offline|audio|scaling` runs one section (for profiling).
+    // `--only online|offline|audio|scaling|two-stage` runs one section (for profiling).
     let only = args
         .iter()
         .position(|a| a == "--only")
@@ -251,6 +253,9 @@ fn main() {
     }
     if wanted("scaling") {
         scaling(quick);
+    }
+    if wanted("two-stage") {
+        two_stage(repeats, quick);
     }
 }
 
@@ -488,4 +493,93 @@ fn scaling(quick: bool) {
         });
         println!("| {n} | {b_exact} | {b_pruned} | {f_ex} | {f_pr} |");
     }
+}
+
+/// Everything a source node of the registry sends on its first output.
+fn drain(kind: &str, params: &str) -> Vec<Message> {
+    let (mut source, mut out) = node(kind, params);
+    while source.produce(&mut out).expect("reads") == Flow::Continue {}
+    out.take(0)
+}
+
+/// `messages` through a node's input `port`.
+fn feed(
+    node: &mut dyn segflow::Node,
+    out: &mut segflow::Outputs,
+    port: usize,
+    messages: &[Message],
+) {
+    for m in messages {
+        node.process(port, m.clone(), out).expect("processes");
+    }
+}
+
+/// Stream indices of the change points among `messages`.
+fn change_indices(messages: &[Message]) -> Vec<u64> {
+    messages
+        .iter()
+        .filter_map(|m| match &m.body {
+            Body::ChangePoint(c) => Some(c.index),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Paper 001's second stage as `graphs/bimanual/two_stage.toml` runs it on the demo trials:
+/// Fearnhead with AR(1..3) on the normalised audio inside each contact segment, λ = 1e8,
+/// pruned at 20 nats; its change points against the exact run's (`--quick` skips it).
+fn two_stage(repeats: usize, quick: bool) {
+    const SUB: &str = "model = [\"ar1\", \"ar2\", \"ar3\"]\nlambda = 1e8\nskip_labels = [\"lr\"]";
+    println!("### Paper 001's two stages on the demo trials (`graphs/bimanual/two_stage.toml`)\n");
+    println!(
+        "| trial | normalised audio samples | contact stage (s) | AR stage, 20 nats (s) | change points | same as exact | exact AR stage (s) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let trials = workspace().join("data/demo/bimanual_bottle");
+    for trial in ["trial01", "trial02"] {
+        let dir = trials.join(trial);
+        let fsr = drain("replay.csv", &format!("path = {:?}", dir.join("fsr.csv")));
+        let audio = drain("replay.wav", &format!("path = {:?}", dir.join("audio.wav")));
+        let (mut normalize, mut normalized) = node(
+            "audio.normalize",
+            "rho = 12.0\nfactor = 4\nartefact_threshold = 0.9",
+        );
+        feed(normalize.as_mut(), &mut normalized, 0, &audio);
+        normalize.finish(&mut normalized).expect("finishes");
+        let normalized = normalized.take(0);
+        let contact_params = "model = \"threshold\"\nhands = 2\ngamma = 0.3\np_o = 0.1";
+        let (t_contact, contacts) = median_time(repeats, || {
+            let (mut contact, mut out) = node("changepoint.fearnhead", contact_params);
+            feed(contact.as_mut(), &mut out, 0, &fsr);
+            contact.finish(&mut out).expect("finishes");
+            out.take(1)
+        });
+        let sub_stage = |params: &str| {
+            let (mut sub, mut out) = node("changepoint.fearnhead", params);
+            feed(sub.as_mut(), &mut out, 0, &normalized);
+            feed(sub.as_mut(), &mut out, 1, &contacts);
+            sub.finish(&mut out).expect("finishes");
+            change_indices(&out.take(0))
+        };
+        let pruned_params = format!("{SUB}\nprune_nats = 20.0");
+        let (t_pruned, pruned) = median_time(repeats, || sub_stage(&pruned_params));
+        let (exact_cell, same) = if quick {
+            ("not run (`--quick`)".to_owned(), "not checked".to_owned())
+        } else {
+            let (t_exact, exact) = median_time(1, || sub_stage(SUB));
+            (format!("{t_exact:.1}"), (exact == pruned).to_string())
+        };
+        let samples: usize = normalized
+            .iter()
+            .map(|m| match &m.body {
+                Body::Samples(s) => s.timestamps_ns.len(),
+                _ => 0,
+            })
+            .sum();
+        println!(
+            "| {trial} | {samples} | {t_contact:.3} | {t_pruned:.3} | {} | {same} | {exact_cell} |",
+            pruned.len()
+        );
+    }
+    println!();
 }

@@ -11,29 +11,12 @@ use std::process::Command;
 use std::time::Instant;
 
 use segflow::message::Body;
-use segflow::{BuildContext, Channel, Message, MessageKind, Node, Outputs, Samples};
+use segflow::{Channel, Message, Node, Outputs, Samples};
 use segflow_nodes::maths::dft::{SlidingDft, Taper};
 
 mod common;
 
-use common::Rng;
-
-/// A node of the registry, built as the runtime builds it.
-fn node(kind: &str, params: &str) -> (Box<dyn Node>, Outputs) {
-    let registry = segflow_nodes::registry();
-    let info = registry.get(kind).expect("a built-in kind");
-    let ctx = BuildContext {
-        node_id: kind.into(),
-        graph: "bench".into(),
-        inputs: vec![MessageKind::Samples],
-    };
-    let mut node = info
-        .build(toml::from_str(params).expect("TOML"), &ctx)
-        .unwrap_or_else(|e| panic!("{kind}: {}", e.message));
-    let mut out = Outputs::collecting(info.outputs);
-    node.start(&mut out).expect("starts");
-    (node, out)
-}
+use common::{Rng, node};
 
 /// Batches of `batch` samples of `width` channels at `rate` Hz from `value(i, c)`.
 fn batches(

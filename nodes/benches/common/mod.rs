@@ -1,5 +1,7 @@
 //! What the benchmarks share.
 
+use segflow::{BuildContext, MessageKind, Node, Outputs};
+
 /// xorshift64* uniform numbers, for signals that need no data files.
 pub struct Rng(pub u64);
 
@@ -33,4 +35,22 @@ pub fn machine() -> String {
         "{} cores, {cpu}",
         std::thread::available_parallelism().map_or(0, |n| n.get())
     )
+}
+
+/// A node of the registry, built as the runtime builds it, with outputs that collect.
+#[allow(dead_code, reason = "not every benchmark runs nodes")]
+pub fn node(kind: &str, params: &str) -> (Box<dyn Node>, Outputs) {
+    let registry = segflow_nodes::registry();
+    let info = registry.get(kind).expect("a built-in kind");
+    let ctx = BuildContext {
+        node_id: kind.into(),
+        graph: "bench".into(),
+        inputs: vec![MessageKind::Samples],
+    };
+    let mut node = info
+        .build(toml::from_str(params).expect("TOML"), &ctx)
+        .unwrap_or_else(|e| panic!("{kind}: {}", e.message));
+    let mut out = Outputs::collecting(info.outputs);
+    node.start(&mut out).expect("starts");
+    (node, out)
 }

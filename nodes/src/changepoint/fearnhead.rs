@@ -8,8 +8,9 @@ use serde::Deserialize as _;
 
 use super::{Recorded, change, skipped_note};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
-use crate::maths::changepoint::fearnhead::Fearnhead;
+use crate::maths::changepoint::fearnhead::{Fearnhead, Segmentation};
 use crate::maths::changepoint::standardize;
+use crate::maths::parallel::{parallel_map, workers};
 
 /// One model or several.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, schemars::JsonSchema)]
@@ -169,19 +170,23 @@ impl NodeKind for FearnheadNode {
     }
 }
 
+/// One segmentation to do: kept samples `range`, inside the upstream segment `parent`.
+struct Job {
+    range: std::ops::Range<usize>,
+    parent: Option<String>,
+}
+
+/// What one job found: the segmentation and the label of each model it indexes.
+struct Found {
+    result: Segmentation,
+    labels: Vec<String>,
+}
+
 impl FearnheadNode {
-    /// Segments kept samples `range` and sends what it found; `parent` labels the segments.
-    fn segment_range(
-        &mut self,
-        range: std::ops::Range<usize>,
-        parent: Option<&str>,
-        out: &mut Outputs,
-    ) {
+    /// Segments kept samples `range`: pure, so jobs run side by side.
+    fn segmentation(&self, range: std::ops::Range<usize>) -> Found {
         let width = self.samples.channels.unwrap_or(1);
         let n = range.len();
-        if n == 0 {
-            return;
-        }
         let mut data = self.samples.values[range.start * width..range.end * width].to_vec();
         if self.params.standardize {
             standardize(&mut data, width);
@@ -205,6 +210,28 @@ impl FearnheadNode {
             prune_nats: self.params.prune_nats,
         }
         .segment(&mut models, &weights, &data, width);
+        Found { result, labels }
+    }
+
+    /// Every job's segmentation, the longest first on as many threads as there are cores
+    /// (contact segments are independent), in job order.
+    fn segment_all(&self, jobs: &[Job]) -> Vec<Found> {
+        let mut order: Vec<usize> = (0..jobs.len()).collect();
+        order.sort_by_key(|&j| std::cmp::Reverse(jobs[j].range.len()));
+        let found = parallel_map(jobs.len(), workers(0), |i, _: &mut ()| {
+            self.segmentation(jobs[order[i]].range.clone())
+        });
+        let mut by_job: Vec<Option<Found>> = (0..jobs.len()).map(|_| None).collect();
+        for (i, f) in found.into_iter().enumerate() {
+            by_job[order[i]] = Some(f);
+        }
+        by_job.into_iter().flatten().collect()
+    }
+
+    /// Sends what a job found: its change points and its segments.
+    fn emit(&mut self, job: &Job, found: &Found, out: &mut Outputs) {
+        let (range, result) = (&job.range, &found.result);
+        let n = range.len();
         let stream = self.samples.stream.clone();
         let mut starts = vec![0];
         starts.extend(&result.changes);
@@ -229,8 +256,12 @@ impl FearnheadNode {
                     ),
                 );
             }
-            let model = &labels[result.models[k]];
+            let model = &found.labels[result.models[k]];
             self.segments += 1;
+            let label = job
+                .parent
+                .as_ref()
+                .map_or_else(|| model.clone(), |p| format!("{p}/{model}"));
             out.send(
                 SEGMENTS,
                 Message::new(
@@ -240,10 +271,23 @@ impl FearnheadNode {
                         end_ns: self.samples.timestamps_ns[last],
                         start_index: index,
                         end_index: self.samples.indices[last] + 1,
-                        label: parent.map_or_else(|| model.clone(), |p| format!("{p}/{model}")),
+                        label,
                     }),
                 ),
             );
+        }
+    }
+
+    /// Where a skipped upstream segment starts, the segment before it ends: still a border.
+    fn skipped_border(&mut self, range: std::ops::Range<usize>, out: &mut Outputs) {
+        if let Some(&index) = self.samples.indices.get(range.start)
+            && !range.is_empty()
+            && index > 0
+        {
+            self.changes += 1;
+            let stream = self.samples.stream.clone();
+            let t = self.samples.timestamps_ns[range.start];
+            out.send(OUT, change(&stream, t, index, f64::NAN, f64::NAN));
         }
     }
 }
@@ -260,11 +304,14 @@ impl Node for FearnheadNode {
     }
 
     fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        // Skipped upstream segments mark a border in place, between the segmented ones.
+        let mut jobs: Vec<Job> = Vec::new();
+        let mut borders: Vec<(usize, std::ops::Range<usize>)> = Vec::new();
         if self.within.is_empty() {
-            for run in self.samples.runs() {
-                self.segment_range(run, None, out);
-            }
-            return Ok(());
+            jobs.extend(self.samples.runs().into_iter().map(|range| Job {
+                range,
+                parent: None,
+            }));
         }
         for seg in std::mem::take(&mut self.within) {
             // The kept samples whose time falls inside the upstream segment.
@@ -272,21 +319,24 @@ impl Node for FearnheadNode {
             let range =
                 t.partition_point(|v| *v < seg.start_ns)..t.partition_point(|v| *v <= seg.end_ns);
             if self.params.skip_labels.contains(&seg.label) {
-                // Dropped, but where it starts the segment before it ends: still a border.
-                if let Some(&index) = self.samples.indices.get(range.start)
-                    && !range.is_empty()
-                    && index > 0
-                {
-                    self.changes += 1;
-                    let stream = self.samples.stream.clone();
-                    out.send(
-                        OUT,
-                        change(&stream, t[range.start], index, f64::NAN, f64::NAN),
-                    );
-                }
-                continue;
+                borders.push((jobs.len(), range));
+            } else if !range.is_empty() {
+                jobs.push(Job {
+                    range,
+                    parent: Some(seg.label),
+                });
             }
-            self.segment_range(range, Some(&seg.label), out);
+        }
+        let found = self.segment_all(&jobs);
+        let mut borders = borders.into_iter().peekable();
+        for (i, (job, found)) in jobs.iter().zip(&found).enumerate() {
+            while let Some((_, range)) = borders.next_if(|(before, _)| *before == i) {
+                self.skipped_border(range, out);
+            }
+            self.emit(job, found, out);
+        }
+        for (_, range) in borders {
+            self.skipped_border(range, out);
         }
         Ok(())
     }

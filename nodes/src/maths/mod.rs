@@ -9,6 +9,7 @@ pub mod derivative;
 pub mod dft;
 pub mod evaluate;
 pub mod lowpass;
+pub mod parallel;
 pub mod scurve;
 pub mod simulate;
 pub mod tcpd_metrics;

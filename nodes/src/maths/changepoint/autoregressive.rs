@@ -2,7 +2,7 @@
 //! regressors, β | σ² ~ N(0, σ² δ² I), σ² ~ IG(ν/2, γ/2) (Fearnhead's parametrisation, the
 //! reference's §4.3). The lags at a segment's start come from before it, across the change.
 
-use super::model::{HalfStepGammaTable, LN_PI, ObservationModel, Sample};
+use super::model::{HalfStepGammaTable, LN_PI, ObservationModel, Sample, predict_one, sum_ln_many};
 
 /// AR(`order`) over `channels` independent channels.
 #[derive(Debug, Clone)]
@@ -16,8 +16,9 @@ pub struct Autoregressive {
 }
 
 impl Autoregressive {
-    /// Order 1 to 3 (any positive order works); prior `nu`, `gamma`, coefficient scale `delta`.
+    /// Order 1 to 8 (the paper uses 1 to 3); prior `nu`, `gamma`, coefficient scale `delta`.
     pub fn new(order: usize, nu: f64, gamma: f64, delta: f64, channels: usize) -> Self {
+        assert!((1..=8).contains(&order), "AR order {order} is not in 1..=8");
         Autoregressive {
             order,
             nu,
@@ -32,11 +33,122 @@ impl Autoregressive {
         let p = self.order;
         p * p + p + 1
     }
+
+    /// [`ObservationModel::predict_update_many`] for order `P`: each segment's statistics
+    /// are updated in one pass, keeping per channel the two numbers its predictive's
+    /// logarithms need; the logarithms follow four at a time.
+    fn predict_update_order<const P: usize>(
+        &self,
+        stats: &mut [f64],
+        x: Sample<'_>,
+        out: &mut [f64],
+    ) {
+        let d = self.channels;
+        let width = P * P + P + 1;
+        let k = 1 + d * width;
+        // Per segment and channel: w (dof · scale² of the Student-t) and the residual e.
+        let mut kept: Vec<f64> = Vec::with_capacity(out.len() * 2 * d);
+        let mut spread: Vec<f64> = Vec::with_capacity(out.len());
+        let lags: Vec<[f64; P]> = (0..d)
+            .map(|c| std::array::from_fn(|j| x.past[j * d + c]))
+            .collect();
+        for (st, o) in stats.chunks_exact_mut(k).zip(out.iter_mut()) {
+            let (mut scale_product, mut spread_product) = (1.0, 1.0);
+            for (c, ch) in st[1..].chunks_exact_mut(width).enumerate() {
+                let mut state = Rls::<P>::load(ch);
+                let (w, e) = state.step(&lags[c], x.now[c], self.gamma);
+                state.store(ch);
+                kept.extend([w, e]);
+                scale_product *= w;
+                spread_product *= w + e * e;
+            }
+            st[0] += 1.0;
+            *o = scale_product;
+            spread.push(spread_product);
+        }
+        // A product outside the normal range is taken again channel by channel.
+        let terms = |i: usize, with_residual: bool| {
+            kept[i * 2 * d..(i + 1) * 2 * d]
+                .chunks_exact(2)
+                .map(move |we| {
+                    if with_residual {
+                        we[0] + we[1] * we[1]
+                    } else {
+                        we[0]
+                    }
+                })
+        };
+        sum_ln_many(out, |i| terms(i, false));
+        sum_ln_many(&mut spread, |i| terms(i, true));
+        let channels = d as f64;
+        for ((st, o), ln_spread) in stats.chunks_exact(k).zip(out.iter_mut()).zip(&spread) {
+            // The statistics already count this sample.
+            let n = st[0] as usize - 1;
+            let dof = self.nu + n as f64;
+            *o = channels * (self.half_step.get(n) - 0.5 * LN_PI) + 0.5 * dof * *o
+                - 0.5 * (dof + 1.0) * ln_spread;
+        }
+    }
 }
 
-// Statistics: [n, then per channel: M = (HᵀH + D⁻¹)⁻¹ (p×p), b = Hᵀy (p), yᵀy]. M is kept up
-// to date by Sherman–Morrison, so a step costs O(p²) per channel; |M| is needed only by the
-// closed-form marginal, which takes it from M.
+/// One channel's statistics as the step uses them: M (P×P), β and the residual sum, in the
+/// order they are stored.
+struct Rls<const P: usize> {
+    m: [[f64; P]; P],
+    beta: [f64; P],
+    residual_ss: f64,
+}
+
+impl<const P: usize> Rls<P> {
+    #[inline(always)]
+    fn load(ch: &[f64]) -> Self {
+        Rls {
+            m: std::array::from_fn(|i| std::array::from_fn(|j| ch[i * P + j])),
+            beta: std::array::from_fn(|i| ch[P * P + i]),
+            residual_ss: ch[P * P + P],
+        }
+    }
+
+    #[inline(always)]
+    fn store(&self, ch: &mut [f64]) {
+        for (row, m) in ch.chunks_exact_mut(P).zip(&self.m) {
+            row.copy_from_slice(m);
+        }
+        ch[P * P..P * P + P].copy_from_slice(&self.beta);
+        ch[P * P + P] = self.residual_ss;
+    }
+
+    /// One recursive-least-squares step with regressors `h` and value `y`: the gain
+    /// M h / (1 + hᵀMh) moves β by the residual e = y − hᵀβ, M loses the gain's outer product,
+    /// the residual sum grows by e² / (1 + hᵀMh). Returns the predictive's (w, e) before the
+    /// step, w = (γ + residual sum)(1 + hᵀMh).
+    #[inline(always)]
+    fn step(&mut self, h: &[f64; P], y: f64, gamma: f64) -> (f64, f64) {
+        let mut mh = [0.0; P];
+        let (mut hmh, mut mean) = (1.0, 0.0);
+        for i in 0..P {
+            mh[i] = self.m[i].iter().zip(h).map(|(m, h)| m * h).sum();
+            hmh += h[i] * mh[i];
+            mean += h[i] * self.beta[i];
+        }
+        let w = (gamma + self.residual_ss) * hmh;
+        let e = y - mean;
+        let inv = 1.0 / hmh;
+        for i in 0..P {
+            let gain = mh[i] * inv;
+            for (m, mh_j) in self.m[i].iter_mut().zip(&mh) {
+                *m -= gain * mh_j;
+            }
+            self.beta[i] += gain * e;
+        }
+        self.residual_ss += e * e * inv;
+        (w, e)
+    }
+}
+
+// Statistics: [n, then per channel: M = (HᵀH + δ⁻²I)⁻¹ (p×p), the posterior mean β = M Hᵀy
+// (p), and the residual sum yᵀy − yᵀH M Hᵀy], kept by recursive least squares, O(p²) per
+// step and channel; |M| is needed only by the closed-form marginal, which takes it from M.
 impl ObservationModel for Autoregressive {
     fn stats_len(&self) -> usize {
         1 + self.channels * self.per_channel()
@@ -61,49 +173,23 @@ impl ObservationModel for Autoregressive {
         }
     }
 
-    #[inline]
     fn predict_update(&self, stats: &mut [f64], x: Sample<'_>) -> f64 {
-        const MAX: usize = 8;
-        let p = self.order;
-        let n = stats[0] as usize;
-        let dof = self.nu + n as f64;
-        let c = self.half_step.get(n);
-        let width = self.per_channel();
-        let mut lp = 0.0;
-        for (c_idx, ch) in stats[1..].chunks_exact_mut(width).enumerate() {
-            let y = x.now[c_idx];
-            let mut h = [0.0; MAX];
-            for (k, hk) in h.iter_mut().enumerate().take(p) {
-                *hk = x.past[k * self.channels + c_idx];
-            }
-            let (m, rest) = ch.split_at_mut(p * p);
-            let (b, tail) = rest.split_at_mut(p);
-            let mut mh = [0.0; MAX];
-            let mut mb = [0.0; MAX];
-            for i in 0..p {
-                for j in 0..p {
-                    mh[i] += m[i * p + j] * h[j];
-                    mb[i] += m[i * p + j] * b[j];
-                }
-            }
-            let q: f64 = (0..p).map(|i| h[i] * mh[i]).sum();
-            let mean: f64 = (0..p).map(|i| mh[i] * b[i]).sum();
-            let y_p_y = tail[0] - (0..p).map(|i| b[i] * mb[i]).sum::<f64>();
-            // dof · scale² of the Student-t predictive.
-            let w = (self.gamma + y_p_y) * (1.0 + q);
-            let r = y - mean;
-            // −½ ln(πw) − ((dof+1)/2) ln(1 + r²/w), with two logarithms.
-            lp += c - 0.5 * LN_PI + 0.5 * dof * w.ln() - 0.5 * (dof + 1.0) * (w + r * r).ln();
-            for i in 0..p {
-                for j in 0..p {
-                    m[i * p + j] -= mh[i] * mh[j] / (1.0 + q);
-                }
-                b[i] += h[i] * y;
-            }
-            tail[0] += y * y;
+        predict_one(self, stats, x)
+    }
+
+    // The logarithms of the Student-t predictives four at a time (most of the cost when
+    // taken one by one), with the arithmetic specialised for the paper's orders.
+    fn predict_update_many(&self, stats: &mut [f64], x: Sample<'_>, out: &mut [f64]) {
+        match self.order {
+            1 => self.predict_update_order::<1>(stats, x, out),
+            2 => self.predict_update_order::<2>(stats, x, out),
+            3 => self.predict_update_order::<3>(stats, x, out),
+            4 => self.predict_update_order::<4>(stats, x, out),
+            5 => self.predict_update_order::<5>(stats, x, out),
+            6 => self.predict_update_order::<6>(stats, x, out),
+            7 => self.predict_update_order::<7>(stats, x, out),
+            _ => self.predict_update_order::<8>(stats, x, out),
         }
-        stats[0] += 1.0;
-        lp
     }
 
     fn log_marginal(&self, stats: &[f64]) -> f64 {
@@ -113,13 +199,9 @@ impl ObservationModel for Autoregressive {
             .chunks_exact(self.per_channel())
             .map(|ch| {
                 let (m, rest) = ch.split_at(p * p);
-                let (b, tail) = rest.split_at(p);
-                let b_m_b: f64 = (0..p)
-                    .map(|i| (0..p).map(|j| b[i] * m[i * p + j] * b[j]).sum::<f64>())
-                    .sum();
-                let y_p_y = tail[0] - b_m_b;
+                let residual_ss = rest[p];
                 -n / 2.0 * LN_PI + self.nu / 2.0 * self.gamma.ln()
-                    - (n + self.nu) / 2.0 * (self.gamma + y_p_y).ln()
+                    - (n + self.nu) / 2.0 * (self.gamma + residual_ss).ln()
                     + 0.5 * (ln_det(m, p) - p as f64 * self.delta_sq.ln())
                     + libm::lgamma((n + self.nu) / 2.0)
                     - libm::lgamma(self.nu / 2.0)

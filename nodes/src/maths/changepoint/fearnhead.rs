@@ -11,6 +11,8 @@
 //! the forward pass's normalised shares (one multiply-add per segment that is not negligible)
 //! instead of the log-space recursion for Q(t).
 
+use wide::f64x4;
+
 use super::model::{
     NEGLIGIBLE, ObservationModel, Sample, logsumexp, logsumexp_slice, max_of, normalise_exp,
 };
@@ -24,7 +26,8 @@ pub struct Segmentation {
     pub models: Vec<usize>,
     /// log of the joint density of the data and the MAP segmentation (with its models).
     pub log_map: f64,
-    /// log p(data) summed over every segmentation and model (approximate when pruned).
+    /// log p(data) summed over every segmentation and model; NaN when pruned (a pruned run
+    /// finds the MAP only).
     pub log_evidence: f64,
     /// P(a segment starts at sample s | data) for every s (0 at s = 0); `None` when pruned.
     pub change_probability: Option<Vec<f64>>,
@@ -213,6 +216,7 @@ impl Fearnhead {
         mut table: Option<&mut Table>,
     ) -> (Forward, f64) {
         let lengths = Lengths::new(self.p);
+        let exact = self.prune_nats.is_none();
         let q = models.len();
         let ks: Vec<usize> = models.iter().map(|m| m.stats_len()).collect();
         let mut fwd = Forward {
@@ -257,22 +261,26 @@ impl Fearnhead {
                     acc[m].iter_mut().zip(&lps[m]).for_each(|(a, lp)| *a += lp);
                 }
             }
-            let (best, sum, model) = weighed.weigh(&acc, ln_w);
+            let (best, sum, model) = weighed.weigh(&acc, ln_w, exact);
             // Every candidate segment, extended by sample s, offered to the best path and to
             // the evidence of "a segment ends at s" (or of the whole input at the last sample).
             // Its length prior is ln g(s + 1 − j) = ln p + (s − j) ln q, or ln(1 − G) without
             // the ln p for a last segment.
             let last = s + 1 == n;
             let head = if last { 0.0 } else { lengths.ln_p } + s as f64 * lengths.ln_q;
-            terms.clear();
-            terms.extend(born.alpha.iter().zip(sum).map(|(a, sum)| a + sum + head));
             paths.clear();
             paths.extend(born.f.iter().zip(best).map(|(f, b)| f + b));
             let top = max_of(&paths);
             let at = paths.iter().position(|p| *p == top).unwrap_or(0);
             let best_path = top + head;
-            // The terms become each candidate's share of the evidence.
-            let evidence = normalise_exp(&mut terms);
+            // Exact runs: the terms become each candidate's share of the evidence.
+            let evidence = if exact {
+                terms.clear();
+                terms.extend(born.alpha.iter().zip(sum).map(|(a, sum)| a + sum + head));
+                normalise_exp(&mut terms)
+            } else {
+                f64::NAN
+            };
             if let Some(t) = table.as_deref_mut() {
                 // Exact: candidate c starts at c. Only the band of starts between the first
                 // and the last share that is not negligible is kept.
@@ -298,7 +306,9 @@ impl Fearnhead {
                 keep.extend(starts.iter().zip(best).map(|(&j, b)| fwd.f[j] + b >= floor));
                 let mut kept = 0;
                 for (c, keep) in keep.iter().enumerate() {
-                    if *keep {
+                    if *keep && kept == c {
+                        kept += 1;
+                    } else if *keep {
                         starts[kept] = starts[c];
                         born.f[kept] = born.f[c];
                         born.alpha[kept] = born.alpha[c];
@@ -417,37 +427,57 @@ struct Weighed {
 }
 
 impl Weighed {
-    /// `acc[m][c]`: candidate c's log marginal under model m. Returns the best, the sum and
-    /// which model is best (`None`: there is only one).
+    /// `acc[m][c]`: candidate c's log marginal under model m. Returns the best, the sum (when
+    /// `with_sum`; empty otherwise) and which model is best (`None`: there is only one).
     fn weigh<'a>(
         &'a mut self,
         acc: &'a [Vec<f64>],
         ln_w: &[f64],
+        with_sum: bool,
     ) -> (&'a [f64], &'a [f64], Option<&'a [usize]>) {
         if acc.len() == 1 {
             // One model's weighted marginal is its marginal (its weight is 1).
             return (&acc[0], &acc[0], None);
         }
+        let count = acc[0].len();
         self.best.clear();
         self.best.extend(acc[0].iter().map(|a| a + ln_w[0]));
         self.model.clear();
-        self.model.resize(self.best.len(), 0);
-        self.sum.clear();
-        self.sum.extend_from_slice(&self.best);
+        self.model.resize(count, 0);
         for (m, (acc_m, w)) in acc.iter().zip(ln_w).enumerate().skip(1) {
             for (c, a) in acc_m.iter().enumerate() {
-                let v = a + w;
-                if v > self.best[c] {
-                    self.best[c] = v;
+                if a + w > self.best[c] {
+                    self.best[c] = a + w;
                     self.model[c] = m;
                 }
-                let (hi, lo) = if v > self.sum[c] {
-                    (v, self.sum[c])
-                } else {
-                    (self.sum[c], v)
-                };
-                self.sum[c] = hi + (lo - hi).exp().ln_1p();
             }
+        }
+        self.sum.clear();
+        if !with_sum {
+            return (&self.best, &self.sum, Some(&self.model));
+        }
+        // The sum as best + ln Σ e^(term − best), four candidates at a time.
+        self.sum.resize(count, 0.0);
+        let lane = |values: &[f64], c: usize| {
+            f64x4::from(std::array::from_fn::<f64, 4, _>(|i| values[c + i]))
+        };
+        let whole = count - count % 4;
+        for c in (0..whole).step_by(4) {
+            let best = lane(&self.best, c);
+            let mut total = f64x4::ZERO;
+            for (acc_m, w) in acc.iter().zip(ln_w) {
+                total += (lane(acc_m, c) + f64x4::splat(*w) - best).exp();
+            }
+            self.sum[c..c + 4].copy_from_slice(&(best + total.ln()).to_array());
+        }
+        for c in whole..count {
+            let best = self.best[c];
+            let total: f64 = acc
+                .iter()
+                .zip(ln_w)
+                .map(|(a, w)| (a[c] + w - best).exp())
+                .sum();
+            self.sum[c] = best + total.ln();
         }
         (&self.best, &self.sum, Some(&self.model))
     }
@@ -527,7 +557,7 @@ impl<M: ObservationModel> Columns<'_, M> {
                 shares,
             } => {
                 marginals_from_sums(models, sums, s, acc);
-                let sum = weighed.weigh(acc, ln_w).1;
+                let sum = weighed.weigh(acc, ln_w, true).1;
                 let last = s + 1 == alpha.len();
                 let head = if last { 0.0 } else { lengths.ln_p } + s as f64 * lengths.ln_q;
                 shares.clear();
@@ -794,7 +824,10 @@ mod tests {
             .segment(&mut models, &[], &x, 2);
             assert_eq!(pruned.changes, full.changes, "{n} samples");
             assert!((pruned.log_map - full.log_map).abs() < 1e-9);
-            assert!((pruned.log_evidence - full.log_evidence).abs() < 1e-6);
+            assert!(
+                pruned.log_evidence.is_nan(),
+                "a pruned run finds the MAP only"
+            );
             assert_eq!(
                 full.changes.len(),
                 case.len() - 1,

@@ -76,7 +76,6 @@
 //! segment order), so the result does not depend on how many.
 
 use std::ops::Range;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use nalgebra::{DMatrixView, DMatrixViewMut};
 use rand::rngs::StdRng;
@@ -84,6 +83,8 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 use wide::bytemuck::cast;
 use wide::{f64x4, u64x4};
+
+use crate::maths::parallel::{parallel_map, workers};
 
 /// Largest magnitude accepted in data and means: far beyond any sensor, small enough that
 /// squared distances over σ² never overflow.
@@ -1466,48 +1467,6 @@ fn ln_in_place(values: &mut [f64]) {
         let v = f64x4::from(padded).ln().to_array();
         c.copy_from_slice(&v[..c.len()]);
     }
-}
-
-/// `requested` threads, 0 meaning one per core.
-fn workers(requested: usize) -> usize {
-    if requested > 0 {
-        return requested;
-    }
-    std::thread::available_parallelism().map_or(1, |n| n.get())
-}
-
-/// `f(i)` for i in 0..n on `threads` threads (each with its own scratch), in index order.
-fn parallel_map<R: Send>(
-    n: usize,
-    threads: usize,
-    f: impl Fn(usize, &mut Scratch) -> R + Sync,
-) -> Vec<R> {
-    let threads = threads.min(n);
-    if threads <= 1 {
-        let mut s = Scratch::default();
-        return (0..n).map(|i| f(i, &mut s)).collect();
-    }
-    let next = AtomicUsize::new(0);
-    let work = || {
-        let mut s = Scratch::default();
-        let mut done = Vec::new();
-        loop {
-            let i = next.fetch_add(1, Ordering::Relaxed);
-            if i >= n {
-                return done;
-            }
-            done.push((i, f(i, &mut s)));
-        }
-    };
-    let mut results: Vec<(usize, R)> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..threads).map(|_| scope.spawn(work)).collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-            .collect()
-    });
-    results.sort_unstable_by_key(|r| r.0);
-    results.into_iter().map(|r| r.1).collect()
 }
 
 #[cfg(test)]
