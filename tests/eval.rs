@@ -12,13 +12,32 @@ use support::{output, text};
 /// A trial whose one channel `x` steps at `steps` (s) over 3 s at 125 Hz, with a small
 /// deterministic ripple, and the given labels.
 fn trial(dir: &Path, steps: &[f64], labels: &str) {
+    recording(dir, steps, labels, 375, |passed| passed as f64 * 5.0);
+}
+
+/// A trial of `samples` samples whose `x` steps between 0 and 5 at `steps` (s): a staircase
+/// of many steps would dwarf each one once standardised.
+fn long_trial(dir: &Path, steps: &[f64], labels: &str, samples: usize) {
+    recording(dir, steps, labels, samples, |passed| {
+        (passed % 2) as f64 * 5.0
+    });
+}
+
+/// `samples` samples of `x` at 125 Hz, `level(steps passed)` plus a ripple, and `labels`.
+fn recording(
+    dir: &Path,
+    steps: &[f64],
+    labels: &str,
+    samples: usize,
+    level: impl Fn(usize) -> f64,
+) {
     std::fs::create_dir_all(dir).unwrap();
     let mut csv = String::from("t,x[N]\n");
-    for k in 0..375 {
+    for k in 0..samples {
         let t = k as f64 * 0.008;
-        let level = steps.iter().filter(|&&s| t >= s).count() as f64 * 5.0;
+        let passed = steps.iter().filter(|&&s| t >= s).count();
         let ripple = 0.05 * ((k * 7919 % 101) as f64 / 101.0 - 0.5);
-        csv.push_str(&format!("{t:.3},{}\n", level + ripple));
+        csv.push_str(&format!("{t:.3},{}\n", level(passed) + ripple));
     }
     std::fs::write(dir.join("x.csv"), csv).unwrap();
     std::fs::write(dir.join("labels.toml"), labels).unwrap();
@@ -184,6 +203,10 @@ fn evaluation_mistakes_are_named() {
         stderr.contains("stats.toml does not exist: run `segflow stats"),
         "{stderr}"
     );
+    assert!(
+        stderr.contains("--streams x` (the streams it normalises)"),
+        "{stderr}"
+    );
     // A graph that fails on a trial: its error, and the trial.
     std::fs::create_dir_all(data.join("trial02")).unwrap();
     std::fs::write(data.join("trial02/x.csv"), "t,x[N]\n0.0,1\nlater,2\n").unwrap();
@@ -269,6 +292,220 @@ fn several_methods_side_by_side_with_a_report_and_tuned_settings() {
     let (_, stdout, _) = both(&[]);
     assert!(stdout.contains("method"), "{stdout}");
     assert!(stdout.contains("settings from"), "{stdout}");
+}
+
+/// `step_dataset`'s graph under another name, for a comparison of two methods.
+fn two_graphs(dir: &Path) -> (PathBuf, PathBuf) {
+    let (one, two) = (dir.join("one.toml"), dir.join("two.toml"));
+    std::fs::write(&one, GRAPH).unwrap();
+    std::fs::write(&two, GRAPH.replace("name = \"steps\"", "name = \"again\"")).unwrap();
+    (one, two)
+}
+
+/// `segflow eval` of both graphs on `data`, with `extra`.
+fn eval_both(graphs: &(PathBuf, PathBuf), data: &Path, extra: &[&str]) -> (bool, String, String) {
+    let mut args = vec![
+        graphs.0.as_os_str(),
+        graphs.1.as_os_str(),
+        "--dataset".as_ref(),
+        data.as_os_str(),
+    ];
+    args.extend(extra.iter().map(std::ffi::OsStr::new));
+    segflow("eval", &args)
+}
+
+#[test]
+fn few_points_keep_a_column_each() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    step_dataset(&data, 2);
+    let (ok, stdout, stderr) = eval_both(&two_graphs(dir.path()), &data, &[]);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("\ntrial           1    2   FP\n"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("\ntrial01         +    +    0\n"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("detected [%]  100  100"), "{stdout}");
+    assert!(stdout.contains("1 [%] 2 [%]"), "the comparison: {stdout}");
+    assert!(!stdout.contains("summarised"), "{stdout}");
+}
+
+#[test]
+fn many_points_are_summarised_to_fit_and_kept_whole_in_json_and_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    // 44 steps, one every half second; trial02's labels 5 and 17 are a quarter second late.
+    let steps: Vec<f64> = (1..=44).map(|k| k as f64 * 0.5).collect();
+    let mut late = steps.clone();
+    late[4] += 0.25;
+    late[16] += 0.25;
+    long_trial(&data.join("trial01"), &steps, &points(&steps), 2875);
+    long_trial(&data.join("trial02"), &steps, &points(&late), 2875);
+    let graphs = two_graphs(dir.path());
+    let report = dir.path().join("eval.html");
+    let (ok, stdout, stderr) = eval_both(
+        &graphs,
+        &data,
+        &["--json", "--report", report.to_str().unwrap()],
+    );
+    assert!(ok, "{stdout}\n{stderr}");
+    let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    for method in json["methods"].as_array().unwrap() {
+        assert_eq!(method["detection_rate"].as_array().unwrap().len(), 44);
+        assert_eq!(method["detection_rate"][4], 0.5, "{method}");
+        for trial in method["trials"].as_array().unwrap() {
+            assert_eq!(trial["detected"].as_array().unwrap().len(), 44, "{trial}");
+            assert_eq!(
+                trial["timing_errors"].as_array().unwrap().len(),
+                44,
+                "{trial}"
+            );
+        }
+        let trial02 = &method["trials"][1];
+        assert_eq!(trial02["detected"][16], false);
+        assert!(trial02["timing_errors"][16].is_null(), "{trial02}");
+        assert!(
+            trial02["timing_errors"][17].as_f64().unwrap().abs() < 0.04,
+            "{trial02}"
+        );
+    }
+    let html = std::fs::read_to_string(&report).unwrap();
+    assert!(
+        html.contains("<th>point 44 [%]</th>"),
+        "every point in the report"
+    );
+    // The text: no column per point, every line within 100 columns (stdout is a pipe).
+    let (ok, stdout, _) = eval_both(&graphs, &data, &[]);
+    assert!(ok);
+    for line in stdout
+        .lines()
+        .filter(|l| !l.contains(data.to_str().unwrap()))
+    {
+        assert!(
+            line.chars().count() <= 100,
+            "{} columns: {line}\n{stdout}",
+            line.chars().count()
+        );
+    }
+    assert!(
+        !stdout.contains("detected [%]") && !stdout.contains("44 [%]"),
+        "{stdout}"
+    );
+    let words = stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(
+        words.contains(
+            "44 labelled points per trial: a column each would take 237 columns, more than the \
+             100 of this output (stdout is not a terminal), so they are summarised; --json and \
+             --report have every point."
+        ),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("trial             found    FP  median |error| [s]  missed points\n"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("\ntrial01           44/44     0"),
+        "{stdout}"
+    );
+    let trial02 = stdout.lines().find(|l| l.starts_with("trial02 ")).unwrap();
+    assert!(
+        trial02.contains("42/44     2") && trial02.ends_with("  5, 17"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("\nall               86/88     2"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains(
+            "detected in every trial: 42 of 44 points\nleast detected: 5 (50%), 17 (50%)\n"
+        ),
+        "{stdout}"
+    );
+    assert!(stdout.contains("F-score 0.98"), "{stdout}");
+    assert!(
+        stdout.contains("method   points  always  |error| [s]"),
+        "the comparison: {stdout}"
+    );
+    assert!(stdout.contains("\nsteps        44      42"), "{stdout}");
+}
+
+/// A trial of `trial`'s steps whose one stream is `stream.csv`.
+fn stream_trial(dir: &Path, stream: &str) {
+    trial(dir, &[1.0, 2.0], &points(&[1.0, 2.0]));
+    std::fs::rename(dir.join("x.csv"), dir.join(format!("{stream}.csv"))).unwrap();
+}
+
+#[test]
+fn a_graph_asking_for_streams_the_trials_lack_is_refused_with_the_set_that_fixes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    stream_trial(&data.join("trial01"), "pose");
+    stream_trial(&data.join("trial02"), "pose");
+    // trial03 also has ft: the streams that count are those of every trial.
+    stream_trial(&data.join("trial03"), "pose");
+    std::fs::copy(data.join("trial03/pose.csv"), data.join("trial03/ft.csv")).unwrap();
+    let graph = dir.path().join("pose.toml");
+    let text = GRAPH
+        .replace(
+            "path = \"unset\"",
+            "path = \"unset\"\nstreams = [\"pose\", \"ft\"]",
+        )
+        .replace("source.x", "source.pose");
+    std::fs::write(&graph, &text).unwrap();
+    let (ok, _, stderr) = eval(&graph, &data, &[]);
+    assert!(!ok, "{stderr}");
+    for fragment in [
+        format!(
+            "{}: node `source` (replay.trial) plays the streams pose, ft, and not every trial of {} has them",
+            graph.display(),
+            data.display()
+        ),
+        "  ft: missing from 2 of the 3 trials (trial01, trial02)\n".to_owned(),
+        "the streams every trial has (file names without .csv or .wav): pose\n".to_owned(),
+        "to play only those of its streams that every trial has: --set 'source.streams=[\"pose\"]'"
+            .to_owned(),
+    ] {
+        assert!(
+            stderr.contains(&fragment),
+            "`{fragment}` missing from:\n{stderr}"
+        );
+    }
+    assert!(
+        !stderr.contains("evaluated"),
+        "refused before any run: {stderr}"
+    );
+    // The hint, as the shell passes it, makes the graph run.
+    let hint = stderr
+        .split("--set '")
+        .nth(1)
+        .unwrap()
+        .split('\'')
+        .next()
+        .unwrap();
+    let (ok, stdout, stderr) = eval(&graph, &data, &["--set", hint]);
+    assert!(ok && stdout.contains("F-score 1.00"), "{stdout}\n{stderr}");
+    // No trial has ft: said so. A node that reads ft: no `--set` can help.
+    std::fs::remove_file(data.join("trial03/ft.csv")).unwrap();
+    std::fs::write(&graph, text.replace("source.pose", "source.ft")).unwrap();
+    let (ok, _, stderr) = eval(&graph, &data, &[]);
+    assert!(!ok, "{stderr}");
+    assert!(
+        stderr.contains(
+            "  ft: no trial has it (no ft.csv or ft.wav in any of the 3 trial folders)\n"
+        ),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("node `detector` reads source.ft, so the graph cannot run without it"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("--set '"), "{stderr}");
 }
 
 fn tune(args: &[&std::ffi::OsStr]) -> (bool, String, String) {

@@ -2,7 +2,10 @@
 //! dataset (node `source` reads the trial folder, node `sink` writes the change points as
 //! `t,index`), runs in parallel, and scores the change points by the paper protocol the
 //! labels call for ([`segflow_nodes::maths::evaluate`]): labelled points (paper 000) or cues (paper
-//! 001). `segflow tune` ([`crate::tune`]) runs the same jobs over a grid of settings.
+//! 001). `segflow tune` ([`crate::tune`]) runs the same jobs over a grid of settings. A graph
+//! whose `source` asks for streams the trials lack is refused before anything runs; the text
+//! tables ([`table`], [`comparison`]) summarise the labelled points when a column each would
+//! not fit the output's width.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -15,8 +18,12 @@ use segflow::Registry;
 use segflow::graph::{Links, Override};
 
 pub mod dataset;
+mod streams;
+mod text;
 
-use segflow_nodes::dataset::Trial;
+pub use text::{comparison, table};
+
+use segflow_nodes::dataset::{Point, Trial};
 use segflow_nodes::maths::evaluate::{
     CueScore, CueSummary, PointScore, PointSummary, score_cues, score_points, summarise_cues,
     summarise_points,
@@ -112,6 +119,10 @@ pub struct TrialResult {
     /// Per labelled point: detected (paper 000 labels).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub detected: Vec<bool>,
+    /// Per labelled point: the nearest change point in its window minus its time, s; `None`
+    /// (null) when it was not detected (paper 000 labels).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub timing_errors: Vec<Option<f64>>,
     /// False positives (paper 000 labels).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub false_positives: Option<usize>,
@@ -277,16 +288,19 @@ pub fn labelled_trials(dataset: &Path) -> anyhow::Result<Vec<PathBuf>> {
 }
 
 impl Method {
-    /// Checks that `graph` can be evaluated (a `source` with a `path`, a CSV `sink`), finds
+    /// Checks that `graph` can be evaluated (a `source` with a `path` and, when it is a
+    /// `replay.trial` that names its `streams`, streams every trial has; a CSV `sink`), finds
     /// its other sinks, and points every `signal.normalize` that reads a statistics file at
     /// the dataset's own `stats.toml` (paper 000 normalises by the deviations over all
     /// trials), unless the user set that node's `stats` themselves.
     pub fn prepare(graph: &Path, dataset: &Path, setup: &Setup) -> anyhow::Result<Method> {
         let (mut overrides, set_files) = overrides(graph, setup)?;
+        let trials = labelled_trials(dataset)?;
+        streams::check(graph, dataset, &overrides, &trials)?;
         // Checked as it will run: on a trial of the dataset (its streams name the ports).
-        let first = labelled_trials(dataset)?.remove(0);
+        let first = &trials[0];
         overrides.push(
-            Override::parse(&format!("source.path={}", toml_string(&first)))
+            Override::parse(&format!("source.path={}", toml_string(first)))
                 .map_err(anyhow::Error::msg)?,
         );
         let loaded = segflow::graph::load_file(graph, &overrides, &setup.registry, Links::Trust)
@@ -367,12 +381,15 @@ impl Method {
             dir: dir.to_owned(),
             change_points,
             detected: Vec::new(),
+            timing_errors: Vec::new(),
             false_positives: None,
             cues: Vec::new(),
             stages,
         };
         if !trial.labels.point.is_empty() {
             let s = score_points(&trial.labels.point, &result.change_points);
+            result.timing_errors =
+                timing_errors(&trial.labels.point, &s.detected, &result.change_points);
             result.detected = s.detected;
             result.false_positives = Some(s.false_positives);
         }
@@ -381,6 +398,22 @@ impl Method {
         }
         Ok(result)
     }
+}
+
+/// Per labelled point: the nearest change point in its window minus its time, for the points
+/// `detected`.
+fn timing_errors(points: &[Point], detected: &[bool], change_points: &[f64]) -> Vec<Option<f64>> {
+    points
+        .iter()
+        .zip(detected)
+        .map(|(p, &found)| {
+            let in_window = change_points
+                .iter()
+                .filter(|&&t| t >= p.t - p.before && t <= p.t + p.after);
+            let nearest = in_window.min_by(|a, b| (*a - p.t).abs().total_cmp(&(*b - p.t).abs()));
+            nearest.filter(|_| found).map(|t| t - p.t)
+        })
+        .collect()
 }
 
 /// `segflow run GRAPH` with the settings files, then the `--set`s in order, as a child of this
@@ -451,25 +484,48 @@ fn dataset_stats_sets(
     } else {
         dataset.join("stats.toml")
     };
-    let mut sets = Vec::new();
-    for n in loaded.nodes.iter().filter(|n| {
-        n.kind == "signal.normalize" && n.params.contains_key("stats") && !user_set(&n.id)
-    }) {
-        if !stats_file.is_file() {
-            anyhow::bail!(
-                "node `{}` of graph `{}` normalises by a dataset's statistics, and {} does not \
-                 exist: run `segflow stats {} --streams ft,pose` (the streams it \
-                 normalises), or give the file with --set {}.stats=FILE",
-                n.id,
-                loaded.name,
-                stats_file.display(),
-                dataset.display(),
-                n.id
-            );
-        }
-        sets.push(format!("{}.stats={}", n.id, toml_string(&stats_file)));
+    let normalising: Vec<_> = loaded
+        .nodes
+        .iter()
+        .filter(|n| {
+            n.kind == "signal.normalize" && n.params.contains_key("stats") && !user_set(&n.id)
+        })
+        .collect();
+    if let Some(n) = normalising.first().filter(|_| !stats_file.is_file()) {
+        anyhow::bail!(
+            "node `{}` of graph `{}` normalises by a dataset's statistics, and {} does not \
+             exist: run `segflow stats {} --streams {}` (the streams it normalises), or give \
+             the file with --set {}.stats=FILE",
+            n.id,
+            loaded.name,
+            stats_file.display(),
+            dataset.display(),
+            normalised_streams(&normalising),
+            n.id
+        );
     }
-    Ok(sets)
+    Ok(normalising
+        .iter()
+        .map(|n| format!("{}.stats={}", n.id, toml_string(&stats_file)))
+        .collect())
+}
+
+/// The streams of node `source` that `nodes` read, comma-separated; `ft,pose` (paper 000's)
+/// when they read none directly.
+fn normalised_streams(nodes: &[&segflow::graph::CheckedNode]) -> String {
+    let mut streams: Vec<&str> = nodes
+        .iter()
+        .flat_map(|n| &n.inputs)
+        .filter(|w| w.from_node == "source")
+        .map(|w| w.from_port.as_str())
+        .collect();
+    streams.sort_unstable();
+    streams.dedup();
+    if streams.is_empty() {
+        "ft,pose".to_owned()
+    } else {
+        streams.join(",")
+    }
 }
 
 /// A path as a TOML string, so that `--set` never reads it as something else.
@@ -699,109 +755,4 @@ pub fn evaluate(graphs: &[PathBuf], dataset: &Path, setup: &Setup) -> anyhow::Re
         .iter()
         .map(|m| summarise(m, dataset, results.by_ref().take(n).collect()))
         .collect())
-}
-
-/// One method's report as the papers' tables show it.
-pub fn table(report: &Report) -> String {
-    let mut s = format!("{} on {}\n", report.graph, report.dataset);
-    for file in &report.settings {
-        s.push_str(&format!("settings from {file}\n"));
-    }
-    if let Some(p) = &report.points {
-        let points = p.detection_rate.len();
-        s.push_str(&format!("\n{:<12}", "trial"));
-        for k in 1..=points {
-            s.push_str(&format!("{k:>5}"));
-        }
-        s.push_str("   FP\n");
-        for t in report.trials.iter().filter(|t| t.false_positives.is_some()) {
-            s.push_str(&format!("{:<12}", t.trial));
-            for d in &t.detected {
-                s.push_str(&format!("{:>5}", if *d { "+" } else { "-" }));
-            }
-            s.push_str(&format!("{:>5}\n", t.false_positives.unwrap_or(0)));
-        }
-        s.push_str(&format!("{:<12}", "detected [%]"));
-        for r in &p.detection_rate {
-            s.push_str(&format!("{:>5.0}", r * 100.0));
-        }
-        s.push_str(&format!(
-            "\n\nFP per point {:.2}   precision {:.2}   recall {:.2}   F-score {:.2}\n",
-            p.false_positives_per_point, p.precision, p.recall, p.f_score
-        ));
-    }
-    if !report.cues.is_empty() {
-        s.push_str(&format!(
-            "\n{:<20}{:>18}{:>10}{:>13}\n",
-            "cue", "timing error [s]", "borders", "undetected"
-        ));
-        for c in &report.cues {
-            let timing = c
-                .mean_timing_error
-                .map_or_else(|| "-".to_owned(), |e| format!("{e:.3}"));
-            s.push_str(&format!(
-                "{:<20}{:>18}{:>10.2}{:>12.0}%\n",
-                c.name,
-                timing,
-                c.mean_borders,
-                c.undetected * 100.0
-            ));
-        }
-    }
-    s
-}
-
-/// Several methods side by side, as paper 000's Tables II-V and Figs. 10-11 compare them.
-pub fn comparison(reports: &[Report]) -> String {
-    let width = reports
-        .iter()
-        .map(|r| r.method.len())
-        .max()
-        .unwrap_or(6)
-        .max(6)
-        + 2;
-    let points = reports
-        .iter()
-        .filter_map(|r| r.points.as_ref().map(|p| p.detection_rate.len()))
-        .max()
-        .unwrap_or(0);
-    let mut s = String::new();
-    if points > 0 {
-        s.push_str(&format!("{:<width$}", "method"));
-        for k in 1..=points {
-            s.push_str(&format!("{:>6}", format!("{k} [%]")));
-        }
-        s.push_str(&format!(
-            "{:>9}{:>11}{:>8}{:>9}\n",
-            "FP/pt", "precision", "recall", "F-score"
-        ));
-        for r in reports {
-            let Some(p) = &r.points else { continue };
-            s.push_str(&format!("{:<width$}", r.method));
-            for d in &p.detection_rate {
-                s.push_str(&format!("{:>6.0}", d * 100.0));
-            }
-            s.push_str(&format!(
-                "{:>9.2}{:>11.2}{:>8.2}{:>9.2}\n",
-                p.false_positives_per_point, p.precision, p.recall, p.f_score
-            ));
-        }
-    }
-    if reports.iter().any(|r| !r.cues.is_empty()) {
-        s.push_str(&format!(
-            "{:<width$}{:>18}{:>10}{:>13}\n",
-            "method", "timing error [s]", "borders", "undetected"
-        ));
-        for r in reports.iter().filter(|r| !r.cues.is_empty()) {
-            let metric = |m: Metric| m.of(r).unwrap_or(f64::NAN);
-            s.push_str(&format!(
-                "{:<width$}{:>18.3}{:>10.2}{:>12.0}%\n",
-                r.method,
-                metric(Metric::TimingError),
-                metric(Metric::Borders),
-                metric(Metric::Undetected) * 100.0
-            ));
-        }
-    }
-    s
 }
