@@ -218,7 +218,7 @@ kind = "changepoint.fearnhead"
 input = "audio.out"
 within = "contact.segments"
 model = ["ar1", "ar2", "ar3"]
-lambda = 1e5
+segment_s = 100.0
 skip_labels = ["lr"]
 [nodes.contacts]
 kind = "sink.csv"
@@ -308,7 +308,7 @@ fn bad_detector_parameters_are_named() {
         ),
         (
             "graphs/changepoint/bocpd.toml",
-            "detector.lambda=0.5",
+            "detector.segment_s=0",
             "out of range",
         ),
         (
@@ -335,6 +335,26 @@ fn bad_detector_parameters_are_named() {
             "graphs/changepoint/fearnhead.toml",
             "detector.weights=[1.0, 2.0]",
             "2 weights for 1 models",
+        ),
+        (
+            "graphs/changepoint/fearnhead.toml",
+            "detector.segment_s=nan",
+            "out of range",
+        ),
+        (
+            "graphs/changepoint/bocpd.toml",
+            "detector.min_segment_s=-1",
+            "out of range",
+        ),
+        (
+            "graphs/changepoint/bocpd.toml",
+            "detector.merge_s=inf",
+            "inf is not a duration in seconds",
+        ),
+        (
+            "graphs/changepoint/bocpd.toml",
+            "detector.lag_s=0",
+            "out of range",
         ),
     ];
     for (graph, set, expected) in cases {

@@ -62,7 +62,7 @@ kind = "changepoint.bocpd"
 input = "source.x"
 model = "normal_gamma"
 standardize = true
-lambda = 100.0
+segment_s = 0.8
 
 [nodes.sink]
 kind = "sink.csv"
@@ -175,9 +175,9 @@ fn evaluation_mistakes_are_named() {
         "{stderr}"
     );
     // A parameter the graph refuses: located before anything runs.
-    let (ok, _, stderr) = eval(&graph, &data, &["--set", "detector.lambda=0.5"]);
+    let (ok, _, stderr) = eval(&graph, &data, &["--set", "detector.segment_s=0"]);
     assert!(
-        !ok && stderr.contains("--set detector.lambda=0.5"),
+        !ok && stderr.contains("--set detector.segment_s=0"),
         "{stderr}"
     );
     assert!(stderr.contains("out of range"), "{stderr}");
@@ -248,7 +248,7 @@ fn several_methods_side_by_side_with_a_report_and_tuned_settings() {
     // never halves and nothing is found.
     let tuned = dir.path().join("tuned");
     std::fs::create_dir_all(&tuned).unwrap();
-    std::fs::write(tuned.join("noisy.toml"), "[detector]\nlambda = 1.5\n").unwrap();
+    std::fs::write(tuned.join("noisy.toml"), "[detector]\nsegment_s = 0.012\n").unwrap();
     let report = dir.path().join("report/eval.html");
     let both = |extra: &[&std::ffi::OsStr]| {
         let mut args = vec![
@@ -527,7 +527,7 @@ fn tuning_fixture(trials: usize) -> (tempfile::TempDir, PathBuf, PathBuf, PathBu
 fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
     let (dir, data, graph, grid) = tuning_fixture(4);
     // λ = 1.5 finds nothing (the MAP run length never grows to halve); 100 finds the steps.
-    std::fs::write(&grid, "[detector]\nlambda = [1.5, 100.0]\n").unwrap();
+    std::fs::write(&grid, "[detector]\nsegment_s = [0.012, 0.8]\n").unwrap();
     let best = dir.path().join("best.toml");
     let report = dir.path().join("tune.html");
     let (ok, stdout, stderr) = tune(&[
@@ -553,7 +553,7 @@ fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
     assert_eq!(ranking.len(), 2);
     assert_eq!(
         ranking[0]["setting"][0],
-        serde_json::json!(["detector.lambda", 100.0])
+        serde_json::json!(["detector.segment_s", 0.8])
     );
     assert_eq!(ranking[0]["score"], 1.0);
     assert!(ranking[1]["score"].as_f64().unwrap() < 0.2, "{json}");
@@ -564,7 +564,7 @@ fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
     );
     // The best setting runs as it is, through eval and run.
     let file = std::fs::read_to_string(&best).unwrap();
-    assert!(file.contains("[detector]\nlambda = 100.0"), "{file}");
+    assert!(file.contains("[detector]\nsegment_s = 0.8"), "{file}");
     let (ok, stdout, stderr) = eval(
         &graph,
         &data,
@@ -575,7 +575,7 @@ fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
     assert_eq!(scored["f_score"], 1.0);
     let html = std::fs::read_to_string(&report).unwrap();
     assert!(
-        html.contains("f_score over detector.lambda"),
+        html.contains("f_score over detector.segment_s"),
         "the sweep is drawn"
     );
     assert!(html.contains("The best setting on the test trials"));
@@ -595,7 +595,7 @@ fn tune_ranks_the_grid_splits_the_trials_and_writes_a_usable_best_setting() {
     ]);
     assert!(ok, "{stderr}");
     assert!(
-        stdout.contains("2 settings of detector.lambda on 4 training trials, by f_score"),
+        stdout.contains("2 settings of detector.segment_s on 4 training trials, by f_score"),
         "{stdout}"
     );
     assert!(
@@ -628,32 +628,35 @@ fn tuning_mistakes_are_named() {
         }
     };
     refused(
-        "[detector]\nlambda = 100.0\n",
+        "[detector]\nsegment_s = 0.8\n",
         &[],
-        &["`detector.lambda` must be a non-empty list"],
+        &["`detector.segment_s` must be a non-empty list"],
     );
-    refused("[detector]\nlambda = []\n", &[], &["non-empty list"]);
+    refused("[detector]\nsegment_s = []\n", &[], &["non-empty list"]);
     refused(
-        "lambda = [1, 2]\n",
+        "segment_s = [1, 2]\n",
         &[],
-        &["`lambda` must be a `[lambda]` table"],
+        &["`segment_s` must be a `[segment_s]` table"],
     );
     refused("[detector\n", &[], &["grid", "grid.toml"]);
     refused("", &[], &["has no parameters"]);
     refused(
-        "[detecter]\nlambda = [100.0]\n",
+        "[detecter]\nsegment_s = [0.8]\n",
         &[],
         &[
-            "the setting detecter.lambda=100.0 is refused",
+            "the setting detecter.segment_s=0.8 is refused",
             "did you mean `detector`?",
         ],
     );
     refused(
-        "[detector]\nlambda = [0.5, 100.0]\n",
+        "[detector]\nsegment_s = [0.0, 0.8]\n",
         &[],
-        &["the setting detector.lambda=0.5 is refused", "out of range"],
+        &[
+            "the setting detector.segment_s=0.0 is refused",
+            "out of range",
+        ],
     );
-    let ok_grid = "[detector]\nlambda = [100.0]\n";
+    let ok_grid = "[detector]\nsegment_s = [0.8]\n";
     refused(
         ok_grid,
         &["--holdout", "1.5"],

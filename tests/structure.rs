@@ -63,7 +63,7 @@ mu0 = 0.0
 k0 = 0.0001
 a0 = 1.0
 b0 = 0.0001
-lambda = 100.0
+segment_s = 0.8
 "#;
 
 fn graph(root: &Path, out: &Path) -> PathBuf {

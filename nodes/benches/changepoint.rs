@@ -529,7 +529,8 @@ fn change_indices(messages: &[Message]) -> Vec<u64> {
 /// Fearnhead with AR(1..3) on the normalised audio inside each contact segment, λ = 1e8,
 /// pruned at 20 nats; its change points against the exact run's (`--quick` skips it).
 fn two_stage(repeats: usize, quick: bool) {
-    const SUB: &str = "model = [\"ar1\", \"ar2\", \"ar3\"]\nlambda = 1e8\nskip_labels = [\"lr\"]";
+    const SUB: &str =
+        "model = [\"ar1\", \"ar2\", \"ar3\"]\nsegment_s = 5e4\nskip_labels = [\"lr\"]";
     println!("### Paper 001's two stages on the demo trials (`graphs/bimanual/two_stage.toml`)\n");
     println!(
         "| trial | normalised audio samples | contact stage (s) | AR stage, 20 nats (s) | change points | same as exact | exact AR stage (s) |"

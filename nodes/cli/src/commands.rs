@@ -170,7 +170,7 @@ struct DatasetArgs {
     /// The dataset: a folder of labelled trials (or one trial).
     #[arg(long)]
     dataset: PathBuf,
-    /// NODE.PARAM=VALUE for every run, e.g. `--set detector.lambda=300`. Repeatable.
+    /// NODE.PARAM=VALUE for every run, e.g. `--set detector.segment_s=3`. Repeatable.
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
     sets: Vec<String>,
     /// A settings file for every run (`[NODE]` tables, as `segflow tune` writes). Repeatable.

@@ -70,7 +70,9 @@ pub fn read_grid(path: &Path) -> anyhow::Result<Vec<GridAxis>> {
         }
     }
     if axes.is_empty() {
-        anyhow::bail!("grid {name} has no parameters: add e.g. `[detector]` `lambda = [100, 200]`");
+        anyhow::bail!(
+            "grid {name} has no parameters: add e.g. `[detector]` `segment_s = [1.0, 2.0]`"
+        );
     }
     Ok(axes)
 }

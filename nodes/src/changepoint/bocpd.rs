@@ -5,7 +5,10 @@ use std::collections::VecDeque;
 
 use segflow::prelude::*;
 
-use super::{Recorded, change, check_width, skipped_note};
+use super::{
+    PERIOD_INTERVALS, Recorded, ThinParams, Thinning, change, check_width, sample_period_s,
+    skipped_note,
+};
 use crate::maths::changepoint::bocpd::{Bocpd, Rule};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
 use crate::maths::changepoint::standardize;
@@ -42,17 +45,19 @@ pub struct Params {
     /// Prior parameters of the model.
     #[serde(flatten)]
     pub prior: Prior,
-    /// Expected segment length in samples (hazard 1/lambda), > 1 (paper 000: 200).
-    #[serde(default = "default_lambda")]
-    #[schemars(extend("exclusiveMinimum" = 1.0))]
-    pub lambda: f64,
+    /// Expected segment duration in seconds, > 0: the hazard per sample is the sample period
+    /// over this (paper 000: 200 samples, 2 s at its 100 Hz); default 1.
+    #[serde(default = "default_segment_s")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub segment_s: f64,
     /// Detection rule: `half_drop` (paper 000), `map_drop` or `probability`.
     #[serde(default)]
     pub rule: RuleName,
-    /// Samples of evidence for the `probability` rule, ≥ 1.
-    #[serde(default = "default_lag")]
-    #[schemars(range(min = 1))]
-    pub lag: usize,
+    /// Seconds of evidence for the `probability` rule (at least one sample), > 0; default
+    /// 0.05.
+    #[serde(default = "default_lag_s")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub lag_s: f64,
     /// Posterior probability the `probability` rule needs, in (0, 1).
     #[serde(default = "default_min_probability")]
     #[schemars(extend("exclusiveMinimum" = 0.0, "exclusiveMaximum" = 1.0))]
@@ -64,16 +69,19 @@ pub struct Params {
     /// Standardise each channel over the whole input first (offline: waits for the end).
     #[serde(default)]
     pub standardize: bool,
+    /// Thinning of the change points found.
+    #[serde(flatten)]
+    pub thin: ThinParams,
 }
 
 fn default_model() -> ModelName {
     ModelName::NormalGamma
 }
-fn default_lambda() -> f64 {
-    100.0
+fn default_segment_s() -> f64 {
+    1.0
 }
-fn default_lag() -> usize {
-    5
+fn default_lag_s() -> f64 {
+    0.05
 }
 fn default_min_probability() -> f64 {
     0.5
@@ -86,7 +94,12 @@ fn default_prune() -> f64 {
 pub struct BocpdNode {
     id: String,
     params: Params,
-    rule: Rule,
+    /// The hazard and the rule in samples, once the sample period is known.
+    timing: Option<(f64, Rule)>,
+    /// The first timestamps, which give the sample period.
+    first_times: Vec<i64>,
+    /// Finite samples (stream index, time, values) held until the period is known.
+    pending: Vec<(u64, i64, Vec<f64>)>,
     detector: Option<Bocpd<AnyModel>>,
     channels: Option<usize>,
     /// (stream index, timestamp) of recent samples, enough to date any reported change.
@@ -95,6 +108,7 @@ pub struct BocpdNode {
     scored: u64,
     skipped: u64,
     changes: u64,
+    thin: Thinning,
     stream: String,
     offline: Option<Recorded>,
 }
@@ -124,19 +138,23 @@ impl NodeKind for BocpdNode {
                 "BOCPD takes one model; `threshold` stands for one per contact pattern, use changepoint.fearnhead",
             ));
         }
-        let rule = match params.rule {
-            RuleName::HalfDrop => Rule::HalfDrop,
-            RuleName::MapDrop => Rule::MapDrop,
-            RuleName::Probability => Rule::Probability {
-                lag: params.lag,
-                threshold: params.min_probability,
-            },
-        };
+        for (field, v) in [("segment_s", params.segment_s), ("lag_s", params.lag_s)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ParamError::field(
+                    field,
+                    format!("{v} is not a duration in seconds (finite, more than 0)"),
+                ));
+            }
+        }
+        params.thin.check()?;
         Ok(BocpdNode {
             id: ctx.node_id.clone(),
             offline: params.standardize.then(Recorded::default),
+            thin: Thinning::new(&params.thin),
             params,
-            rule,
+            timing: None,
+            first_times: Vec::new(),
+            pending: Vec::new(),
             detector: None,
             channels: None,
             recent: VecDeque::new(),
@@ -158,18 +176,63 @@ impl BocpdNode {
         self.scored = 0;
     }
 
-    /// Scores one finite sample, number `index` in the stream.
-    fn detect(&mut self, index: u64, t: i64, row: &[f64], out: &mut Outputs) {
+    /// The hazard (as an expected length in samples) and the rule, from the sample period.
+    fn timing_for(&self, period_s: Option<f64>) -> Result<(f64, Rule), NodeError> {
         let params = &self.params;
+        // Fewer than two distinct times: nothing to detect, any hazard does.
+        let period = period_s.unwrap_or(params.segment_s / 100.0);
+        let lambda = params.segment_s / period;
+        if lambda <= 1.0 {
+            anyhow::bail!(
+                "node `{}`: segment_s = {} s is not longer than the input's sample period ({period} s); give an expected segment duration of several samples",
+                self.id,
+                params.segment_s
+            );
+        }
+        let rule = match params.rule {
+            RuleName::HalfDrop => Rule::HalfDrop,
+            RuleName::MapDrop => Rule::MapDrop,
+            RuleName::Probability => Rule::Probability {
+                lag: ((params.lag_s / period).round() as usize).max(1),
+                threshold: params.min_probability,
+            },
+        };
+        Ok((lambda, rule))
+    }
+
+    /// Fixes the timing from the timestamps seen so far and scores the samples held for it.
+    fn settle(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        if self.timing.is_none() {
+            self.timing = Some(self.timing_for(sample_period_s(&self.first_times))?);
+        }
+        for (index, t, row) in std::mem::take(&mut self.pending) {
+            self.detect(index, t, &row, out);
+        }
+        Ok(())
+    }
+
+    /// Scores one finite sample, number `index` in the stream (the timing is known).
+    fn detect(&mut self, index: u64, t: i64, row: &[f64], out: &mut Outputs) {
+        let Some((lambda, rule)) = self.timing else {
+            return;
+        };
+        let params = &self.params;
+        if self.detector.is_none() {
+            self.thin.start(t);
+        }
         let detector = self.detector.get_or_insert_with(|| {
             let (_, model) = params.prior.models(params.model, row.len()).remove(0);
             let prune = (params.prune_below > 0.0).then_some(params.prune_below);
-            Bocpd::new(model, row.len(), params.lambda, self.rule, prune)
+            Bocpd::new(model, row.len(), lambda, rule, prune)
         });
         self.recent.push_back((index, t));
         self.scored += 1;
         let step = detector.step(row);
-        let keep = detector.longest_run() + self.params.lag + 2;
+        let lag = match rule {
+            Rule::Probability { lag, .. } => lag,
+            _ => 0,
+        };
+        let keep = detector.longest_run() + lag + 2;
         while self.recent.len() > keep {
             self.recent.pop_front();
         }
@@ -180,6 +243,7 @@ impl BocpdNode {
                 .iter()
                 .rev()
                 .nth((self.scored - 1 - first) as usize)
+            && self.thin.admit(t_ns)
         {
             self.changes += 1;
             out.send(
@@ -201,7 +265,11 @@ impl Node for BocpdNode {
         if let Body::Gap(_) = &msg.body {
             match &mut self.offline {
                 Some(rec) => rec.mark_gap(),
-                None => self.restart(),
+                None => {
+                    // What was held belongs to the run the gap ends.
+                    self.settle(out)?;
+                    self.restart();
+                }
             }
             return Ok(());
         }
@@ -218,10 +286,18 @@ impl Node for BocpdNode {
         for (t, row) in s.rows() {
             let index = self.seen;
             self.seen += 1;
-            if row.iter().all(|v| v.is_finite()) {
+            if self.first_times.len() <= PERIOD_INTERVALS {
+                self.first_times.push(t);
+            }
+            if !row.iter().all(|v| v.is_finite()) {
+                self.skipped += 1;
+            } else if self.timing.is_some() {
                 self.detect(index, t, row, out);
             } else {
-                self.skipped += 1;
+                self.pending.push((index, t, row.to_vec()));
+            }
+            if self.timing.is_none() && self.first_times.len() > PERIOD_INTERVALS {
+                self.settle(out)?;
             }
         }
         Ok(())
@@ -229,8 +305,9 @@ impl Node for BocpdNode {
 
     fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
         let Some(mut rec) = self.offline.take() else {
-            return Ok(());
+            return self.settle(out);
         };
+        self.timing = Some(self.timing_for(sample_period_s(&rec.timestamps_ns))?);
         let width = rec.channels.unwrap_or(1);
         standardize(&mut rec.values, width);
         for run in rec.runs() {
@@ -247,9 +324,10 @@ impl Node for BocpdNode {
 
     fn summary(&self) -> Option<String> {
         Some(format!(
-            "{} change points in {} samples{}",
+            "{} change points in {} samples{}{}",
             self.changes,
             self.seen,
+            self.thin.note(),
             skipped_note(self.skipped)
         ))
     }

@@ -6,7 +6,7 @@ use segflow::message::{Body, Segment};
 use segflow::prelude::*;
 use serde::Deserialize as _;
 
-use super::{Recorded, change, skipped_note};
+use super::{Recorded, ThinParams, Thinning, change, sample_period_s, skipped_note};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
 use crate::maths::changepoint::fearnhead::{Fearnhead, Segmentation};
 use crate::maths::changepoint::standardize;
@@ -64,11 +64,12 @@ pub struct Params {
     /// Prior parameters of the models.
     #[serde(flatten)]
     pub prior: Prior,
-    /// Expected segment length in samples (geometric p = 1/lambda), ≥ 1; default: the length
-    /// of the input being segmented (paper 001's first stage, λ = 1/T).
+    /// Expected segment duration in seconds, > 0 (geometric p = sample period / segment_s,
+    /// at most 1); default: the duration of the input being segmented (paper 001's first
+    /// stage, λ = 1/T).
     #[serde(default)]
-    #[schemars(range(min = 1.0))]
-    pub lambda: Option<f64>,
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub segment_s: Option<f64>,
     /// Drop candidate segment starts this many nats behind the best path (near linear time;
     /// no change probabilities then); default exact.
     #[serde(default)]
@@ -81,6 +82,10 @@ pub struct Params {
     /// no contact on either hand).
     #[serde(default)]
     pub skip_labels: Vec<String>,
+    /// Thinning of the change points found (a dropped change merges two segments; the
+    /// merged one keeps the first's label).
+    #[serde(flatten)]
+    pub thin: ThinParams,
 }
 
 fn default_models() -> Models {
@@ -96,6 +101,7 @@ pub struct FearnheadNode {
     within: Vec<Segment>,
     changes: u64,
     segments: u64,
+    thin: Thinning,
 }
 
 const OUT: usize = 0;
@@ -148,6 +154,15 @@ impl NodeKind for FearnheadNode {
                 ),
             ));
         }
+        if let Some(v) = params.segment_s
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(ParamError::field(
+                "segment_s",
+                format!("{v} is not a duration in seconds (finite, more than 0)"),
+            ));
+        }
+        params.thin.check()?;
         if let Some(bad) = params
             .weights
             .iter()
@@ -160,6 +175,7 @@ impl NodeKind for FearnheadNode {
         }
         Ok(FearnheadNode {
             id: ctx.node_id.clone(),
+            thin: Thinning::new(&params.thin),
             params,
             names,
             samples: Recorded::default(),
@@ -204,7 +220,12 @@ impl FearnheadNode {
                 expanded
             })
             .unzip();
-        let lambda = self.params.lambda.unwrap_or(n as f64).max(1.0 + 1e-9);
+        let times = &self.samples.timestamps_ns[range.clone()];
+        let lambda = match (self.params.segment_s, sample_period_s(times)) {
+            (Some(segment_s), Some(period)) => segment_s / period,
+            _ => n as f64,
+        }
+        .max(1.0 + 1e-9);
         let result = Fearnhead {
             p: 1.0 / lambda,
             prune_nats: self.params.prune_nats,
@@ -233,10 +254,18 @@ impl FearnheadNode {
         let (range, result) = (&job.range, &found.result);
         let n = range.len();
         let stream = self.samples.stream.clone();
-        let mut starts = vec![0];
-        starts.extend(&result.changes);
-        for (k, &start) in starts.iter().enumerate() {
-            let end = starts.get(k + 1).copied().unwrap_or(n);
+        // Each kept segment's first sample and model: a dropped change point extends the
+        // segment before it.
+        let t = &self.samples.timestamps_ns;
+        self.thin.start(t[range.start]);
+        let mut starts = vec![(0, result.models[0])];
+        for (&change, &model) in result.changes.iter().zip(&result.models[1..]) {
+            if self.thin.admit(t[range.start + change]) {
+                starts.push((change, model));
+            }
+        }
+        for (k, &(start, model)) in starts.iter().enumerate() {
+            let end = starts.get(k + 1).map_or(n, |s| s.0);
             let (first, last) = (range.start + start, range.start + end - 1);
             let index = self.samples.indices[first];
             if index > 0 {
@@ -256,7 +285,7 @@ impl FearnheadNode {
                     ),
                 );
             }
-            let model = &found.labels[result.models[k]];
+            let model = &found.labels[model];
             self.segments += 1;
             let label = job
                 .parent
@@ -343,10 +372,11 @@ impl Node for FearnheadNode {
 
     fn summary(&self) -> Option<String> {
         Some(format!(
-            "{} segments, {} change points in {} samples{}",
+            "{} segments, {} change points in {} samples{}{}",
             self.segments,
             self.changes,
             self.samples.seen,
+            self.thin.note(),
             skipped_note(self.samples.skipped)
         ))
     }

@@ -74,6 +74,124 @@ impl Recorded {
     }
 }
 
+/// Intervals the sample period is taken from: the median of the stream's first ones, so one
+/// late sample does not set it, and the same whatever the batching.
+pub(crate) const PERIOD_INTERVALS: usize = 16;
+
+/// The sample period in seconds: the median of the first [`PERIOD_INTERVALS`] positive
+/// intervals of `timestamps_ns`; `None` with fewer than two distinct times.
+pub(crate) fn sample_period_s(timestamps_ns: &[i64]) -> Option<f64> {
+    let mut intervals: Vec<i64> = timestamps_ns
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .filter(|d| *d > 0)
+        .take(PERIOD_INTERVALS)
+        .collect();
+    if intervals.is_empty() {
+        return None;
+    }
+    intervals.sort_unstable();
+    Some(intervals[intervals.len() / 2] as f64 * 1e-9)
+}
+
+/// Settings that thin a detector's change points, shared by every detector kind (flattened
+/// into its parameters).
+#[derive(
+    Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+pub struct ThinParams {
+    /// Drop a change point less than this many seconds after the last one kept (or after the
+    /// stream's start): no segment is shorter; default 0 (keep all).
+    #[serde(default)]
+    #[schemars(range(min = 0.0))]
+    pub min_segment_s: f64,
+    /// Change points each less than this many seconds after the one before are one change
+    /// point, dated at the first (the burst a contact makes); default 0 (no merging).
+    #[serde(default)]
+    #[schemars(range(min = 0.0))]
+    pub merge_s: f64,
+}
+
+impl ThinParams {
+    /// Refuses what the schema cannot say: a NaN or infinite duration.
+    pub fn check(&self) -> Result<(), ParamError> {
+        for (field, v) in [
+            ("min_segment_s", self.min_segment_s),
+            ("merge_s", self.merge_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ParamError::field(
+                    field,
+                    format!("{v} is not a duration in seconds (finite, 0 or more)"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Applies [`ThinParams`] to change points in time order; online, so it suits every
+/// detector: a change point is decided when it comes.
+#[derive(Debug, Clone)]
+pub(crate) struct Thinning {
+    min_segment_ns: i64,
+    merge_ns: i64,
+    start_ns: Option<i64>,
+    last_kept_ns: Option<i64>,
+    last_seen_ns: Option<i64>,
+    /// Change points dropped.
+    pub dropped: u64,
+}
+
+impl Thinning {
+    pub fn new(params: &ThinParams) -> Self {
+        Thinning {
+            min_segment_ns: (params.min_segment_s * 1e9).round() as i64,
+            merge_ns: (params.merge_s * 1e9).round() as i64,
+            start_ns: None,
+            last_kept_ns: None,
+            last_seen_ns: None,
+            dropped: 0,
+        }
+    }
+
+    /// The stream (or a run after a gap) starts at `t_ns`: the first segment is measured
+    /// from here, and no burst continues across.
+    pub fn start(&mut self, t_ns: i64) {
+        self.start_ns = Some(t_ns);
+        self.last_kept_ns = None;
+        self.last_seen_ns = None;
+    }
+
+    /// Whether the change point at `t_ns` is kept.
+    pub fn admit(&mut self, t_ns: i64) -> bool {
+        let in_burst = self
+            .last_seen_ns
+            .is_some_and(|seen| t_ns - seen < self.merge_ns);
+        self.last_seen_ns = Some(t_ns);
+        let since = self.last_kept_ns.or(self.start_ns);
+        let too_soon = since.is_some_and(|kept| t_ns - kept < self.min_segment_ns);
+        if in_burst || too_soon {
+            self.dropped += 1;
+            return false;
+        }
+        self.last_kept_ns = Some(t_ns);
+        true
+    }
+
+    /// The summary's note on dropped change points.
+    pub fn note(&self) -> String {
+        if self.dropped == 0 {
+            String::new()
+        } else {
+            format!(
+                "; too close to another, dropped: {} (min_segment_s, merge_s)",
+                self.dropped
+            )
+        }
+    }
+}
+
 /// A change-point message.
 pub(crate) fn change(stream: &str, t_ns: i64, index: u64, score: f64, probability: f64) -> Message {
     Message::new(
@@ -116,6 +234,106 @@ mod tests {
         )
     }
 
+    /// A level that steps between 0 and 4 at `at` (s), 6 s long at `rate` Hz, with a
+    /// deterministic ripple; in batches of `per_batch` samples.
+    fn steps(rate: f64, per_batch: usize, at: &[f64]) -> Vec<Message> {
+        let n = (6.0 * rate) as usize;
+        let values: Vec<f64> = (0..n)
+            .map(|i| {
+                let t = i as f64 / rate;
+                let level = 4.0 * (at.iter().filter(|s| t >= **s).count() % 2) as f64;
+                level + 0.3 * (((i * 7919) % 101) as f64 / 101.0 - 0.5)
+            })
+            .collect();
+        let channels: std::sync::Arc<[Channel]> = vec![Channel::new("x", "")].into();
+        (0..n)
+            .step_by(per_batch)
+            .map(|start| {
+                let end = (start + per_batch).min(n);
+                Message::new(
+                    "s",
+                    Body::Samples(Samples {
+                        recv_time_ns: 0,
+                        channels: channels.clone(),
+                        timestamps_ns: (start..end)
+                            .map(|i| (i as f64 / rate * 1e9).round() as i64)
+                            .collect(),
+                        values: values[start..end].to_vec(),
+                    }),
+                )
+            })
+            .collect()
+    }
+
+    /// The change times (s) a detector finds in `input`, and its summary.
+    fn change_times(kind: &str, params: &str, input: Vec<Message>) -> (Vec<f64>, String) {
+        let registry = crate::registry();
+        let info = registry.get(kind).unwrap();
+        let ctx = BuildContext {
+            node_id: "det".into(),
+            graph: "g".into(),
+            inputs: vec![MessageKind::Samples],
+        };
+        let mut node = info.build(toml::from_str(params).unwrap(), &ctx).unwrap();
+        let mut out = Outputs::collecting(info.outputs);
+        for m in input {
+            node.process(0, m, &mut out).unwrap();
+        }
+        node.finish(&mut out).unwrap();
+        let times = out
+            .take(0)
+            .iter()
+            .filter_map(|m| match &m.body {
+                Body::ChangePoint(c) => Some(c.t_ns as f64 * 1e-9),
+                _ => None,
+            })
+            .collect();
+        (times, node.summary().unwrap_or_default())
+    }
+
+    #[test]
+    fn settings_in_seconds_find_the_same_changes_at_any_rate_and_batching() {
+        for (kind, params) in [
+            (
+                "changepoint.bocpd",
+                "model = \"normal_gamma\"\nsegment_s = 2.0",
+            ),
+            (
+                "changepoint.fearnhead",
+                "model = \"normal_gamma\"\nsegment_s = 2.0\nprune_nats = 20.0",
+            ),
+        ] {
+            let (slow, _) = change_times(kind, params, steps(100.0, 64, &[2.0, 4.0]));
+            let (fast, _) = change_times(kind, params, steps(1000.0, 64, &[2.0, 4.0]));
+            let (one_by_one, _) = change_times(kind, params, steps(100.0, 1, &[2.0, 4.0]));
+            assert_eq!(slow, one_by_one, "{kind}: batching changed the result");
+            let near = |times: &[f64], t: f64| times.iter().any(|c| (c - t).abs() < 0.05);
+            for times in [&slow, &fast] {
+                assert!(near(times, 2.0) && near(times, 4.0), "{kind}: {times:?}");
+            }
+            assert_eq!(slow.len(), fast.len(), "{kind}: {slow:?} against {fast:?}");
+        }
+    }
+
+    #[test]
+    fn a_minimum_segment_duration_and_a_merge_thin_what_the_detectors_find() {
+        let at = [2.0, 2.4, 4.0];
+        for kind in ["changepoint.bocpd", "changepoint.fearnhead"] {
+            let params = "model = \"normal_gamma\"\nsegment_s = 2.0";
+            let (all, _) = change_times(kind, params, steps(100.0, 64, &at));
+            assert_eq!(all.len(), 3, "{kind}: {all:?}");
+            for thin in ["min_segment_s = 1.0", "merge_s = 0.5"] {
+                let (thinned, summary) =
+                    change_times(kind, &format!("{params}\n{thin}"), steps(100.0, 64, &at));
+                assert_eq!(thinned, [all[0], all[2]], "{kind}, {thin}");
+                assert!(
+                    summary.contains("too close to another, dropped: 1"),
+                    "{summary}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn every_detector_refuses_a_stream_that_changes_its_channels() {
         let registry = crate::registry();
@@ -140,5 +358,67 @@ mod tests {
                 "{kind}: {text}"
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod thinning_tests {
+    use super::*;
+
+    const S: i64 = 1_000_000_000;
+
+    fn kept(params: ThinParams, times_s: &[f64]) -> Vec<f64> {
+        let mut thin = Thinning::new(&params);
+        thin.start(0);
+        times_s
+            .iter()
+            .copied()
+            .filter(|t| thin.admit((t * S as f64) as i64))
+            .collect()
+    }
+
+    #[test]
+    fn a_minimum_segment_counts_from_the_last_kept_change_and_the_start() {
+        let params = ThinParams {
+            min_segment_s: 1.0,
+            merge_s: 0.0,
+        };
+        assert_eq!(kept(params, &[0.5, 1.2, 1.9, 2.3, 4.0]), [1.2, 2.3, 4.0]);
+    }
+
+    #[test]
+    fn a_burst_of_close_changes_is_one_change_at_its_first() {
+        let params = ThinParams {
+            min_segment_s: 0.0,
+            merge_s: 0.3,
+        };
+        // 1.0, 1.2, 1.4, 1.6 is one burst (each within 0.3 s of the one before).
+        assert_eq!(
+            kept(params, &[1.0, 1.2, 1.4, 1.6, 2.0, 3.0]),
+            [1.0, 2.0, 3.0]
+        );
+    }
+
+    #[test]
+    fn nothing_is_dropped_by_default_and_bad_durations_are_refused() {
+        assert_eq!(
+            kept(ThinParams::default(), &[0.0, 0.001, 0.002]),
+            [0.0, 0.001, 0.002]
+        );
+        let bad = ThinParams {
+            min_segment_s: f64::NAN,
+            merge_s: 0.0,
+        };
+        let err = bad.check().unwrap_err();
+        assert!(format!("{err:?}").contains("min_segment_s"), "{err:?}");
+    }
+
+    #[test]
+    fn the_period_is_the_median_of_the_first_intervals() {
+        let mut t: Vec<i64> = (0..40).map(|i| i * 10_000_000).collect();
+        t[3] += 7_000_000; // one late sample
+        assert_eq!(sample_period_s(&t), Some(0.01));
+        assert_eq!(sample_period_s(&[5]), None);
+        assert_eq!(sample_period_s(&[5, 5, 5]), None);
     }
 }
