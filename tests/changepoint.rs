@@ -356,6 +356,16 @@ fn bad_detector_parameters_are_named() {
             "detector.lag_s=0",
             "out of range",
         ),
+        (
+            "graphs/changepoint/pelt.toml",
+            "detector.penalty=\"aic\"",
+            "unknown variant `aic`, expected `bic` or `mbic`",
+        ),
+        (
+            "graphs/changepoint/pelt.toml",
+            "detector.penalty=-3",
+            "-3 is not a penalty",
+        ),
     ];
     for (graph, set, expected) in cases {
         let out = output(segflow().args(["check", graph, "--set", set]));

@@ -46,6 +46,7 @@ pub fn registry() -> Registry {
         .register::<mask::inactive::MaskInactiveNode>()
         .register::<changepoint::bocpd::BocpdNode>()
         .register::<changepoint::fearnhead::FearnheadNode>()
+        .register::<changepoint::pelt::PeltNode>()
         .register::<changepoint::zvc::ZvcNode>()
         .register::<cluster::dbscan::DbscanNode>()
         .register::<cluster::omm::OmmNode>()

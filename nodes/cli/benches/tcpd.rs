@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use segflow_cli::tcpd::{bocpd_half_drop, load, map_segmentation, score};
+use segflow_cli::tcpd::{bocpd_half_drop, load, map_segmentation, pelt_bic, score};
 
 /// TCPDBench `analysis/output/scores/default_f1_scores.json` (commit 6662025) and
 /// `default_cover_scores.json` (commit 97993b2), method `bocpd`: (series, F1, covering).
@@ -23,32 +23,35 @@ const PUBLISHED: [(&str, f64, f64); 8] = [
 fn main() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/tcpd");
     println!(
-        "| series | samples × channels | segflow half-drop F1 / cover | segflow MAP segmentation F1 / cover | TCPDBench bocpd (default) F1 / cover |"
+        "| series | samples × channels | segflow half-drop F1 / cover | segflow MAP segmentation F1 / cover | segflow PELT, BIC F1 / cover | TCPDBench bocpd (default) F1 / cover |"
     );
-    println!("|---|---|---|---|---|");
-    let mut sums = [0.0; 6];
+    println!("|---|---|---|---|---|---|");
+    let mut sums = [0.0; 8];
     for (name, f1, cover) in PUBLISHED {
         let series = load(&dir, name).unwrap_or_else(|e| panic!("{e:#}"));
         let (hf, hc) = score(&series, &bocpd_half_drop(&series));
         let (mf, mc) = score(&series, &map_segmentation(&series));
-        for (s, v) in sums.iter_mut().zip([hf, hc, mf, mc, f1, cover]) {
+        let (pf, pc) = score(&series, &pelt_bic(&series));
+        for (s, v) in sums.iter_mut().zip([hf, hc, mf, mc, pf, pc, f1, cover]) {
             *s += v;
         }
         println!(
-            "| {name} | {} × {} | {hf:.3} / {hc:.3} | {mf:.3} / {mc:.3} | {f1:.3} / {cover:.3} |",
+            "| {name} | {} × {} | {hf:.3} / {hc:.3} | {mf:.3} / {mc:.3} | {pf:.3} / {pc:.3} | {f1:.3} / {cover:.3} |",
             series.len(),
             series.channels
         );
     }
     let n = PUBLISHED.len() as f64;
     println!(
-        "| mean of these {} | | {:.3} / {:.3} | {:.3} / {:.3} | {:.3} / {:.3} |",
+        "| mean of these {} | | {:.3} / {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.3} / {:.3} |",
         PUBLISHED.len(),
         sums[0] / n,
         sums[1] / n,
         sums[2] / n,
         sums[3] / n,
         sums[4] / n,
-        sums[5] / n
+        sums[5] / n,
+        sums[6] / n,
+        sums[7] / n
     );
 }

@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::Context;
 
 use segflow_nodes::maths::changepoint::bocpd::{Bocpd, Rule};
-use segflow_nodes::maths::changepoint::fearnhead::Fearnhead;
+use segflow_nodes::maths::changepoint::fearnhead::{Fearnhead, Pelt};
 use segflow_nodes::maths::changepoint::normal_gamma::NormalGamma;
 use segflow_nodes::maths::changepoint::standardize;
 use segflow_nodes::maths::tcpd_metrics::{covering, f_measure};
@@ -122,6 +122,20 @@ pub fn map_segmentation(series: &Series) -> Vec<usize> {
     Fearnhead {
         p: 1.0 / DEFAULT_LAMBDA,
         prune_nats: None,
+    }
+    .segment(&mut model, &[], &data, series.channels)
+    .changes
+}
+
+/// PELT with the same model and the BIC penalty, as `changepoint.pelt` runs by default (k =
+/// 2 parameters per channel: k/2 · ln n nats per change, the same margin).
+pub fn pelt_bic(series: &Series) -> Vec<usize> {
+    let data = standardized(series);
+    let mut model = [NormalGamma::new(0.0, 1.0, 1.0, 1.0, series.channels)];
+    let bic = series.channels as f64 * (series.len() as f64).ln();
+    Pelt {
+        penalty: bic,
+        margin: bic,
     }
     .segment(&mut model, &[], &data, series.channels)
     .changes

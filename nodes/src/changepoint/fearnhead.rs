@@ -8,7 +8,7 @@ use serde::Deserialize as _;
 
 use super::{Recorded, ThinParams, Thinning, change, sample_period_s, skipped_note};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
-use crate::maths::changepoint::fearnhead::{Fearnhead, Segmentation};
+use crate::maths::changepoint::fearnhead::{Fearnhead, Pelt, Segmentation};
 use crate::maths::changepoint::standardize;
 use crate::maths::parallel::{parallel_map, workers};
 
@@ -92,16 +92,92 @@ fn default_models() -> Models {
     Models::One(ModelName::NormalGamma)
 }
 
-/// The `changepoint.fearnhead` node.
+/// How each range is segmented: Fearnhead's Bayesian recursion, or PELT's penalised one
+/// (`changepoint.pelt`).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum Method {
+    /// Geometric segment lengths of mean `segment_s` (default: the range's duration).
+    Bayes {
+        segment_s: Option<f64>,
+        prune_nats: Option<f64>,
+    },
+    /// A penalty per change.
+    Pelt(Penalty),
+}
+
+/// The penalty of a change in `changepoint.pelt`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, schemars::JsonSchema)]
+#[serde(untagged)]
+pub enum Penalty {
+    /// `bic` or `mbic`.
+    Named(PenaltyName),
+    /// Nats, > 0.
+    Nats(f64),
+}
+
+/// A penalty by name; k is the models' free parameters per segment, n the samples segmented.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum PenaltyName {
+    /// Schwarz's: k/2 · ln n nats (k ln n on the −2 log-likelihood scale).
+    Bic,
+    /// Zhang & Siegmund's modified BIC, its leading term: (k + 1)/2 · ln n nats.
+    Mbic,
+}
+
+// By hand, so a misspelt name gets the list of names rather than "did not match any variant".
+impl<'de> serde::Deserialize<'de> for Penalty {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl serde::de::Visitor<'_> for Visit {
+            type Value = Penalty;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("`bic`, `mbic` or a number of nats")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Penalty, E> {
+                use serde::de::IntoDeserializer;
+                PenaltyName::deserialize(v.into_deserializer()).map(Penalty::Named)
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Penalty, E> {
+                Ok(Penalty::Nats(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Penalty, E> {
+                Ok(Penalty::Nats(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Penalty, E> {
+                Ok(Penalty::Nats(v as f64))
+            }
+        }
+        d.deserialize_any(Visit)
+    }
+}
+
+/// The `changepoint.fearnhead` node, and the core of `changepoint.pelt`.
 pub struct FearnheadNode {
     id: String,
-    params: Params,
     names: Vec<ModelName>,
+    weights: Vec<f64>,
+    prior: Prior,
+    standardize: bool,
+    skip_labels: Vec<String>,
+    method: Method,
     samples: Recorded,
     within: Vec<Segment>,
     changes: u64,
     segments: u64,
     thin: Thinning,
+}
+
+/// What both offline kinds take besides their method.
+pub(crate) struct Common<'a> {
+    pub model: &'a Models,
+    pub weights: &'a [f64],
+    pub prior: &'a Prior,
+    pub standardize: bool,
+    pub skip_labels: &'a [String],
+    pub thin: &'a ThinParams,
 }
 
 const OUT: usize = 0;
@@ -137,23 +213,6 @@ impl NodeKind for FearnheadNode {
     ];
 
     fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
-        let names = match &params.model {
-            Models::One(m) => vec![*m],
-            Models::Many(list) if list.is_empty() => {
-                return Err(ParamError::field("model", "the list of models is empty"));
-            }
-            Models::Many(list) => list.clone(),
-        };
-        if !params.weights.is_empty() && params.weights.len() != names.len() {
-            return Err(ParamError::field(
-                "weights",
-                format!(
-                    "{} weights for {} models; give one per model",
-                    params.weights.len(),
-                    names.len()
-                ),
-            ));
-        }
         if let Some(v) = params.segment_s
             && !(v.is_finite() && v > 0.0)
         {
@@ -162,8 +221,43 @@ impl NodeKind for FearnheadNode {
                 format!("{v} is not a duration in seconds (finite, more than 0)"),
             ));
         }
-        params.thin.check()?;
-        if let Some(bad) = params
+        let common = Common {
+            model: &params.model,
+            weights: &params.weights,
+            prior: &params.prior,
+            standardize: params.standardize,
+            skip_labels: &params.skip_labels,
+            thin: &params.thin,
+        };
+        let method = Method::Bayes {
+            segment_s: params.segment_s,
+            prune_nats: params.prune_nats,
+        };
+        FearnheadNode::new(&ctx.node_id, common, method)
+    }
+}
+
+impl FearnheadNode {
+    /// The node, its settings checked.
+    pub(crate) fn new(id: &str, common: Common<'_>, method: Method) -> Result<Self, ParamError> {
+        let names = match common.model {
+            Models::One(m) => vec![*m],
+            Models::Many(list) if list.is_empty() => {
+                return Err(ParamError::field("model", "the list of models is empty"));
+            }
+            Models::Many(list) => list.clone(),
+        };
+        if !common.weights.is_empty() && common.weights.len() != names.len() {
+            return Err(ParamError::field(
+                "weights",
+                format!(
+                    "{} weights for {} models; give one per model",
+                    common.weights.len(),
+                    names.len()
+                ),
+            ));
+        }
+        if let Some(bad) = common
             .weights
             .iter()
             .find(|w| !(w.is_finite() && **w > 0.0))
@@ -173,11 +267,16 @@ impl NodeKind for FearnheadNode {
                 format!("{bad} is not a positive weight"),
             ));
         }
+        common.thin.check()?;
         Ok(FearnheadNode {
-            id: ctx.node_id.clone(),
-            thin: Thinning::new(&params.thin),
-            params,
+            id: id.to_owned(),
+            thin: Thinning::new(common.thin),
             names,
+            weights: common.weights.to_vec(),
+            prior: common.prior.clone(),
+            standardize: common.standardize,
+            skip_labels: common.skip_labels.to_vec(),
+            method,
             samples: Recorded::default(),
             within: Vec::new(),
             changes: 0,
@@ -204,7 +303,7 @@ impl FearnheadNode {
         let width = self.samples.channels.unwrap_or(1);
         let n = range.len();
         let mut data = self.samples.values[range.start * width..range.end * width].to_vec();
-        if self.params.standardize {
+        if self.standardize {
             standardize(&mut data, width);
         }
         let mut weights = Vec::new();
@@ -213,24 +312,46 @@ impl FearnheadNode {
             .iter()
             .enumerate()
             .flat_map(|(i, name)| {
-                let expanded = self.params.prior.models(*name, width);
-                let share =
-                    self.params.weights.get(i).copied().unwrap_or(1.0) / expanded.len() as f64;
+                let expanded = self.prior.models(*name, width);
+                let share = self.weights.get(i).copied().unwrap_or(1.0) / expanded.len() as f64;
                 weights.extend(std::iter::repeat_n(share, expanded.len()));
                 expanded
             })
             .unzip();
-        let times = &self.samples.timestamps_ns[range.clone()];
-        let lambda = match (self.params.segment_s, sample_period_s(times)) {
-            (Some(segment_s), Some(period)) => segment_s / period,
-            _ => n as f64,
-        }
-        .max(1.0 + 1e-9);
-        let result = Fearnhead {
-            p: 1.0 / lambda,
-            prune_nats: self.params.prune_nats,
-        }
-        .segment(&mut models, &weights, &data, width);
+        let result = match self.method {
+            Method::Bayes {
+                segment_s,
+                prune_nats,
+            } => {
+                let times = &self.samples.timestamps_ns[range.clone()];
+                let lambda = match (segment_s, sample_period_s(times)) {
+                    (Some(segment_s), Some(period)) => segment_s / period,
+                    _ => n as f64,
+                }
+                .max(1.0 + 1e-9);
+                Fearnhead {
+                    p: 1.0 / lambda,
+                    prune_nats,
+                }
+                .segment(&mut models, &weights, &data, width)
+            }
+            Method::Pelt(penalty) => {
+                let k = self
+                    .names
+                    .iter()
+                    .map(|name| self.prior.parameters(*name, width))
+                    .max()
+                    .unwrap_or(1) as f64;
+                let ln_n = (n as f64).ln();
+                let penalty = match penalty {
+                    Penalty::Named(PenaltyName::Bic) => k / 2.0 * ln_n,
+                    Penalty::Named(PenaltyName::Mbic) => (k + 1.0) / 2.0 * ln_n,
+                    Penalty::Nats(nats) => nats,
+                };
+                let margin = k / 2.0 * ln_n;
+                Pelt { penalty, margin }.segment(&mut models, &weights, &data, width)
+            }
+        };
         Found { result, labels }
     }
 
@@ -347,7 +468,7 @@ impl Node for FearnheadNode {
             let t = &self.samples.timestamps_ns;
             let range =
                 t.partition_point(|v| *v < seg.start_ns)..t.partition_point(|v| *v <= seg.end_ns);
-            if self.params.skip_labels.contains(&seg.label) {
+            if self.skip_labels.contains(&seg.label) {
                 borders.push((jobs.len(), range));
             } else if !range.is_empty() {
                 jobs.push(Job {

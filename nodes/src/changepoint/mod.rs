@@ -2,6 +2,7 @@
 
 pub mod bocpd;
 pub mod fearnhead;
+pub mod pelt;
 pub mod zvc;
 
 use segflow::message::{Body, ChangePoint, Samples};
@@ -318,8 +319,11 @@ mod tests {
     #[test]
     fn a_minimum_segment_duration_and_a_merge_thin_what_the_detectors_find() {
         let at = [2.0, 2.4, 4.0];
-        for kind in ["changepoint.bocpd", "changepoint.fearnhead"] {
-            let params = "model = \"normal_gamma\"\nsegment_s = 2.0";
+        for (kind, params) in [
+            ("changepoint.bocpd", "segment_s = 2.0"),
+            ("changepoint.fearnhead", "segment_s = 2.0"),
+            ("changepoint.pelt", "penalty = \"bic\""),
+        ] {
             let (all, _) = change_times(kind, params, steps(100.0, 64, &at));
             assert_eq!(all.len(), 3, "{kind}: {all:?}");
             for thin in ["min_segment_s = 1.0", "merge_s = 0.5"] {
@@ -340,6 +344,7 @@ mod tests {
         for (kind, params) in [
             ("changepoint.bocpd", ""),
             ("changepoint.fearnhead", ""),
+            ("changepoint.pelt", ""),
             ("changepoint.zvc", "threshold = 1.0"),
         ] {
             let info = registry.get(kind).unwrap();

@@ -102,6 +102,20 @@ fn default_ar_gamma() -> f64 {
 }
 
 impl Prior {
+    /// Free parameters per segment of the model `name` over `channels` channels (what BIC
+    /// counts): a precision or a mean per channel, both for `normal_gamma`, p coefficients
+    /// and a variance for AR(p), one contact flag per hand for `threshold`.
+    pub fn parameters(&self, name: ModelName, channels: usize) -> usize {
+        match name {
+            ModelName::ZeroMean | ModelName::KnownVariance => channels,
+            ModelName::NormalGamma => 2 * channels,
+            ModelName::Threshold => self.hands,
+            ModelName::Ar1 => 2 * channels,
+            ModelName::Ar2 => 3 * channels,
+            ModelName::Ar3 => 4 * channels,
+        }
+    }
+
     /// The models `name` stands for over `channels` channels, each with a label (`threshold`
     /// gives one per contact pattern, `lr` … `LR`).
     pub fn models(&self, name: ModelName, channels: usize) -> Vec<(String, AnyModel)> {

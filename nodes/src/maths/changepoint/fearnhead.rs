@@ -117,9 +117,61 @@ impl Fearnhead {
         channels: usize,
         context: usize,
     ) -> Segmentation {
-        self.run(models, weights, data, channels, context, TABLE_LIMIT)
+        self.search()
+            .run(models, weights, data, channels, context, TABLE_LIMIT)
     }
 
+    fn search(&self) -> Search {
+        Search {
+            lengths: Lengths::new(self.p),
+            prune_nats: self.prune_nats,
+        }
+    }
+}
+
+/// PELT (Killick, Fearnhead & Eckley 2012) over the same models: the segmentation that
+/// maximises Σ ln p(segment) − `penalty` × changes, each segment's cost its model's log
+/// marginal (the best of the listed models, each with its prior weight). PELT drops a
+/// candidate start once its path is `margin` behind the best (its K): 0 is exact for costs
+/// that a split never makes better, but a log marginal can gain up to about k/2 · ln n
+/// nats from a split (k parameters), so that is the margin to give. It is the MAP recursion
+/// of [`Fearnhead`] with ln p = −penalty, ln(1 − p) = 0 and pruning at `margin` nats.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pelt {
+    /// Nats a change costs, > 0.
+    pub penalty: f64,
+    /// PELT's K, nats ≥ 0.
+    pub margin: f64,
+}
+
+impl Pelt {
+    /// Segments `data` (`channels` values per sample, all finite) under `models` with prior
+    /// weights `weights`; the result has the MAP fields only (no evidence, no probabilities).
+    pub fn segment<M: ObservationModel>(
+        &self,
+        models: &mut [M],
+        weights: &[f64],
+        data: &[f64],
+        channels: usize,
+    ) -> Segmentation {
+        Search {
+            lengths: Lengths {
+                ln_p: -self.penalty,
+                ln_q: 0.0,
+            },
+            prune_nats: Some(self.margin),
+        }
+        .run(models, weights, data, channels, 0, TABLE_LIMIT)
+    }
+}
+
+/// The recursions, for a segment-length prior (or a penalty) and a pruning rule.
+struct Search {
+    lengths: Lengths,
+    prune_nats: Option<f64>,
+}
+
+impl Search {
     /// [`Fearnhead::segment_with_context`] keeping at most `table_limit` shares
     /// between the passes.
     fn run<M: ObservationModel>(
@@ -164,7 +216,7 @@ impl Fearnhead {
             self.forward(models, &ln_w, &input, n, sums.as_deref(), table.as_mut());
         let table = table.filter(|t| !t.full);
         let change_probability = exact.then(|| {
-            let lengths = Lengths::new(self.p);
+            let lengths = self.lengths;
             let columns = match (&table, &sums) {
                 (Some(table), _) => Some(Columns::Kept(table)),
                 (None, Some(sums)) => Some(Columns::FromSums {
@@ -215,7 +267,7 @@ impl Fearnhead {
         sums: Option<&[Vec<f64>]>,
         mut table: Option<&mut Table>,
     ) -> (Forward, f64) {
-        let lengths = Lengths::new(self.p);
+        let lengths = self.lengths;
         let exact = self.prune_nats.is_none();
         let q = models.len();
         let ks: Vec<usize> = models.iter().map(|m| m.stats_len()).collect();
@@ -341,7 +393,7 @@ impl Fearnhead {
         input: &Input<'_>,
         n: usize,
     ) -> Vec<f64> {
-        let lengths = Lengths::new(self.p);
+        let lengths = self.lengths;
         let ln_g: Vec<f64> = (1..=n).map(|len| lengths.ln_g(len)).collect();
         let mut big_q = vec![0.0; n + 1];
         big_q[n] = -lengths.ln_p;
@@ -837,6 +889,53 @@ mod tests {
         }
     }
 
+    #[test]
+    fn pelt_pruning_keeps_the_optimum_of_the_penalised_recursion() {
+        use crate::maths::changepoint::normal_gamma::NormalGamma;
+        use crate::maths::changepoint::testing::piecewise;
+        let cases: [&[(usize, f64)]; 3] = [
+            &[(60, 1.0), (40, 3.0), (80, 0.5)],
+            &[(400, 1.0), (300, 4.0), (500, 0.7), (300, 2.0)],
+            &[(700, 1.0), (500, 3.0), (600, 0.5), (400, 2.0), (800, 1.5)],
+        ];
+        for (i, case) in cases.iter().enumerate() {
+            let x = piecewise(case, 2, 31 + i as u64);
+            let n = (x.len() / 2) as f64;
+            let penalty = 2.0 * n.ln();
+            let unpruned = Search {
+                lengths: Lengths {
+                    ln_p: -penalty,
+                    ln_q: 0.0,
+                },
+                prune_nats: Some(f64::INFINITY),
+            };
+            let mut zero_mean = [ZeroMean::new(1.0, 1.0, 2)];
+            let mut normal = [NormalGamma::new(0.0, 1.0, 1.0, 1.0, 2)];
+            // Two parameters (the precisions of two channels): k/2 · ln n.
+            let pelt = Pelt {
+                penalty,
+                margin: n.ln(),
+            };
+            let by_pelt = pelt.segment(&mut zero_mean, &[], &x, 2);
+            let full = unpruned.run(&mut zero_mean, &[], &x, 2, 0, TABLE_LIMIT);
+            assert_eq!(by_pelt.changes, full.changes, "case {i}");
+            assert!((by_pelt.log_map - full.log_map).abs() < 1e-9);
+            assert_eq!(
+                by_pelt.changes.len(),
+                case.len() - 1,
+                "{:?}",
+                by_pelt.changes
+            );
+            assert!(
+                by_pelt.peak_candidates < full.peak_candidates,
+                "PELT pruned nothing"
+            );
+            let by_pelt = pelt.segment(&mut normal, &[], &x, 2);
+            let full = unpruned.run(&mut normal, &[], &x, 2, 0, TABLE_LIMIT);
+            assert_eq!(by_pelt.changes, full.changes, "case {i}, normal-gamma");
+        }
+    }
+
     /// A model without its running sums: the exact pass then updates sample by sample.
     struct Sequential<M>(M);
 
@@ -880,11 +979,11 @@ mod tests {
         // Running sums (zero-mean) and sample-by-sample updates (AR) for the columns.
         let zero_mean = || [ZeroMean::new(1.0, 1.0, 1), ZeroMean::new(2.0, 4.0, 1)];
         let with = f.segment(&mut zero_mean(), &[1.0, 3.0], &x, 1);
-        let without = f.run(&mut zero_mean(), &[1.0, 3.0], &x, 1, 0, 0);
+        let without = f.search().run(&mut zero_mean(), &[1.0, 3.0], &x, 1, 0, 0);
         assert_same(&with, &without);
         let ar = || [1, 2].map(|p| Autoregressive::new(p, 2.0, 0.2, 1.0, 1));
         let with = f.segment(&mut ar(), &[], &x, 1);
-        let without = f.run(&mut ar(), &[], &x, 1, 0, 0);
+        let without = f.search().run(&mut ar(), &[], &x, 1, 0, 0);
         assert_same(&with, &without);
         assert!(with.change_probability.unwrap().iter().any(|p| *p > 0.5));
     }
