@@ -11,7 +11,7 @@ use super::{
 };
 use crate::maths::changepoint::bocpd::{Bocpd, Rule};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
-use crate::maths::changepoint::standardize;
+use crate::maths::changepoint::{apply_scales, channel_scales, standardize};
 
 /// Which detection rule.
 #[derive(
@@ -69,6 +69,12 @@ pub struct Params {
     /// Standardise each channel over the whole input first (offline: waits for the end).
     #[serde(default)]
     pub standardize: bool,
+    /// Standardise each channel with the mean and standard deviation of the stream's first
+    /// this many seconds (held back until then), online: the priors then scale with each
+    /// channel (see the README for the equivalent per-channel priors); default off.
+    #[serde(default)]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub standardize_s: Option<f64>,
     /// Thinning of the change points found.
     #[serde(flatten)]
     pub thin: ThinParams,
@@ -98,8 +104,11 @@ pub struct BocpdNode {
     timing: Option<(f64, Rule)>,
     /// The first timestamps, which give the sample period.
     first_times: Vec<i64>,
-    /// Finite samples (stream index, time, values) held until the period is known.
+    /// Finite samples (stream index, time, values) held until the period (and, with
+    /// `standardize_s`, the channels' scales) are known.
     pending: Vec<(u64, i64, Vec<f64>)>,
+    /// Each channel's (mean, sd) from the first `standardize_s` seconds.
+    scales: Option<Vec<(f64, f64)>>,
     detector: Option<Bocpd<AnyModel>>,
     channels: Option<usize>,
     /// (stream index, timestamp) of recent samples, enough to date any reported change.
@@ -147,6 +156,20 @@ impl NodeKind for BocpdNode {
             }
         }
         params.thin.check()?;
+        if let Some(v) = params.standardize_s {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ParamError::field(
+                    "standardize_s",
+                    format!("{v} is not a duration in seconds (finite, more than 0)"),
+                ));
+            }
+            if params.standardize {
+                return Err(ParamError::field(
+                    "standardize_s",
+                    "give `standardize = true` (the whole input, offline) or `standardize_s` (the first seconds, online), not both",
+                ));
+            }
+        }
         Ok(BocpdNode {
             id: ctx.node_id.clone(),
             offline: params.standardize.then(Recorded::default),
@@ -155,6 +178,7 @@ impl NodeKind for BocpdNode {
             timing: None,
             first_times: Vec::new(),
             pending: Vec::new(),
+            scales: None,
             detector: None,
             channels: None,
             recent: VecDeque::new(),
@@ -200,15 +224,45 @@ impl BocpdNode {
         Ok((lambda, rule))
     }
 
-    /// Fixes the timing from the timestamps seen so far and scores the samples held for it.
+    /// Whether enough is held to fix the timing (and the scales): the first intervals, and
+    /// `standardize_s` seconds of samples.
+    fn can_settle(&self) -> bool {
+        let timed = self.first_times.len() > PERIOD_INTERVALS;
+        let scaled = match (
+            self.params.standardize_s,
+            self.pending.first(),
+            self.pending.last(),
+        ) {
+            (None, ..) => true,
+            (Some(s), Some(first), Some(last)) => (last.1 - first.1) as f64 * 1e-9 >= s,
+            (Some(_), ..) => false,
+        };
+        self.timing.is_none() && timed && scaled
+    }
+
+    /// Fixes the timing and the scales from what was seen so far and scores the samples
+    /// held for them.
     fn settle(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
         if self.timing.is_none() {
             self.timing = Some(self.timing_for(sample_period_s(&self.first_times))?);
         }
+        if self.params.standardize_s.is_some() && self.scales.is_none() {
+            let width = self.pending.first().map_or(1, |p| p.2.len());
+            let held: Vec<f64> = self.pending.iter().flat_map(|p| p.2.clone()).collect();
+            self.scales = Some(channel_scales(&held, width));
+        }
         for (index, t, row) in std::mem::take(&mut self.pending) {
-            self.detect(index, t, &row, out);
+            self.detect_scaled(index, t, row, out);
         }
         Ok(())
+    }
+
+    /// [`Self::detect`] after the first seconds' standardisation, when there is one.
+    fn detect_scaled(&mut self, index: u64, t: i64, mut row: Vec<f64>, out: &mut Outputs) {
+        if let Some(scales) = &self.scales {
+            apply_scales(&mut row, scales);
+        }
+        self.detect(index, t, &row, out);
     }
 
     /// Scores one finite sample, number `index` in the stream (the timing is known).
@@ -292,11 +346,11 @@ impl Node for BocpdNode {
             if !row.iter().all(|v| v.is_finite()) {
                 self.skipped += 1;
             } else if self.timing.is_some() {
-                self.detect(index, t, row, out);
+                self.detect_scaled(index, t, row.to_vec(), out);
             } else {
                 self.pending.push((index, t, row.to_vec()));
             }
-            if self.timing.is_none() && self.first_times.len() > PERIOD_INTERVALS {
+            if self.can_settle() {
                 self.settle(out)?;
             }
         }

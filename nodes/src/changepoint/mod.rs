@@ -217,7 +217,7 @@ pub(crate) fn skipped_note(skipped: u64) -> String {
 
 #[cfg(test)]
 mod tests {
-    use segflow::message::{Body, Samples};
+    use segflow::message::{Body, ChangePoint, Samples};
     use segflow::{BuildContext, Channel, Message, MessageKind, Outputs};
 
     fn batch(width: usize, rows: usize) -> Message {
@@ -268,6 +268,15 @@ mod tests {
 
     /// The change times (s) a detector finds in `input`, and its summary.
     fn change_times(kind: &str, params: &str, input: Vec<Message>) -> (Vec<f64>, String) {
+        let (found, summary) = changes(kind, params, input);
+        (
+            found.iter().map(|c| c.t_ns as f64 * 1e-9).collect(),
+            summary,
+        )
+    }
+
+    /// The change points a detector finds in `input`, and its summary.
+    fn changes(kind: &str, params: &str, input: Vec<Message>) -> (Vec<ChangePoint>, String) {
         let registry = crate::registry();
         let info = registry.get(kind).unwrap();
         let ctx = BuildContext {
@@ -281,15 +290,15 @@ mod tests {
             node.process(0, m, &mut out).unwrap();
         }
         node.finish(&mut out).unwrap();
-        let times = out
+        let found = out
             .take(0)
-            .iter()
-            .filter_map(|m| match &m.body {
-                Body::ChangePoint(c) => Some(c.t_ns as f64 * 1e-9),
+            .into_iter()
+            .filter_map(|m| match m.body {
+                Body::ChangePoint(c) => Some(c),
                 _ => None,
             })
             .collect();
-        (times, node.summary().unwrap_or_default())
+        (found, node.summary().unwrap_or_default())
     }
 
     #[test]
@@ -336,6 +345,53 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn the_first_seconds_set_each_channels_scale_online() {
+        let scaled = |factor: f64| {
+            let mut input = steps(100.0, 64, &[2.0, 4.0]);
+            for m in &mut input {
+                if let Body::Samples(s) = &mut m.body {
+                    s.values
+                        .iter_mut()
+                        .for_each(|v| *v = *v * factor + 3.0 * factor);
+                }
+            }
+            input
+        };
+        let params = "segment_s = 2.0\nstandardize_s = 1.0";
+        let (unit, _) = changes("changepoint.bocpd", params, scaled(1.0));
+        let (kilo, _) = changes("changepoint.bocpd", params, scaled(1000.0));
+        assert_eq!(unit.len(), 2, "{unit:?}");
+        for (a, b) in unit.iter().zip(&kilo) {
+            assert_eq!((a.t_ns, a.score), (b.t_ns, b.score));
+            assert!(
+                (a.probability - b.probability).abs() < 1e-9,
+                "{unit:?} against {kilo:?}"
+            );
+        }
+        // The same as standardising by hand with the first second's (101 samples') scales.
+        let mut by_hand = scaled(1000.0);
+        let first: Vec<f64> = by_hand
+            .iter()
+            .flat_map(|m| match &m.body {
+                Body::Samples(s) => s.values.clone(),
+                _ => Vec::new(),
+            })
+            .take(101)
+            .collect();
+        let scales = crate::maths::changepoint::channel_scales(&first, 1);
+        for m in &mut by_hand {
+            if let Body::Samples(s) = &mut m.body {
+                crate::maths::changepoint::apply_scales(&mut s.values, &scales);
+            }
+        }
+        let (manual, _) = changes("changepoint.bocpd", "segment_s = 2.0", by_hand);
+        assert_eq!(kilo, manual);
+        // Without it, the prior is not the channel's: the posteriors differ.
+        let (fixed, _) = changes("changepoint.bocpd", "segment_s = 2.0", scaled(1000.0));
+        assert_ne!(fixed, manual);
     }
 
     #[test]

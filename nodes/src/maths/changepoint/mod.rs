@@ -16,17 +16,32 @@ pub mod zvc;
 /// Standardises each channel of row-major `data` to zero mean and unit variance (a constant
 /// channel is only centred), as TCPDBench and offline use expect.
 pub fn standardize(data: &mut [f64], channels: usize) {
+    let scales = channel_scales(data, channels);
+    apply_scales(data, &scales);
+}
+
+/// Each channel's (mean, standard deviation) over row-major `data` (1 for a constant
+/// channel, 0 and 1 with no data).
+pub fn channel_scales(data: &[f64], channels: usize) -> Vec<(f64, f64)> {
     let n = data.len() / channels.max(1);
-    if n == 0 {
-        return;
-    }
-    for c in 0..channels {
-        let column = || data.iter().skip(c).step_by(channels);
-        let mean = column().sum::<f64>() / n as f64;
-        let var = column().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
-        let scale = if var > 0.0 { var.sqrt() } else { 1.0 };
-        for v in data.iter_mut().skip(c).step_by(channels) {
-            *v = (*v - mean) / scale;
+    (0..channels)
+        .map(|c| {
+            if n == 0 {
+                return (0.0, 1.0);
+            }
+            let column = || data.iter().skip(c).step_by(channels);
+            let mean = column().sum::<f64>() / n as f64;
+            let var = column().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
+            (mean, if var > 0.0 { var.sqrt() } else { 1.0 })
+        })
+        .collect()
+}
+
+/// (v − mean) / sd for every value of row-major `data`, one (mean, sd) per channel.
+pub fn apply_scales(data: &mut [f64], scales: &[(f64, f64)]) {
+    for row in data.chunks_exact_mut(scales.len().max(1)) {
+        for (v, (mean, sd)) in row.iter_mut().zip(scales) {
+            *v = (*v - mean) / sd;
         }
     }
 }
