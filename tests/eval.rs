@@ -678,6 +678,34 @@ fn tuning_mistakes_are_named() {
 }
 
 #[test]
+fn segflows_own_graphs_run_on_a_dataset_with_ft_and_pose() {
+    let out = output(
+        Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .current_dir(support::workspace())
+            .args([
+                "eval",
+                "graphs/segflow/ft_pose.toml",
+                "graphs/segflow/pose.toml",
+            ])
+            .args(["--dataset", "data/demo/bottle_lid", "--json"]),
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let methods = json["methods"].as_array().unwrap();
+    let names: Vec<&str> = methods
+        .iter()
+        .map(|m| m["method"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["segflow-ft-pose", "segflow-pose"]);
+    for m in methods {
+        assert_eq!(m["trials"].as_array().unwrap().len(), 3, "{m}");
+        let f = m["f_score"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&f), "{m}");
+    }
+}
+
+#[test]
 fn the_shipped_paper_000_graphs_run_on_both_demo_tasks() {
     let graphs: Vec<std::path::PathBuf> =
         std::fs::read_dir(support::workspace().join("graphs/sugawara"))
