@@ -266,6 +266,18 @@ mod tests {
             .collect()
     }
 
+    /// A detector node `det` of the registry, with outputs that collect.
+    fn detector(kind: &str, params: &str) -> (Box<dyn segflow::Node>, Outputs) {
+        let info = crate::registry().get(kind).unwrap().clone();
+        let ctx = BuildContext {
+            node_id: "det".into(),
+            graph: "g".into(),
+            inputs: vec![MessageKind::Samples],
+        };
+        let node = info.build(toml::from_str(params).unwrap(), &ctx).unwrap();
+        (node, Outputs::collecting(info.outputs))
+    }
+
     /// The change times (s) a detector finds in `input`, and its summary.
     fn change_times(kind: &str, params: &str, input: Vec<Message>) -> (Vec<f64>, String) {
         let (found, summary) = changes(kind, params, input);
@@ -277,15 +289,7 @@ mod tests {
 
     /// The change points a detector finds in `input`, and its summary.
     fn changes(kind: &str, params: &str, input: Vec<Message>) -> (Vec<ChangePoint>, String) {
-        let registry = crate::registry();
-        let info = registry.get(kind).unwrap();
-        let ctx = BuildContext {
-            node_id: "det".into(),
-            graph: "g".into(),
-            inputs: vec![MessageKind::Samples],
-        };
-        let mut node = info.build(toml::from_str(params).unwrap(), &ctx).unwrap();
-        let mut out = Outputs::collecting(info.outputs);
+        let (mut node, mut out) = detector(kind, params);
         for m in input {
             node.process(0, m, &mut out).unwrap();
         }
@@ -396,21 +400,13 @@ mod tests {
 
     #[test]
     fn every_detector_refuses_a_stream_that_changes_its_channels() {
-        let registry = crate::registry();
         for (kind, params) in [
             ("changepoint.bocpd", ""),
             ("changepoint.fearnhead", ""),
             ("changepoint.pelt", ""),
             ("changepoint.zvc", "threshold = 1.0"),
         ] {
-            let info = registry.get(kind).unwrap();
-            let ctx = BuildContext {
-                node_id: "det".into(),
-                graph: "g".into(),
-                inputs: vec![MessageKind::Samples],
-            };
-            let mut node = info.build(toml::from_str(params).unwrap(), &ctx).unwrap();
-            let mut out = Outputs::collecting(info.outputs);
+            let (mut node, mut out) = detector(kind, params);
             node.process(0, batch(2, 10), &mut out).unwrap();
             let err = node.process(0, batch(3, 10), &mut out).unwrap_err();
             let text = format!("{err:#}");

@@ -855,15 +855,17 @@ mod tests {
         }
     }
 
+    /// (length, standard deviation) of the segments of three test inputs, up to 3000 samples.
+    const PIECES: [&[(usize, f64)]; 3] = [
+        &[(60, 1.0), (40, 3.0), (80, 0.5)],
+        &[(400, 1.0), (300, 4.0), (500, 0.7), (300, 2.0)],
+        &[(700, 1.0), (500, 3.0), (600, 0.5), (400, 2.0), (800, 1.5)],
+    ];
+
     #[test]
     fn pruned_and_exact_give_the_same_map_up_to_3000_samples() {
         use crate::maths::changepoint::testing::piecewise;
-        let cases: [&[(usize, f64)]; 3] = [
-            &[(60, 1.0), (40, 3.0), (80, 0.5)],
-            &[(400, 1.0), (300, 4.0), (500, 0.7), (300, 2.0)],
-            &[(700, 1.0), (500, 3.0), (600, 0.5), (400, 2.0), (800, 1.5)],
-        ];
-        for (i, case) in cases.iter().enumerate() {
+        for (i, case) in PIECES.iter().enumerate() {
             let x = piecewise(case, 2, 11 + i as u64);
             let n = x.len() / 2;
             let mut models = [ZeroMean::new(1.0, 1.0, 2)];
@@ -893,12 +895,7 @@ mod tests {
     fn pelt_pruning_keeps_the_optimum_of_the_penalised_recursion() {
         use crate::maths::changepoint::normal_gamma::NormalGamma;
         use crate::maths::changepoint::testing::piecewise;
-        let cases: [&[(usize, f64)]; 3] = [
-            &[(60, 1.0), (40, 3.0), (80, 0.5)],
-            &[(400, 1.0), (300, 4.0), (500, 0.7), (300, 2.0)],
-            &[(700, 1.0), (500, 3.0), (600, 0.5), (400, 2.0), (800, 1.5)],
-        ];
-        for (i, case) in cases.iter().enumerate() {
+        for (i, case) in PIECES.iter().enumerate() {
             let x = piecewise(case, 2, 31 + i as u64);
             let n = (x.len() / 2) as f64;
             let penalty = 2.0 * n.ln();
