@@ -525,12 +525,29 @@ fn change_indices(messages: &[Message]) -> Vec<u64> {
         .collect()
 }
 
-/// Paper 001's second stage as `graphs/bimanual/two_stage.toml` runs it on the demo trials:
-/// Fearnhead with AR(1..3) on the normalised audio inside each contact segment, λ = 1e8,
-/// pruned at 20 nats; its change points against the exact run's (`--quick` skips it).
+/// The parameters of node `id` of a graph file, without its kind and wiring, as TOML.
+fn node_params(graph: &Path, id: &str) -> String {
+    let text = std::fs::read_to_string(graph).expect("the graph");
+    let graph: toml::Table = toml::from_str(&text).expect("TOML");
+    let mut params = graph["nodes"][id].as_table().expect("the node").clone();
+    for wiring in ["kind", "input", "within"] {
+        params.remove(wiring);
+    }
+    toml::to_string(&params).expect("TOML")
+}
+
+/// Paper 001's second stage as `graphs/bimanual/two_stage.toml` runs it on the demo trials
+/// (the graph's own settings: Fearnhead with AR(1..3) on the normalised audio inside each
+/// contact segment, λ = 1e8, pruned at 20 nats); its change points against the exact run's
+/// (`--quick` skips it).
 fn two_stage(repeats: usize, quick: bool) {
-    const SUB: &str =
-        "model = [\"ar1\", \"ar2\", \"ar3\"]\nsegment_s = 5e4\nskip_labels = [\"lr\"]";
+    let graph = workspace().join("graphs/bimanual/two_stage.toml");
+    let pruned_params = node_params(&graph, "sub");
+    let exact_params = {
+        let mut table: toml::Table = toml::from_str(&pruned_params).expect("TOML");
+        table.remove("prune_nats");
+        toml::to_string(&table).expect("TOML")
+    };
     println!("### Paper 001's two stages on the demo trials (`graphs/bimanual/two_stage.toml`)\n");
     println!(
         "| trial | normalised audio samples | contact stage (s) | AR stage, 20 nats (s) | change points | same as exact | exact AR stage (s) |"
@@ -541,16 +558,14 @@ fn two_stage(repeats: usize, quick: bool) {
         let dir = trials.join(trial);
         let fsr = drain("replay.csv", &format!("path = {:?}", dir.join("fsr.csv")));
         let audio = drain("replay.wav", &format!("path = {:?}", dir.join("audio.wav")));
-        let (mut normalize, mut normalized) = node(
-            "audio.normalize",
-            "rho = 12.0\nfactor = 4\nartefact_threshold = 0.9",
-        );
+        let (mut normalize, mut normalized) =
+            node("audio.normalize", &node_params(&graph, "normalize"));
         feed(normalize.as_mut(), &mut normalized, 0, &audio);
         normalize.finish(&mut normalized).expect("finishes");
         let normalized = normalized.take(0);
-        let contact_params = "model = \"threshold\"\nhands = 2\ngamma = 0.3\np_o = 0.1";
+        let contact_params = node_params(&graph, "contact");
         let (t_contact, contacts) = median_time(repeats, || {
-            let (mut contact, mut out) = node("changepoint.fearnhead", contact_params);
+            let (mut contact, mut out) = node("changepoint.fearnhead", &contact_params);
             feed(contact.as_mut(), &mut out, 0, &fsr);
             contact.finish(&mut out).expect("finishes");
             out.take(1)
@@ -562,12 +577,11 @@ fn two_stage(repeats: usize, quick: bool) {
             sub.finish(&mut out).expect("finishes");
             change_indices(&out.take(0))
         };
-        let pruned_params = format!("{SUB}\nprune_nats = 20.0");
         let (t_pruned, pruned) = median_time(repeats, || sub_stage(&pruned_params));
         let (exact_cell, same) = if quick {
             ("not run (`--quick`)".to_owned(), "not checked".to_owned())
         } else {
-            let (t_exact, exact) = median_time(1, || sub_stage(SUB));
+            let (t_exact, exact) = median_time(1, || sub_stage(&exact_params));
             (format!("{t_exact:.1}"), (exact == pruned).to_string())
         };
         let samples: usize = normalized

@@ -29,23 +29,24 @@ struct Set {
     has_ft: bool,
 }
 
-const TABLE_I: [&str; 8] = [
-    "zvc_pos",
-    "zvc_ft",
-    "bocpd_pos",
-    "bocpd_ft",
-    "bocpd_vel",
-    "bocpd_pos_ft",
-    "bocpd_all",
-    "proposed",
+/// Paper 000's Table I graphs, and whether each needs F/T.
+const TABLE_I: [(&str, bool); 8] = [
+    ("zvc_pos", false),
+    ("zvc_ft", true),
+    ("bocpd_pos", false),
+    ("bocpd_ft", true),
+    ("bocpd_vel", false),
+    ("bocpd_pos_ft", true),
+    ("bocpd_all", true),
+    ("proposed", true),
 ];
 
+/// The graphs a set with (or without) F/T can run.
 fn graphs(has_ft: bool) -> Vec<String> {
-    let needs_ft = |g: &str| g.contains("ft") || g == "proposed" || g == "bocpd_all";
     let mut list: Vec<String> = TABLE_I
         .iter()
-        .filter(|g| has_ft || !needs_ft(g))
-        .map(|g| format!("graphs/sugawara/{g}.toml"))
+        .filter(|(_, needs_ft)| has_ft || !needs_ft)
+        .map(|(g, _)| format!("graphs/sugawara/{g}.toml"))
         .collect();
     if has_ft {
         list.push("graphs/segflow/ft_pose.toml".into());

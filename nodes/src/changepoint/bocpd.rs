@@ -6,8 +6,8 @@ use std::collections::VecDeque;
 use segflow::prelude::*;
 
 use super::{
-    PERIOD_INTERVALS, Recorded, ThinParams, Thinning, change, check_width, sample_period_s,
-    skipped_note,
+    PERIOD_INTERVALS, Recorded, ThinParams, Thinning, change, check_seconds, check_width,
+    sample_period_s, skipped_note,
 };
 use crate::maths::changepoint::bocpd::{Bocpd, Rule};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
@@ -147,22 +147,11 @@ impl NodeKind for BocpdNode {
                 "BOCPD takes one model; `threshold` stands for one per contact pattern, use changepoint.fearnhead",
             ));
         }
-        for (field, v) in [("segment_s", params.segment_s), ("lag_s", params.lag_s)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(ParamError::field(
-                    field,
-                    format!("{v} is not a duration in seconds (finite, more than 0)"),
-                ));
-            }
-        }
+        check_seconds("segment_s", params.segment_s, false)?;
+        check_seconds("lag_s", params.lag_s, false)?;
         params.thin.check()?;
         if let Some(v) = params.standardize_s {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(ParamError::field(
-                    "standardize_s",
-                    format!("{v} is not a duration in seconds (finite, more than 0)"),
-                ));
-            }
+            check_seconds("standardize_s", v, false)?;
             if params.standardize {
                 return Err(ParamError::field(
                     "standardize_s",
@@ -252,17 +241,21 @@ impl BocpdNode {
             self.scales = Some(channel_scales(&held, width));
         }
         for (index, t, row) in std::mem::take(&mut self.pending) {
-            self.detect_scaled(index, t, row, out);
+            self.detect_scaled(index, t, &row, out);
         }
         Ok(())
     }
 
     /// [`Self::detect`] after the first seconds' standardisation, when there is one.
-    fn detect_scaled(&mut self, index: u64, t: i64, mut row: Vec<f64>, out: &mut Outputs) {
-        if let Some(scales) = &self.scales {
-            apply_scales(&mut row, scales);
+    fn detect_scaled(&mut self, index: u64, t: i64, row: &[f64], out: &mut Outputs) {
+        match &self.scales {
+            Some(scales) => {
+                let mut scaled = row.to_vec();
+                apply_scales(&mut scaled, scales);
+                self.detect(index, t, &scaled, out);
+            }
+            None => self.detect(index, t, row, out),
         }
-        self.detect(index, t, &row, out);
     }
 
     /// Scores one finite sample, number `index` in the stream (the timing is known).
@@ -346,7 +339,7 @@ impl Node for BocpdNode {
             if !row.iter().all(|v| v.is_finite()) {
                 self.skipped += 1;
             } else if self.timing.is_some() {
-                self.detect_scaled(index, t, row.to_vec(), out);
+                self.detect_scaled(index, t, row, out);
             } else {
                 self.pending.push((index, t, row.to_vec()));
             }

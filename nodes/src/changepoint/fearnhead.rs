@@ -6,7 +6,7 @@ use segflow::message::{Body, Segment};
 use segflow::prelude::*;
 use serde::Deserialize as _;
 
-use super::{Recorded, ThinParams, Thinning, change, sample_period_s, skipped_note};
+use super::{Recorded, ThinParams, Thinning, change, check_seconds, sample_period_s, skipped_note};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
 use crate::maths::changepoint::fearnhead::{Fearnhead, Pelt, Segmentation};
 use crate::maths::changepoint::standardize;
@@ -213,13 +213,8 @@ impl NodeKind for FearnheadNode {
     ];
 
     fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
-        if let Some(v) = params.segment_s
-            && !(v.is_finite() && v > 0.0)
-        {
-            return Err(ParamError::field(
-                "segment_s",
-                format!("{v} is not a duration in seconds (finite, more than 0)"),
-            ));
+        if let Some(v) = params.segment_s {
+            check_seconds("segment_s", v, false)?;
         }
         let common = Common {
             model: &params.model,
@@ -360,14 +355,11 @@ impl FearnheadNode {
     fn segment_all(&self, jobs: &[Job]) -> Vec<Found> {
         let mut order: Vec<usize> = (0..jobs.len()).collect();
         order.sort_by_key(|&j| std::cmp::Reverse(jobs[j].range.len()));
-        let found = parallel_map(jobs.len(), workers(0), |i, _: &mut ()| {
-            self.segmentation(jobs[order[i]].range.clone())
+        let mut found = parallel_map(jobs.len(), workers(0), |i, _: &mut ()| {
+            (order[i], self.segmentation(jobs[order[i]].range.clone()))
         });
-        let mut by_job: Vec<Option<Found>> = (0..jobs.len()).map(|_| None).collect();
-        for (i, f) in found.into_iter().enumerate() {
-            by_job[order[i]] = Some(f);
-        }
-        by_job.into_iter().flatten().collect()
+        found.sort_unstable_by_key(|f| f.0);
+        found.into_iter().map(|f| f.1).collect()
     }
 
     /// Sends what a job found: its change points and its segments.

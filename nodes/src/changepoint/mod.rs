@@ -116,19 +116,26 @@ pub struct ThinParams {
 impl ThinParams {
     /// Refuses what the schema cannot say: a NaN or infinite duration.
     pub fn check(&self) -> Result<(), ParamError> {
-        for (field, v) in [
-            ("min_segment_s", self.min_segment_s),
-            ("merge_s", self.merge_s),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(ParamError::field(
-                    field,
-                    format!("{v} is not a duration in seconds (finite, 0 or more)"),
-                ));
-            }
-        }
-        Ok(())
+        check_seconds("min_segment_s", self.min_segment_s, true)?;
+        check_seconds("merge_s", self.merge_s, true)
     }
+}
+
+/// Refuses a duration `field` = `v` that is NaN, infinite, negative, or 0 unless `zero_ok`:
+/// what the schema's ranges do not say (infinity passes a lower bound).
+pub(crate) fn check_seconds(field: &str, v: f64, zero_ok: bool) -> Result<(), ParamError> {
+    let (ok, expected) = if zero_ok {
+        (v >= 0.0, "0 or more")
+    } else {
+        (v > 0.0, "more than 0")
+    };
+    if v.is_finite() && ok {
+        return Ok(());
+    }
+    Err(ParamError::field(
+        field,
+        format!("{v} is not a duration in seconds (finite, {expected})"),
+    ))
 }
 
 /// Applies [`ThinParams`] to change points in time order; online, so it suits every
@@ -141,7 +148,7 @@ pub(crate) struct Thinning {
     last_kept_ns: Option<i64>,
     last_seen_ns: Option<i64>,
     /// Change points dropped.
-    pub dropped: u64,
+    dropped: u64,
 }
 
 impl Thinning {

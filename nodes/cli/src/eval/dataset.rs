@@ -226,11 +226,7 @@ impl DatasetMethod {
         Ok(DatasetReport {
             graph: self.graph.display().to_string(),
             method: self.name.clone(),
-            settings: self
-                .set_files
-                .iter()
-                .map(|f| f.display().to_string())
-                .collect(),
+            settings: super::displayed(&self.set_files),
             dataset: dataset.display().to_string(),
             classes: scored.classes,
             trials: scored.trials,

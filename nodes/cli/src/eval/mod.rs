@@ -62,6 +62,11 @@ pub struct Method {
     pub set_files: Vec<PathBuf>,
 }
 
+/// Paths as the reports show them.
+fn displayed(paths: &[PathBuf]) -> Vec<String> {
+    paths.iter().map(|p| p.display().to_string()).collect()
+}
+
 /// What a stage sink wrote.
 #[derive(Debug, Clone, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -720,11 +725,7 @@ pub fn summarise(method: &Method, dataset: &Path, trials: Vec<TrialResult>) -> R
     Report {
         graph: method.graph.display().to_string(),
         method: method.name.clone(),
-        settings: method
-            .set_files
-            .iter()
-            .map(|f| f.display().to_string())
-            .collect(),
+        settings: displayed(&method.set_files),
         dataset: dataset.display().to_string(),
         points: (!point_scores.is_empty()).then(|| summarise_points(&point_scores)),
         cues: summarise_cues(&cue_scores),

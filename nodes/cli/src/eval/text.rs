@@ -43,11 +43,8 @@ fn output_width() -> Width {
 
 /// The columns of the terminal on stdout, when it tells.
 fn terminal_columns() -> Option<usize> {
-    // SAFETY: all zeroes is a valid winsize (plain integers).
-    let mut size: libc::winsize = unsafe { std::mem::zeroed() };
-    // SAFETY: TIOCGWINSZ writes one winsize through the pointer, to a value that outlives it.
-    let ok = unsafe { libc::ioctl(libc::STDOUT_FILENO, libc::TIOCGWINSZ, &mut size) } == 0;
-    (ok && size.ws_col > 0).then_some(usize::from(size.ws_col))
+    let (_, columns) = console::Term::stdout().size_checked()?;
+    (columns > 0).then_some(usize::from(columns))
 }
 
 /// The longest line of `text`, in characters.
