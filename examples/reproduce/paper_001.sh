@@ -21,7 +21,7 @@ echo "== the two-stage segmentation on the test trials"
   --report "$out/reports/two_stage.html" | tee "$out/eval.txt"
 if [ -z "$grid" ]; then
   grid="$out/lambda_sub.toml"
-  printf '[sub]\nlambda = [1e4, 1e5, 1e6, 1e7, 1e8]\n' > "$grid"
+  printf '[sub]\nsegment_s = [5.0, 50.0, 500.0, 5e3, 5e4]\n' > "$grid"
 fi
 echo "== tuning on the training trials, by timing error"
 "$segflow" tune graphs/bimanual/two_stage.toml --dataset "$out/train" --test-dataset "$out/test" \

@@ -1,8 +1,20 @@
 //! Bayesian AR(p) segments (paper 001 §3.2.2): y = Hβ + ε with the p previous values as the
 //! regressors, β | σ² ~ N(0, σ² δ² I), σ² ~ IG(ν/2, γ/2) (Fearnhead's parametrisation, the
 //! reference's §4.3). The lags at a segment's start come from before it, across the change.
+//!
+//! So a segment's statistics are sums over its samples of lagged products (yy, y·y₋ₖ,
+//! y₋ₖ·y₋ₗ), and Fearnhead and PELT take every candidate segment's marginal in closed form
+//! from running sums: a p×p LDLᵀ factorisation of HᵀH + δ⁻²I per candidate and sample gives
+//! the residual sum and the determinant, with no statistics kept per candidate. BOCPD
+//! updates each run's statistics by recursive least squares instead.
 
-use super::model::{HalfStepGammaTable, LN_PI, ObservationModel, Sample, predict_one, sum_ln_many};
+use std::ops::{Add, Div, Mul, Sub};
+
+use wide::f64x4;
+
+use super::model::{
+    HalfStepGammaTable, LN_PI, ObservationModel, Sample, ln_in_place, predict_one, sum_ln_many,
+};
 
 /// AR(`order`) over `channels` independent channels.
 #[derive(Debug, Clone)]
@@ -13,6 +25,9 @@ pub struct Autoregressive {
     delta_sq: f64,
     channels: usize,
     half_step: HalfStepGammaTable,
+    /// By segment length n: the part of the log marginal that depends on n alone, and the
+    /// exponent (n + ν)/2 of γ + the residual sum.
+    by_length: Vec<(f64, f64)>,
 }
 
 impl Autoregressive {
@@ -26,6 +41,75 @@ impl Autoregressive {
             delta_sq: delta * delta,
             channels,
             half_step: HalfStepGammaTable::new(nu / 2.0),
+            by_length: Vec::new(),
+        }
+    }
+
+    /// Running-sum numbers per channel: yy, the p products y·y₋ₖ, and the p(p+1)/2
+    /// products y₋ₖ·y₋ₗ (k <= l).
+    fn additive_per_channel(&self) -> usize {
+        let p = self.order;
+        1 + p + p * (p + 1) / 2
+    }
+
+    /// [`ObservationModel::marginals_ending_at`] for order `P`.
+    fn marginals_order<const P: usize>(
+        &self,
+        sums: &[f64],
+        s: usize,
+        starts: &[usize],
+        out: &mut [f64],
+    ) {
+        let width = self.channels * self.additive_per_channel();
+        let per_channel = self.additive_per_channel();
+        let end = &sums[(s + 1) * width..(s + 2) * width];
+        let inverse_prior = 1.0 / self.delta_sq;
+        // Per candidate, the products over channels of γ + the residual sum, then those of
+        // det(HᵀH + δ⁻²I); their logarithms four at a time.
+        let count = out.len();
+        let mut logs = vec![0.0; 2 * count];
+        let (spreads, determinants) = logs.split_at_mut(count);
+        let channels = |t: usize| {
+            let start = &sums[t * width..(t + 1) * width];
+            end.chunks_exact(per_channel)
+                .zip(start.chunks_exact(per_channel))
+                .map(|(e, st)| ldl_solve::<P, f64>(|i| e[i] - st[i], inverse_prior, 1.0))
+        };
+        let mut done = 0;
+        if self.channels == 1 {
+            // Four segments at a time, their sums gathered into the lanes.
+            let (gamma, prior) = (f64x4::splat(self.gamma), f64x4::splat(inverse_prior));
+            for (i, four) in starts.chunks_exact(4).enumerate() {
+                let rows: [&[f64]; 4] = std::array::from_fn(|k| &sums[four[k] * width..]);
+                let sum = |j: usize| {
+                    f64x4::splat(end[j]) - f64x4::from(std::array::from_fn(|k| rows[k][j]))
+                };
+                let (rss, det) = ldl_solve::<P, f64x4>(sum, prior, f64x4::ONE);
+                spreads[4 * i..4 * i + 4].copy_from_slice(&(gamma + rss).to_array());
+                determinants[4 * i..4 * i + 4].copy_from_slice(&det.to_array());
+            }
+            done = count - count % 4;
+        }
+        let rest = spreads[done..].iter_mut().zip(&mut determinants[done..]);
+        for ((spread, det), &t) in rest.zip(&starts[done..]) {
+            (*spread, *det) = channels(t).fold((1.0, 1.0), |(spread, det), (rss, d)| {
+                (spread * (self.gamma + rss), det * d)
+            });
+        }
+        if self.channels == 1 {
+            // One channel: no product that could leave the normal range.
+            ln_in_place(&mut logs);
+        } else {
+            sum_ln_many(spreads, |i| {
+                channels(starts[i]).map(|(rss, _)| self.gamma + rss)
+            });
+            sum_ln_many(determinants, |i| channels(starts[i]).map(|(_, det)| det));
+        }
+        let (ln_spreads, ln_determinants) = logs.split_at(count);
+        let terms = ln_spreads.iter().zip(ln_determinants);
+        for ((o, &t), (ln_spread, ln_det)) in out.iter_mut().zip(starts).zip(terms) {
+            let (term, exponent) = self.by_length[s + 1 - t];
+            *o = term - exponent * ln_spread - 0.5 * ln_det;
         }
     }
 
@@ -160,6 +244,16 @@ impl ObservationModel for Autoregressive {
 
     fn reserve(&mut self, len: usize) {
         self.half_step.reserve(len);
+        let (p, channels) = (self.order as f64, self.channels as f64);
+        while self.by_length.len() <= len {
+            let n = self.by_length.len() as f64;
+            let half = (n + self.nu) / 2.0;
+            let term = -n / 2.0 * LN_PI + self.nu / 2.0 * self.gamma.ln()
+                - p / 2.0 * self.delta_sq.ln()
+                + libm::lgamma(half)
+                - libm::lgamma(self.nu / 2.0);
+            self.by_length.push((channels * term, half));
+        }
     }
 
     fn init(&self, stats: &mut [f64]) {
@@ -192,6 +286,45 @@ impl ObservationModel for Autoregressive {
         }
     }
 
+    fn additive_len(&self) -> usize {
+        self.channels * self.additive_per_channel()
+    }
+
+    fn additive(&self, x: Sample<'_>, out: &mut [f64]) {
+        let (p, d) = (self.order, self.channels);
+        for (c, row) in out
+            .chunks_exact_mut(self.additive_per_channel())
+            .enumerate()
+        {
+            let y = x.now[c];
+            let lag = |k: usize| x.past[k * d + c];
+            row[0] = y * y;
+            for k in 0..p {
+                row[1 + k] = y * lag(k);
+            }
+            let mut at = 1 + p;
+            for k in 0..p {
+                for l in k..p {
+                    row[at] = lag(k) * lag(l);
+                    at += 1;
+                }
+            }
+        }
+    }
+
+    fn marginals_ending_at(&self, sums: &[f64], s: usize, starts: &[usize], out: &mut [f64]) {
+        match self.order {
+            1 => self.marginals_order::<1>(sums, s, starts, out),
+            2 => self.marginals_order::<2>(sums, s, starts, out),
+            3 => self.marginals_order::<3>(sums, s, starts, out),
+            4 => self.marginals_order::<4>(sums, s, starts, out),
+            5 => self.marginals_order::<5>(sums, s, starts, out),
+            6 => self.marginals_order::<6>(sums, s, starts, out),
+            7 => self.marginals_order::<7>(sums, s, starts, out),
+            _ => self.marginals_order::<8>(sums, s, starts, out),
+        }
+    }
+
     fn log_marginal(&self, stats: &[f64]) -> f64 {
         let p = self.order;
         let n = stats[0];
@@ -208,6 +341,46 @@ impl ObservationModel for Autoregressive {
             })
             .sum()
     }
+}
+
+/// The residual sum yy − bᵀG⁻¹b and det G of one channel's segment, whose sums (yy, b, the
+/// upper triangle of HᵀH by rows) are `sum(0..)`, G = HᵀH + `inverse_prior`·I, by LDLᵀ:
+/// G = L D Lᵀ with L unit lower triangular, det G = Π D, and with c = L⁻¹b the residual sum
+/// is yy − Σ c²/D. `T` is f64, or f64x4 for four segments at once.
+#[inline(always)]
+fn ldl_solve<const P: usize, T>(sum: impl Fn(usize) -> T, inverse_prior: T, one: T) -> (T, T)
+where
+    T: Copy + Default + Add<Output = T> + Sub<Output = T> + Mul<Output = T> + Div<Output = T>,
+{
+    // g(i, j), i <= j, in the row-major upper triangle after yy and b.
+    let g = |i: usize, j: usize| sum(1 + P + i * P - i * (i + 1) / 2 + j);
+    let mut l = [[T::default(); P]; P];
+    let mut d = [T::default(); P];
+    let mut inverse_d = [T::default(); P];
+    let mut c = [T::default(); P];
+    let (mut residual_ss, mut det) = (sum(0), one);
+    for i in 0..P {
+        // Row i of L from the rows above it; then D_i, then c_i.
+        for j in 0..i {
+            let mut v = g(j, i);
+            for k in 0..j {
+                v = v - l[i][k] * l[j][k] * d[k];
+            }
+            l[i][j] = v * inverse_d[j];
+        }
+        let mut diagonal = g(i, i) + inverse_prior;
+        let mut ci = sum(1 + i);
+        for k in 0..i {
+            diagonal = diagonal - l[i][k] * l[i][k] * d[k];
+            ci = ci - l[i][k] * c[k];
+        }
+        d[i] = diagonal;
+        inverse_d[i] = one / diagonal;
+        c[i] = ci;
+        residual_ss = residual_ss - ci * ci * inverse_d[i];
+        det = det * diagonal;
+    }
+    (residual_ss, det)
 }
 
 /// ln det of the symmetric positive definite `p × p` matrix `m`, by Cholesky.

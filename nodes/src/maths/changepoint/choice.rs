@@ -221,7 +221,7 @@ impl ObservationModel for AnyModel {
     fn additive(&self, x: Sample<'_>, out: &mut [f64]) {
         each!(self, m => m.additive(x, out))
     }
-    fn marginals_ending_at(&self, sums: &[f64], s: usize, out: &mut [f64]) {
-        each!(self, m => m.marginals_ending_at(sums, s, out))
+    fn marginals_ending_at(&self, sums: &[f64], s: usize, starts: &[usize], out: &mut [f64]) {
+        each!(self, m => m.marginals_ending_at(sums, s, starts, out))
     }
 }

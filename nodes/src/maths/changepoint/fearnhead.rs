@@ -7,7 +7,7 @@
 //! same shape as BOCPD's run lengths); the change probabilities need a backward pass too,
 //! which is the O(n²) part that pruning skips. An exact run touches all n²/2 segments, so its
 //! cost is per segment: a closed form from running sums where every model has one (zero-mean,
-//! threshold), vectorised log-sum-exps that skip negligible terms, and a backward pass over
+//! threshold, AR), vectorised log-sum-exps that skip negligible terms, and a backward pass over
 //! the forward pass's normalised shares (one multiply-add per segment that is not negligible)
 //! instead of the log-space recursion for Q(t).
 
@@ -206,10 +206,12 @@ impl Search {
             lags,
         };
         let exact = self.prune_nats.is_none();
-        // Exact runs over models with additive statistics take every segment's marginal in
-        // closed form from running sums. Exact runs keep the shares the backward pass needs
-        // while they fit (reading them back is cheaper than computing them again).
-        let sums: Option<Vec<Vec<f64>>> = (exact && models.iter().all(|m| m.additive_len() > 0))
+        // Models with additive statistics take every candidate segment's marginal in closed
+        // form from running sums. Exact runs keep the shares the backward pass needs while
+        // they fit (reading them back is cheaper than computing them again).
+        let sums: Option<Vec<Vec<f64>>> = models
+            .iter()
+            .all(|m| m.additive_len() > 0)
             .then(|| models.iter().map(|m| running_sums(m, &input, n)).collect());
         let mut table = exact.then(|| Table::new(n, table_limit));
         let (forward, log_evidence) =
@@ -219,7 +221,7 @@ impl Search {
             let lengths = self.lengths;
             let columns = match (&table, &sums) {
                 (Some(table), _) => Some(Columns::Kept(table)),
-                (None, Some(sums)) => Some(Columns::FromSums {
+                (None, Some(sums)) => Some(Columns::FromSums(Box::new(Recomputed {
                     models,
                     sums,
                     ln_w: &ln_w,
@@ -227,10 +229,11 @@ impl Search {
                         .map(|t| forward.alpha[t] - t as f64 * lengths.ln_q)
                         .collect(),
                     lengths,
+                    all_starts: (0..n).collect(),
                     acc: vec![Vec::new(); models.len()],
                     weighed: Weighed::default(),
                     shares: Vec::new(),
-                }),
+                }))),
                 (None, None) => None,
             };
             let mut p = match columns {
@@ -300,7 +303,7 @@ impl Search {
             born.push(&fwd, s, lengths.ln_q);
             fwd.peak = fwd.peak.max(starts.len());
             if let Some(sums) = sums {
-                marginals_from_sums(models, sums, s, &mut acc);
+                marginals_from_sums(models, sums, s, &starts, &mut acc);
             } else {
                 let sample = input.sample(&mut past, s);
                 for (m, model) in models.iter().enumerate() {
@@ -364,10 +367,13 @@ impl Search {
                         starts[kept] = starts[c];
                         born.f[kept] = born.f[c];
                         born.alpha[kept] = born.alpha[c];
-                        for m in 0..q {
-                            acc[m][kept] = acc[m][c];
-                            let k = ks[m];
-                            stats[m].copy_within(c * k..(c + 1) * k, kept * k);
+                        // From running sums, a candidate's start is all there is to keep.
+                        if sums.is_none() {
+                            for m in 0..q {
+                                acc[m][kept] = acc[m][c];
+                                let k = ks[m];
+                                stats[m].copy_within(c * k..(c + 1) * k, kept * k);
+                            }
                         }
                         kept += 1;
                     }
@@ -535,16 +541,17 @@ impl Weighed {
     }
 }
 
-/// Every model's log marginal of every segment ending at `s` (by start) into `acc`.
+/// Every model's log marginal of the segments from `starts` to `s` into `acc`.
 fn marginals_from_sums<M: ObservationModel>(
     models: &[M],
     sums: &[Vec<f64>],
     s: usize,
+    starts: &[usize],
     acc: &mut [Vec<f64>],
 ) {
     for ((model, acc), sums) in models.iter().zip(acc).zip(sums) {
-        acc.resize(s + 1, 0.0);
-        model.marginals_ending_at(sums, s, acc);
+        acc.resize(starts.len(), 0.0);
+        model.marginals_ending_at(sums, s, starts, acc);
     }
 }
 
@@ -579,17 +586,22 @@ enum Columns<'a, M> {
     /// Kept by the forward pass.
     Kept(&'a Table),
     /// Computed again from the running sums, for inputs whose table would not fit.
-    FromSums {
-        models: &'a [M],
-        sums: &'a [Vec<f64>],
-        ln_w: &'a [f64],
-        /// alpha(t) − t ln q, as [`Born`] holds it.
-        alpha: Vec<f64>,
-        lengths: Lengths,
-        acc: Vec<Vec<f64>>,
-        weighed: Weighed,
-        shares: Vec<f64>,
-    },
+    FromSums(Box<Recomputed<'a, M>>),
+}
+
+/// What computing the columns again takes.
+struct Recomputed<'a, M> {
+    models: &'a [M],
+    sums: &'a [Vec<f64>],
+    ln_w: &'a [f64],
+    /// alpha(t) − t ln q, as [`Born`] holds it.
+    alpha: Vec<f64>,
+    lengths: Lengths,
+    /// 0..n, every start a column can have.
+    all_starts: Vec<usize>,
+    acc: Vec<Vec<f64>>,
+    weighed: Weighed,
+    shares: Vec<f64>,
 }
 
 impl<M: ObservationModel> Columns<'_, M> {
@@ -598,17 +610,19 @@ impl<M: ObservationModel> Columns<'_, M> {
     fn column(&mut self, s: usize) -> (usize, &[f64]) {
         match self {
             Columns::Kept(table) => table.column(s),
-            Columns::FromSums {
-                models,
-                sums,
-                ln_w,
-                alpha,
-                lengths,
-                acc,
-                weighed,
-                shares,
-            } => {
-                marginals_from_sums(models, sums, s, acc);
+            Columns::FromSums(recomputed) => {
+                let Recomputed {
+                    models,
+                    sums,
+                    ln_w,
+                    alpha,
+                    lengths,
+                    all_starts,
+                    acc,
+                    weighed,
+                    shares,
+                } = recomputed.as_mut();
+                marginals_from_sums(models, sums, s, &all_starts[..=s], acc);
                 let sum = weighed.weigh(acc, ln_w, true).1;
                 let last = s + 1 == alpha.len();
                 let head = if last { 0.0 } else { lengths.ln_p } + s as f64 * lengths.ln_q;
@@ -940,6 +954,9 @@ mod tests {
         fn stats_len(&self) -> usize {
             self.0.stats_len()
         }
+        fn lags(&self) -> usize {
+            self.0.lags()
+        }
         fn reserve(&mut self, len: usize) {
             self.0.reserve(len)
         }
@@ -996,6 +1013,26 @@ mod tests {
         let by_updates = f.segment(&mut zero_mean().map(Sequential), &[2.0, 1.0], &x, 2);
         assert_same(&by_sums, &by_updates);
         assert!(!by_sums.changes.is_empty());
+        // AR(1..3) on two channels and on one (four segments at a time), each segment's
+        // first lags from before it; exact and pruned.
+        let pruned = Fearnhead {
+            prune_nats: Some(20.0),
+            ..f
+        };
+        for (channels, x) in [(2, &x[..]), (1, &x[..x.len() / 2])] {
+            let ar = || [1, 2, 3].map(|p| Autoregressive::new(p, 2.0, 0.2, 0.8, channels));
+            let by_sums = f.segment(&mut ar(), &[], x, channels);
+            assert_same(
+                &by_sums,
+                &f.segment(&mut ar().map(Sequential), &[], x, channels),
+            );
+            assert!(!by_sums.changes.is_empty());
+            let by_sums = pruned.segment(&mut ar(), &[], x, channels);
+            let by_updates = pruned.segment(&mut ar().map(Sequential), &[], x, channels);
+            assert_eq!(by_sums.changes, by_updates.changes);
+            assert_eq!(by_sums.models, by_updates.models);
+            assert!((by_sums.log_map - by_updates.log_map).abs() < 1e-9);
+        }
         // Contact patterns of two hands, one channel each: left touches from sample 100 to
         // 300, right from 200 to 400, with a few samples on the wrong side of γ.
         let touch: Vec<f64> = (0..450)

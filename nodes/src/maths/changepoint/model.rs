@@ -53,9 +53,9 @@ pub trait ObservationModel {
 
     /// How many numbers a sample adds to running sums from which any segment's marginal
     /// follows in closed form, with no pass over the segment; 0 (the default) for models
-    /// without such sums (AR lags) or whose closed form from sums loses precision (a mean
-    /// and a variance from Σx and Σx² cancel). The exact offline pass uses the sums when
-    /// every model has them: one closed form per segment instead of one update per sample.
+    /// whose closed form from sums loses precision (a mean and a variance from Σx and Σx²
+    /// cancel). Fearnhead and PELT use the sums when every model has them: one closed form
+    /// per candidate segment and sample, and no statistics kept per candidate.
     fn additive_len(&self) -> usize {
         0
     }
@@ -65,11 +65,11 @@ pub trait ObservationModel {
         let _ = (x, out);
     }
 
-    /// log p(data[t..=s]) into `out[t]` for every t in 0..=s, from `sums`, whose row i
-    /// (`additive_len` wide) sums the numbers of data[..i]. Only called when `additive_len`
-    /// is not 0, after `reserve(s + 1)`.
-    fn marginals_ending_at(&self, sums: &[f64], s: usize, out: &mut [f64]) {
-        let _ = (sums, s, out);
+    /// log p(data[t..=s]) into `out[i]` for each start t = `starts[i]` (all <= s), from
+    /// `sums`, whose row i (`additive_len` wide) sums the numbers of data[..i]. Only called
+    /// when `additive_len` is not 0, after `reserve(s + 1)`.
+    fn marginals_ending_at(&self, sums: &[f64], s: usize, starts: &[usize], out: &mut [f64]) {
+        let _ = (sums, s, starts, out);
     }
 }
 

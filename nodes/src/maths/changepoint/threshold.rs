@@ -102,10 +102,10 @@ impl ObservationModel for Threshold {
         out[0] = self.misfits(x);
     }
 
-    fn marginals_ending_at(&self, sums: &[f64], s: usize, out: &mut [f64]) {
+    fn marginals_ending_at(&self, sums: &[f64], s: usize, starts: &[usize], out: &mut [f64]) {
         let end = sums[s + 1];
-        for (o, start) in out[..=s].iter_mut().zip(sums) {
-            *o = (end - start) * self.ln_p_o;
+        for (o, &t) in out.iter_mut().zip(starts) {
+            *o = (end - sums[t]) * self.ln_p_o;
         }
     }
 }

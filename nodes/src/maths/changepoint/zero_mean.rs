@@ -103,29 +103,26 @@ impl ObservationModel for ZeroMean {
         }
     }
 
-    fn marginals_ending_at(&self, sums: &[f64], s: usize, out: &mut [f64]) {
+    fn marginals_ending_at(&self, sums: &[f64], s: usize, starts: &[usize], out: &mut [f64]) {
         let d = self.channels;
         let end = &sums[(s + 1) * d..(s + 2) * d];
-        let out = &mut out[..=s];
+        let row = |t: usize| &sums[t * d..(t + 1) * d];
         let b = |e: &f64, start: &f64| self.b0 + 0.5 * (e - start);
         // Π_d b_d of each segment, their logarithms four at a time.
         if d == 1 {
-            for (o, start) in out.iter_mut().zip(sums) {
-                *o = b(&end[0], start);
+            for (o, &t) in out.iter_mut().zip(starts) {
+                *o = b(&end[0], &sums[t]);
             }
         } else {
-            for (o, start) in out.iter_mut().zip(sums.chunks_exact(d)) {
-                *o = end.iter().zip(start).map(|(e, st)| b(e, st)).product();
+            for (o, &t) in out.iter_mut().zip(starts) {
+                *o = end.iter().zip(row(t)).map(|(e, st)| b(e, st)).product();
             }
         }
-        sum_ln_many(out, |t| {
-            end.iter()
-                .zip(&sums[t * d..(t + 1) * d])
-                .map(|(e, st)| b(e, st))
+        sum_ln_many(out, |i| {
+            end.iter().zip(row(starts[i])).map(|(e, st)| b(e, st))
         });
-        // Lengths s + 1 down to 1.
-        let lengths = self.by_length[1..=s + 1].iter().rev();
-        for (o, (term, shape)) in out.iter_mut().zip(lengths) {
+        for (o, &t) in out.iter_mut().zip(starts) {
+            let (term, shape) = self.by_length[s + 1 - t];
             *o = term - shape * *o;
         }
     }
