@@ -201,8 +201,9 @@ fn every_command_has_help() {
     assert!(text(&out).0.contains("--set <NODE.PARAM=VALUE>"));
 }
 
-#[test]
-fn ctrl_c_stops_the_sources_flushes_the_sinks_and_exits_0() {
+/// Runs the demo at recorded pace, sends `signal` after 1.5 s, and checks that the run
+/// drained, flushed everything it read and exited 0.
+fn stops_cleanly_on(signal: i32, name: &str) {
     let dir = tempfile::tempdir().unwrap();
     let out_csv = dir.path().join("partial.csv");
     let mut cmd = segflow_cmd();
@@ -219,19 +220,33 @@ fn ctrl_c_stops_the_sources_flushes_the_sinks_and_exits_0() {
     let child = ChildGuard::spawn(&mut cmd);
     std::thread::sleep(std::time::Duration::from_millis(1500));
     // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
-    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
     let out = child.wait();
     let (_, stderr) = text(&out);
-    assert_eq!(out.status.code(), Some(0), "{stderr}");
-    assert!(stderr.contains("stopping: sources stopped"), "{stderr}");
-    assert!(stderr.contains("graph `demo` stopped in"), "{stderr}");
-    let rows = std::fs::read_to_string(&out_csv).unwrap().lines().count() - 1;
-    // About 1.5 s of a 12 s recording at 125 Hz, all of it flushed.
-    assert!((50..1000).contains(&rows), "{rows} rows");
+    assert_eq!(out.status.code(), Some(0), "{name}: {stderr}");
     assert!(
-        stderr.contains(&format!("wrote {rows} rows to")),
+        stderr.contains(&format!("stopping on {name}: sources stopped")),
         "{stderr}"
     );
+    assert!(stderr.contains("graph `demo` stopped in"), "{name}: {stderr}");
+    let rows = std::fs::read_to_string(&out_csv).unwrap().lines().count() - 1;
+    // About 1.5 s of a 12 s recording at 125 Hz, all of it flushed.
+    assert!((50..1000).contains(&rows), "{name}: {rows} rows");
+    assert!(
+        stderr.contains(&format!("wrote {rows} rows to")),
+        "{name}: {stderr}"
+    );
+}
+
+#[test]
+fn ctrl_c_stops_the_sources_flushes_the_sinks_and_exits_0() {
+    stops_cleanly_on(libc::SIGINT, "Ctrl-C");
+}
+
+#[test]
+fn sigterm_and_sighup_stop_a_run_as_ctrl_c_does() {
+    stops_cleanly_on(libc::SIGTERM, "SIGTERM");
+    stops_cleanly_on(libc::SIGHUP, "SIGHUP");
 }
 
 #[test]

@@ -269,7 +269,7 @@ fn run_graph(
     let checked = graph.load(registry)?;
     let deployment = graph::plan::plan(&checked);
     let report = tokio_runtime()?.block_on(async {
-        watch_ctrl_c(options.stop.clone());
+        watch_stop_signals(options.stop.clone());
         runtime::run(&deployment, registry, options).await
     })?;
     if json {
@@ -347,18 +347,62 @@ fn status_settings(
     Ok(settings)
 }
 
-/// First Ctrl-C: stop the sources and let the graph drain. Second: abort at once.
-pub fn watch_ctrl_c(stop: StopSignal) {
+/// The first Ctrl-C, SIGTERM or SIGHUP (what `timeout`, systemd, `docker stop` and a closed
+/// terminal send) stops the sources and lets the graph drain and flush; the second aborts.
+pub fn watch_stop_signals(stop: StopSignal) {
     tokio::spawn(async move {
-        if tokio::signal::ctrl_c().await.is_ok() {
-            eprintln!("stopping: sources stopped, draining and flushing (Ctrl-C again aborts)");
-            stop.request();
-            if tokio::signal::ctrl_c().await.is_ok() {
-                eprintln!("aborted");
-                std::process::exit(130);
+        let mut signals = match StopSignals::new() {
+            Ok(signals) => signals,
+            Err(e) => {
+                eprintln!("warning: cannot watch for Ctrl-C and SIGTERM: {e}");
+                return;
             }
-        }
+        };
+        let first = signals.next().await;
+        eprintln!("stopping on {first}: sources stopped, draining and flushing (again aborts)");
+        stop.request();
+        let second = signals.next().await;
+        eprintln!("aborted on {second}");
+        std::process::exit(130);
     });
+}
+
+/// The signals that stop a run.
+struct StopSignals {
+    #[cfg(unix)]
+    terminate: tokio::signal::unix::Signal,
+    #[cfg(unix)]
+    hang_up: tokio::signal::unix::Signal,
+}
+
+impl StopSignals {
+    fn new() -> std::io::Result<Self> {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{SignalKind, signal};
+            Ok(StopSignals {
+                terminate: signal(SignalKind::terminate())?,
+                hang_up: signal(SignalKind::hangup())?,
+            })
+        }
+        #[cfg(not(unix))]
+        Ok(StopSignals {})
+    }
+
+    /// Waits for the next one and names it.
+    async fn next(&mut self) -> &'static str {
+        #[cfg(unix)]
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => "Ctrl-C",
+            _ = self.terminate.recv() => "SIGTERM",
+            _ = self.hang_up.recv() => "SIGHUP",
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = tokio::signal::ctrl_c().await;
+            "Ctrl-C"
+        }
+    }
 }
 
 /// Prints an error and returns the exit code.
