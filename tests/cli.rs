@@ -228,7 +228,10 @@ fn stops_cleanly_on(signal: i32, name: &str) {
         stderr.contains(&format!("stopping on {name}: sources stopped")),
         "{stderr}"
     );
-    assert!(stderr.contains("graph `demo` stopped in"), "{name}: {stderr}");
+    assert!(
+        stderr.contains("graph `demo` stopped in"),
+        "{name}: {stderr}"
+    );
     let rows = std::fs::read_to_string(&out_csv).unwrap().lines().count() - 1;
     // About 1.5 s of a 12 s recording at 125 Hz, all of it flushed.
     assert!((50..1000).contains(&rows), "{name}: {rows} rows");

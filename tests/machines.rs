@@ -229,6 +229,42 @@ fn a_killed_consumer_stops_the_producer() {
 }
 
 #[test]
+fn ctrl_c_on_a_machine_without_sources_ends_its_run_after_a_bounded_drain() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 20_000);
+    graph(dir.path(), &input, ["a", "b", "b"], "recorded");
+    let g = dir.path().join("graph.toml");
+    let (producer, consumer) = (run_machine(&g, "a"), run_machine(&g, "b"));
+    std::thread::sleep(Duration::from_millis(2500));
+    // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+    assert_eq!(unsafe { libc::kill(consumer.id() as i32, libc::SIGINT) }, 0);
+    let at = Instant::now();
+    let out = consumer.wait();
+    let took = at.elapsed();
+    drop(producer.wait_or_kill());
+    let (_, stderr) = text(&out);
+    // The 3 s drain, then the sinks flush.
+    assert!(took < Duration::from_secs(6), "took {took:?}: {stderr}");
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    assert!(stderr.contains("stopping on Ctrl-C"), "{stderr}");
+    for ended in ["raw.input (from `src`)", "lpf.input (from `src`)"] {
+        assert!(stderr.contains(ended), "{ended}: {stderr}");
+    }
+    assert!(stderr.contains("after a 3 s drain"), "{stderr}");
+    // What arrived is on disk, in order, without holes.
+    let raw = std::fs::read_to_string(dir.path().join("raw.csv")).unwrap();
+    let rows: Vec<&str> = raw.lines().skip(1).collect();
+    assert!(rows.len() > 300, "only {} rows", rows.len());
+    for (i, row) in rows.iter().enumerate() {
+        assert_eq!(
+            row.split(',').nth(2).unwrap(),
+            i.to_string(),
+            "row {i}: {row}"
+        );
+    }
+}
+
+#[test]
 fn a_peer_that_never_comes_is_named_with_the_endpoints_tried() {
     let dir = tempfile::tempdir().unwrap();
     let input = write_input(dir.path(), 10);

@@ -153,6 +153,21 @@ impl Peers {
         })
     }
 
+    /// Ends every input fed by a remote producer that has not ended, as its end-of-stream
+    /// would; returns those inputs (`node.port` of their consumers).
+    pub fn end_remote_inputs(&self) -> Vec<String> {
+        let mut ended = Vec::new();
+        for (node, peer) in self.remote.iter() {
+            for input in &peer.inputs {
+                if !input.ended.swap(true, Ordering::AcqRel) {
+                    input.queue.inject(Message::new(node, Body::EndOfStream));
+                    ended.push(format!("{} (from `{node}`)", input.consumer));
+                }
+            }
+        }
+        ended
+    }
+
     /// Waits until every remote node is alive; on timeout returns the missing `(node, machine)`.
     pub async fn wait_all(
         &self,

@@ -673,7 +673,12 @@ pub async fn run(
         &running,
         &options,
     ));
+    let bounded_drain = tokio::spawn(end_remote_inputs_after_stop(
+        peers.clone(),
+        options.stop.clone(),
+    ));
     let outcomes = join(handles).await;
+    bounded_drain.abort();
     drop(status);
     transport.close().await;
     conclude(
@@ -684,6 +689,27 @@ pub async fn run(
         outcomes,
         &peers,
     )
+}
+
+/// How long, after a stop, inputs from other machines may still bring data.
+pub const REMOTE_DRAIN: Duration = Duration::from_secs(3);
+
+/// A stop ends the sources of this machine only: data from another machine's sources would
+/// keep coming, so [`REMOTE_DRAIN`] after a stop every input from another machine that has not
+/// ended is ended here.
+async fn end_remote_inputs_after_stop(peers: Arc<Peers>, stop: StopSignal) {
+    while !stop.is_requested() {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    tokio::time::sleep(REMOTE_DRAIN).await;
+    let ended = peers.end_remote_inputs();
+    if !ended.is_empty() {
+        eprintln!(
+            "stopping: ended {} after a {} s drain (their producers run on other machines)",
+            ended.join(", "),
+            REMOTE_DRAIN.as_secs()
+        );
+    }
 }
 
 /// The nodes one machine runs, and its Zenoh settings.
