@@ -3,7 +3,7 @@
 # dataset with the paper's chosen setting (λ_sub = 1e-8, ρ = 12; γ in newtons), then λ_sub
 # tuned by timing error on a training dataset and checked on the test one, with HTML reports.
 # The paper's full grid (5 λ_sub × 4 ρ × 8 γ, graphs/bimanual/grid.toml) is 160 settings: pass
-# it as GRID to run all of it (hours on two cores).
+# it as GRID to run all of it (about 16 minutes on two cores in a release build).
 #   examples/reproduce/paper_001.sh [OUT_DIR] [TEST_TRIALS] [TRAIN_TRIALS] [GRID]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
