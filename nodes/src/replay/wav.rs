@@ -151,6 +151,12 @@ impl Node for ReplayWavNode {
         let reader = hound::WavReader::open(path)
             .map_err(|e| anyhow::anyhow!("cannot open {} as WAV: {e}", path.display()))?;
         let spec = reader.spec();
+        if spec.sample_rate == 0 {
+            anyhow::bail!(
+                "{}: the WAV header gives a sample rate of 0; expected samples per second",
+                path.display()
+            );
+        }
         self.rate = f64::from(spec.sample_rate);
         self.full_scale = match spec.sample_format {
             hound::SampleFormat::Int => 2f64.powi(i32::from(spec.bits_per_sample) - 1),
@@ -246,6 +252,13 @@ mod tests {
         assert_eq!(rows[0].0, 0);
         let e = play("path = \"/nonexistent.wav\"").unwrap_err();
         assert!(e.contains("cannot open /nonexistent.wav as WAV"), "{e}");
+        // The sample rate and byte rate fields of the header (bytes 24..32) set to 0.
+        let mut bytes = std::fs::read(&path).unwrap();
+        bytes[24..32].fill(0);
+        std::fs::write(&path, &bytes).unwrap();
+        let e = play(&params).unwrap_err();
+        assert!(e.contains("audio.wav"), "{e}");
+        assert!(e.contains("sample rate of 0"), "{e}");
         std::fs::write(&path, b"RIFF....not a wav").unwrap();
         let e = play(&params).unwrap_err();
         assert!(e.contains("audio.wav as WAV"), "{e}");

@@ -180,10 +180,7 @@ impl Node for SinkCsvNode {
     }
 
     fn finish(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
-        match self.file.as_mut() {
-            Some(f) => f.flush(),
-            None => Ok(()),
-        }
+        self.file.take().map_or(Ok(()), OutputFile::commit)
     }
 
     fn summary(&self) -> Option<String> {

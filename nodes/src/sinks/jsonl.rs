@@ -118,7 +118,7 @@ impl Node for SinkJsonlNode {
     }
 
     fn finish(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
-        self.file.as_mut().map_or(Ok(()), OutputFile::flush)
+        self.file.take().map_or(Ok(()), OutputFile::commit)
     }
 
     fn summary(&self) -> Option<String> {
