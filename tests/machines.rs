@@ -170,27 +170,64 @@ fn a_machine_started_5_s_late_still_gets_every_sample() {
     );
 }
 
-/// Runs the split graph with a slow source, kills machine `victim` mid-run, and returns the
-/// other machine's output, how long it took to end after the kill, and the run's folder.
-fn kill_mid_run(victim: &str) -> (std::process::Output, Duration, tempfile::TempDir) {
+/// Which machine's end [`signal_mid_run`] times.
+#[derive(PartialEq)]
+enum Watch {
+    Signalled,
+    Other,
+}
+
+/// Runs the split graph with a slow source, sends `signal` to machine `target` mid-run, and
+/// returns the watched machine's output, how long it took to end after the signal, and the
+/// run's folder.
+fn signal_mid_run(
+    target: &str,
+    signal: i32,
+    watch: Watch,
+) -> (std::process::Output, Duration, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     let input = write_input(dir.path(), 20_000);
     graph(dir.path(), &input, ["a", "b", "b"], "recorded");
     let g = dir.path().join("graph.toml");
     let (producer, consumer) = (run_machine(&g, "a"), run_machine(&g, "b"));
-    let (killed, survivor) = if victim == "a" {
+    let (signalled, other) = if target == "a" {
         (producer, consumer)
     } else {
         (consumer, producer)
     };
     std::thread::sleep(Duration::from_millis(2500));
     // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
-    assert_eq!(unsafe { libc::kill(killed.id() as i32, libc::SIGKILL) }, 0);
+    assert_eq!(unsafe { libc::kill(signalled.id() as i32, signal) }, 0);
+    let (watched, rest) = if watch == Watch::Signalled {
+        (signalled, other)
+    } else {
+        (other, signalled)
+    };
     let at = Instant::now();
-    let out = survivor.wait();
+    let out = watched.wait();
     let took = at.elapsed();
-    drop(killed.wait_or_kill());
+    drop(rest.wait_or_kill());
     (out, took, dir)
+}
+
+/// A machine killed mid-run: the other machine's output.
+fn kill_mid_run(victim: &str) -> (std::process::Output, Duration, tempfile::TempDir) {
+    signal_mid_run(victim, libc::SIGKILL, Watch::Other)
+}
+
+/// The rows of `raw.csv`, checked to be the input's first rows in order (its counter column
+/// counts from 0 without a hole).
+fn rows_in_order(dir: &Path) -> usize {
+    let raw = std::fs::read_to_string(dir.join("raw.csv")).unwrap();
+    let rows: Vec<&str> = raw.lines().skip(1).collect();
+    for (i, row) in rows.iter().enumerate() {
+        assert_eq!(
+            row.split(',').nth(2).unwrap(),
+            i.to_string(),
+            "row {i}: {row}"
+        );
+    }
+    rows.len()
 }
 
 #[test]
@@ -204,16 +241,8 @@ fn a_killed_producer_is_noticed_within_2_s_and_the_consumer_flushes() {
         "{stderr}"
     );
     // Everything received before the loss is on disk, in order, without holes.
-    let raw = std::fs::read_to_string(dir.path().join("raw.csv")).unwrap();
-    let rows: Vec<&str> = raw.lines().skip(1).collect();
-    assert!(rows.len() > 100, "only {} rows", rows.len());
-    for (i, row) in rows.iter().enumerate() {
-        assert_eq!(
-            row.split(',').nth(2).unwrap(),
-            i.to_string(),
-            "row {i}: {row}"
-        );
-    }
+    let rows = rows_in_order(dir.path());
+    assert!(rows > 100, "only {rows} rows");
 }
 
 #[test]
@@ -230,18 +259,7 @@ fn a_killed_consumer_stops_the_producer() {
 
 #[test]
 fn ctrl_c_on_a_machine_without_sources_ends_its_run_after_a_bounded_drain() {
-    let dir = tempfile::tempdir().unwrap();
-    let input = write_input(dir.path(), 20_000);
-    graph(dir.path(), &input, ["a", "b", "b"], "recorded");
-    let g = dir.path().join("graph.toml");
-    let (producer, consumer) = (run_machine(&g, "a"), run_machine(&g, "b"));
-    std::thread::sleep(Duration::from_millis(2500));
-    // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
-    assert_eq!(unsafe { libc::kill(consumer.id() as i32, libc::SIGINT) }, 0);
-    let at = Instant::now();
-    let out = consumer.wait();
-    let took = at.elapsed();
-    drop(producer.wait_or_kill());
+    let (out, took, dir) = signal_mid_run("b", libc::SIGINT, Watch::Signalled);
     let (_, stderr) = text(&out);
     // The 3 s drain, then the sinks flush.
     assert!(took < Duration::from_secs(6), "took {took:?}: {stderr}");
@@ -252,16 +270,8 @@ fn ctrl_c_on_a_machine_without_sources_ends_its_run_after_a_bounded_drain() {
     }
     assert!(stderr.contains("after a 3 s drain"), "{stderr}");
     // What arrived is on disk, in order, without holes.
-    let raw = std::fs::read_to_string(dir.path().join("raw.csv")).unwrap();
-    let rows: Vec<&str> = raw.lines().skip(1).collect();
-    assert!(rows.len() > 300, "only {} rows", rows.len());
-    for (i, row) in rows.iter().enumerate() {
-        assert_eq!(
-            row.split(',').nth(2).unwrap(),
-            i.to_string(),
-            "row {i}: {row}"
-        );
-    }
+    let rows = rows_in_order(dir.path());
+    assert!(rows > 300, "only {rows} rows");
 }
 
 #[test]
