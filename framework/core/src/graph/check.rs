@@ -597,13 +597,16 @@ fn dag(nodes: &[CheckedNode]) -> DiGraph<usize, ()> {
 /// Cycles and nodes whose output reaches no sink.
 fn structure(nodes: &[CheckedNode], spans: &SpanMap, diags: &mut Vec<Diagnostic>) {
     let g = dag(nodes);
-    for scc in petgraph::algo::tarjan_scc(&g) {
+    // Kosaraju's algorithm, whose depth-first searches keep their stack on the heap: a long
+    // chain of nodes cannot overflow the thread's stack.
+    for scc in petgraph::algo::kosaraju_scc(&g) {
         let self_loop = scc.len() == 1 && g.contains_edge(scc[0], scc[0]);
         if scc.len() > 1 || self_loop {
-            let mut ids: Vec<&str> = scc.iter().map(|i| nodes[g[*i]].id.as_str()).collect();
-            ids.reverse();
+            let ids: Vec<&str> = cycle_in(&g, &scc)
+                .iter()
+                .map(|i| nodes[g[*i]].id.as_str())
+                .collect();
             let first = ids[0];
-            ids.push(first);
             diags.push(
                 Diagnostic::new(format!("the graph has a cycle: {}", ids.join(" -> ")), spans.node(first))
                     .expected("a graph without cycles (data flows from sources to sinks)")
@@ -657,6 +660,36 @@ fn structure(nodes: &[CheckedNode], spans: &SpanMap, diags: &mut Vec<Diagnostic>
             );
         }
     }
+}
+
+/// A shortest cycle inside a strongly connected component, from its node that comes first in
+/// the graph's text back to that node (breadth-first, linear in the component's size).
+fn cycle_in(g: &DiGraph<usize, ()>, component: &[NodeIndex]) -> Vec<NodeIndex> {
+    let start = *component
+        .iter()
+        .min_by_key(|i| g[**i])
+        .expect("a component has a node");
+    let inside: HashSet<NodeIndex> = component.iter().copied().collect();
+    let mut parent: HashMap<NodeIndex, NodeIndex> = HashMap::new();
+    let mut queue = std::collections::VecDeque::from([start]);
+    while let Some(v) = queue.pop_front() {
+        for w in g.neighbors(v) {
+            if w == start {
+                let mut path = vec![v];
+                while *path.last().expect("not empty") != start {
+                    path.push(parent[path.last().expect("not empty")]);
+                }
+                path.reverse();
+                path.push(start);
+                return path;
+            }
+            if inside.contains(&w) && !parent.contains_key(&w) {
+                parent.insert(w, v);
+                queue.push_back(w);
+            }
+        }
+    }
+    vec![start, start]
 }
 
 fn topological(nodes: &[CheckedNode]) -> Vec<String> {
@@ -916,6 +949,50 @@ input = { from = "lpf.out", queue_size = 8, queue_policy = "drop_oldest" }
                 "g.toml:11:8: node `lpf` (test.filter): input `input` is not wired \
               (expected `input = \"<node>.<port>\"` carrying samples)"
             ]
+        );
+    }
+
+    #[test]
+    fn a_long_chain_checks_in_linear_time_without_recursion() {
+        // Deeper than a recursive search survives on a test thread's 2 MB stack.
+        let length = 30_000;
+        let mut text =
+            String::from("[graph]\nname = \"chain\"\n[nodes.n0]\nkind = \"test.source\"\n");
+        for i in 1..length {
+            text += &format!(
+                "[nodes.n{i}]\nkind = \"test.filter\"\ninput = \"n{}.out\"\n",
+                i - 1
+            );
+        }
+        text += &format!(
+            "[nodes.det]\nkind = \"test.detect\"\nthreshold = 0.5\ninput = \"n{}.out\"\n\
+             [nodes.sink]\nkind = \"test.sink\"\ninput = \"det.out\"\n",
+            length - 1
+        );
+        let graph = load_str("g.toml", &text, &[], &registry())
+            .unwrap_or_else(|e| panic!("{:?}", e.messages()));
+        assert_eq!(graph.nodes.len(), length + 2);
+        assert_eq!(plan(&graph).edges.len(), length + 1);
+        // A cycle through all the filters is named from the first of them.
+        let closed = text.replacen(
+            "input = \"n0.out\"",
+            &format!("input = \"n{}.out\"", length - 1),
+            1,
+        );
+        let found = match load_str("g.toml", &closed, &[], &registry()) {
+            Ok(_) => panic!("the cycle was not found"),
+            Err(e) => e.messages(),
+        };
+        assert_eq!(found.len(), 1, "{found:?}");
+        assert!(
+            found[0].contains("the graph has a cycle: n1 -> n2 -> n3 -> "),
+            "{}",
+            &found[0][..200]
+        );
+        assert!(
+            found[0].contains("-> n29999 -> n1 (expected"),
+            "{}",
+            &found[0][..200]
         );
     }
 

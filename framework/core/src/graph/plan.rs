@@ -1,6 +1,8 @@
 //! Stage 3: a checked [`Graph`] to a [`Deployment`]: every node placed on a machine and every
 //! edge given its Zenoh key.
 
+use std::collections::HashMap;
+
 use serde::{Deserialize, Serialize};
 
 use super::check::{CheckedNode, Graph};
@@ -136,20 +138,38 @@ impl Deployment {
     }
 }
 
-/// Places the nodes and names the keys.
+/// Places the nodes and names the keys, in time linear in the nodes and wirings.
 pub fn plan(graph: &Graph) -> Deployment {
+    let machine_of: HashMap<&str, &str> = graph
+        .nodes
+        .iter()
+        .map(|n| {
+            (
+                n.id.as_str(),
+                n.machine.as_deref().unwrap_or(DEFAULT_MACHINE),
+            )
+        })
+        .collect();
+    let mut consumers: HashMap<&str, Vec<QueuePolicy>> = HashMap::new();
+    for w in graph.nodes.iter().flat_map(|n| &n.inputs) {
+        consumers
+            .entry(&w.from_node)
+            .or_default()
+            .push(w.queue_policy);
+    }
     let mut machines: Vec<MachinePlan> = Vec::new();
     let mut edges = Vec::new();
     for node in &graph.nodes {
-        let machine = machine_of(graph, &node.id);
+        let machine = machine_of[node.id.as_str()].to_owned();
         edges.extend(node.inputs.iter().map(|w| PlannedEdge {
             key: output_key(&graph.name, &w.from_node, &w.from_port),
             from: format!("{}.{}", w.from_node, w.from_port),
             to: format!("{}.{}", node.id, w.port),
-            from_machine: machine_of(graph, &w.from_node),
+            from_machine: machine_of[w.from_node.as_str()].to_owned(),
             to_machine: machine.clone(),
         }));
-        let planned = planned_node(graph, node);
+        let congestion = congestion(consumers.get(node.id.as_str()).map_or(&[], Vec::as_slice));
+        let planned = planned_node(graph, node, congestion);
         match machines.iter_mut().find(|m| m.name == machine) {
             Some(m) => m.nodes.push(planned),
             None => machines.push(MachinePlan {
@@ -173,16 +193,8 @@ pub fn plan(graph: &Graph) -> Deployment {
     }
 }
 
-fn machine_of(graph: &Graph, id: &str) -> String {
-    graph
-        .node(id)
-        .and_then(|n| n.machine.clone())
-        .unwrap_or_else(|| DEFAULT_MACHINE.to_owned())
-}
-
 /// A node with the keys it subscribes to and publishes on.
-fn planned_node(graph: &Graph, node: &CheckedNode) -> PlannedNode {
-    let congestion = congestion(graph, &node.id);
+fn planned_node(graph: &Graph, node: &CheckedNode, congestion: Congestion) -> PlannedNode {
     PlannedNode {
         id: node.id.clone(),
         kind: node.kind.clone(),
@@ -213,13 +225,7 @@ fn planned_node(graph: &Graph, node: &CheckedNode) -> PlannedNode {
 }
 
 /// A publisher may drop only when every consumer of the node drops its oldest anyway.
-fn congestion(graph: &Graph, id: &str) -> Congestion {
-    let consumers: Vec<QueuePolicy> = graph
-        .nodes
-        .iter()
-        .flat_map(|n| n.inputs.iter().filter(|w| w.from_node == id))
-        .map(|w| w.queue_policy)
-        .collect();
+fn congestion(consumers: &[QueuePolicy]) -> Congestion {
     if consumers.iter().all(|p| *p == QueuePolicy::DropOldest) && !consumers.is_empty() {
         Congestion::Drop
     } else {

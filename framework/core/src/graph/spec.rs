@@ -736,10 +736,18 @@ fn canonical(path: &Path) -> PathBuf {
 
 /// Merges `later` over `nodes`: a known id gets the later keys, a new id is appended.
 fn merge_nodes(nodes: &mut Vec<NodeTable>, later: Vec<NodeTable>) {
+    let mut at: HashMap<String, usize> = nodes
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.id.clone(), i))
+        .collect();
     for table in later {
-        match nodes.iter_mut().find(|known| known.id == table.id) {
-            Some(known) => known.fields.extend(table.fields),
-            None => nodes.push(table),
+        match at.get(&table.id) {
+            Some(&i) => nodes[i].fields.extend(table.fields),
+            None => {
+                at.insert(table.id.clone(), nodes.len());
+                nodes.push(table);
+            }
         }
     }
 }
