@@ -121,6 +121,18 @@ impl StreamCsv {
     }
 }
 
+impl StreamCsv {
+    /// The whole stream at once: its channels, each sample's time in seconds, and the values
+    /// row-major.
+    pub fn read_all(path: &Path) -> anyhow::Result<(Vec<Channel>, Vec<f64>, Vec<f64>)> {
+        let mut csv = StreamCsv::open(path)?;
+        let (mut timestamps_ns, mut values) = (Vec::new(), Vec::new());
+        while csv.read(1 << 16, &mut timestamps_ns, &mut values)? > 0 {}
+        let times = timestamps_ns.iter().map(|t| *t as f64 * 1e-9).collect();
+        Ok((csv.channels, times, values))
+    }
+}
+
 /// `trial.toml`: what the trial is, and where its WAV streams start on the trial clock.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]

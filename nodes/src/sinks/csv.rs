@@ -71,7 +71,7 @@ impl NodeKind for SinkCsvNode {
 fn header(table: &Table) -> String {
     match table {
         Table::Samples(channels) => std::iter::once("t".to_owned())
-            .chain(channels.iter().map(Channel::column_header))
+            .chain(channels.iter().map(|c| field(&c.column_header())))
             .collect::<Vec<_>>()
             .join(","),
         Table::ChangePoints => "t,index".into(),
@@ -80,9 +80,9 @@ fn header(table: &Table) -> String {
     }
 }
 
-/// Quotes a text field when CSV requires it.
+/// Quotes a text field as RFC 4180 requires (a comma, a double quote or a line break in it).
 fn field(text: &str) -> String {
-    if text.contains([',', '"', '\n']) {
+    if text.contains([',', '"', '\n', '\r']) {
         format!("\"{}\"", text.replace('"', "\"\""))
     } else {
         text.to_owned()
@@ -194,5 +194,49 @@ impl Node for SinkCsvNode {
             self.rows,
             self.path.display()
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::StreamCsv;
+
+    #[test]
+    fn names_that_need_quotes_are_quoted_and_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("out.csv");
+        let ctx = BuildContext {
+            node_id: "sink".into(),
+            graph: "g".into(),
+            inputs: vec![MessageKind::Samples],
+        };
+        let params = Params { path: path.clone() };
+        let mut sink = SinkCsvNode::build(params, &ctx).unwrap();
+        let mut out = Outputs::collecting(SinkCsvNode::OUTPUTS);
+        let channels: std::sync::Arc<[Channel]> = vec![
+            Channel::new("grip, left", "N"),
+            Channel::new("say \"hi\"", ""),
+        ]
+        .into();
+        let samples = Samples {
+            recv_time_ns: 0,
+            channels: channels.clone(),
+            timestamps_ns: vec![0, 500_000_000],
+            values: vec![1.0, 2.0, 3.0, 4.0],
+        };
+        sink.start(&mut out).unwrap();
+        sink.process(0, Message::new("s", Body::Samples(samples)), &mut out)
+            .unwrap();
+        sink.finish(&mut out).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.starts_with("t,\"grip, left[N]\",\"say \"\"hi\"\"\"\n"),
+            "{text}"
+        );
+        let (read, times, values) = StreamCsv::read_all(&path).unwrap();
+        assert_eq!(read, &channels[..]);
+        assert_eq!(times, [0.0, 0.5]);
+        assert_eq!(values, [1.0, 2.0, 3.0, 4.0]);
     }
 }

@@ -23,7 +23,7 @@ mod text;
 
 pub use text::{comparison, table};
 
-use segflow_nodes::dataset::{Point, Trial};
+use segflow_nodes::dataset::{Point, StreamCsv, Trial};
 use segflow_nodes::maths::evaluate::{
     CueScore, CueSummary, PointScore, PointSummary, score_cues, score_points, summarise_cues,
     summarise_points,
@@ -542,16 +542,8 @@ fn toml_string(path: &Path) -> String {
 fn trial_end(trial: &Trial) -> anyhow::Result<f64> {
     let mut end: f64 = 0.0;
     for name in &trial.csv_streams {
-        let path = trial.dir.join(format!("{name}.csv"));
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        if let Some(t) = text
-            .lines()
-            .rev()
-            .find_map(|l| l.split(',').next()?.trim().parse::<f64>().ok())
-        {
-            end = end.max(t);
-        }
+        let (_, times, _) = StreamCsv::read_all(&trial.dir.join(format!("{name}.csv")))?;
+        end = times.iter().copied().fold(end, f64::max);
     }
     Ok(end)
 }
@@ -559,18 +551,37 @@ fn trial_end(trial: &Trial) -> anyhow::Result<f64> {
 /// Reads what a CSV sink wrote for change points (`t,index`) or segments
 /// (`start,end,start_index,end_index,label`).
 fn read_stage(path: &Path) -> anyhow::Result<StageOutput> {
-    let text = std::fs::read_to_string(path).with_context(|| {
-        format!(
-            "the graph wrote nothing to {} (is the sink wired to a detector?)",
-            path.display()
-        )
-    })?;
-    let mut lines = text.lines();
-    let header = lines.next().unwrap_or("t,index").trim();
-    let rows = lines
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| (i + 2, l.split(',').map(str::trim).collect::<Vec<_>>()));
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .flexible(true)
+        .from_path(path)
+        .with_context(|| {
+            format!(
+                "the graph wrote nothing to {} (is the sink wired to a detector?)",
+                path.display()
+            )
+        })?;
+    let names: Vec<String> = reader
+        .headers()
+        .with_context(|| format!("cannot read {}", path.display()))?
+        .iter()
+        .map(str::to_owned)
+        .collect();
+    let header = if names.is_empty() {
+        "t,index".to_owned()
+    } else {
+        names.join(",")
+    };
+    let records: Vec<(usize, csv::StringRecord)> = reader
+        .records()
+        .map(|r| {
+            let r = r.with_context(|| format!("cannot read {}", path.display()))?;
+            Ok((r.position().map_or(0, |p| p.line() as usize), r))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let rows = records
+        .iter()
+        .map(|(line, r)| (*line, r.iter().collect::<Vec<&str>>()));
     let bad = |line: usize, what: &str| {
         anyhow::anyhow!("{}:{line}: {what} is not a time", path.display())
     };
@@ -579,7 +590,7 @@ fn read_stage(path: &Path) -> anyhow::Result<StageOutput> {
             .and_then(|f| f.parse::<f64>().ok())
             .ok_or_else(|| bad(line, "the first field"))
     };
-    match header {
+    match header.as_str() {
         "t,index" => Ok(StageOutput::ChangePoints(
             rows.map(|(line, f)| time(line, f.first()))
                 .collect::<anyhow::Result<_>>()?,
@@ -614,7 +625,7 @@ fn read_stage(path: &Path) -> anyhow::Result<StageOutput> {
             .collect::<anyhow::Result<_>>()?,
         )),
         samples if samples.starts_with("t,") || samples.starts_with("t[s],") => {
-            let columns: Vec<String> = samples.split(',').skip(1).map(str::to_owned).collect();
+            let columns: Vec<String> = names[1..].to_vec();
             let rows = rows
                 .map(|(line, f)| {
                     f.iter()

@@ -11,7 +11,7 @@ use std::path::Path;
 use anyhow::Context;
 
 use crate::eval::{Report, StageOutput, StageSegment, TrialResult};
-use segflow_nodes::dataset::Trial;
+use segflow_nodes::dataset::{StreamCsv, Trial};
 
 mod structure;
 
@@ -581,25 +581,16 @@ fn panels(trial: &Trial) -> anyhow::Result<Vec<Panel>> {
 
 /// A CSV stream: time in the first column, a channel in each of the others.
 fn csv_panel(trial: &Trial, name: &str) -> anyhow::Result<Panel> {
-    let path = trial.dir.join(format!("{name}.csv"));
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let mut lines = text.lines();
-    let width = lines.next().unwrap_or("").split(',').count();
-    let mut columns: Vec<Vec<f64>> = vec![Vec::new(); width];
-    for line in lines.filter(|l| !l.trim().is_empty()) {
-        for (c, field) in columns.iter_mut().zip(line.split(',')) {
-            c.push(field.trim().parse().unwrap_or(f64::NAN));
-        }
-    }
-    let t = columns.first().cloned().unwrap_or_default();
+    let (channels, t, values) = StreamCsv::read_all(&trial.dir.join(format!("{name}.csv")))?;
     let times = extent(t.iter().copied());
+    let width = channels.len();
     Ok(Panel {
         name: name.to_owned(),
-        channels: columns
-            .iter()
-            .skip(1)
-            .map(|v| column_extremes(&t, v, times.min, times.max))
+        channels: (0..width)
+            .map(|c| {
+                let column: Vec<f64> = values.iter().skip(c).step_by(width).copied().collect();
+                column_extremes(&t, &column, times.min, times.max)
+            })
             .collect(),
     })
 }

@@ -12,7 +12,8 @@ use super::{
 };
 use crate::eval::StageOutput;
 use crate::eval::dataset::{ClassScores, DatasetReport, DatasetTrial};
-use segflow_nodes::dataset::Trial;
+use segflow::message::Channel;
+use segflow_nodes::dataset::{StreamCsv, Trial};
 use segflow_nodes::maths::cluster::subgoals::Subgoals;
 
 /// Grey for DBSCAN's noise.
@@ -110,16 +111,9 @@ struct StreamRow {
 /// in `headers` order.
 fn stream_columns(trial: &Trial, headers: &[String]) -> anyhow::Result<Vec<StreamRow>> {
     for name in &trial.csv_streams {
-        let path = trial.dir.join(format!("{name}.csv"));
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines
-            .next()
-            .unwrap_or("")
-            .split(',')
-            .map(str::trim)
-            .collect();
+        let (channels, times, values) =
+            StreamCsv::read_all(&trial.dir.join(format!("{name}.csv")))?;
+        let header: Vec<String> = channels.iter().map(Channel::column_header).collect();
         let Some(columns) = headers
             .iter()
             .map(|h| header.iter().position(|c| c == h))
@@ -127,20 +121,13 @@ fn stream_columns(trial: &Trial, headers: &[String]) -> anyhow::Result<Vec<Strea
         else {
             continue;
         };
-        let rows = lines
-            .filter(|l| !l.trim().is_empty())
-            .filter_map(|l| {
-                let fields: Vec<f64> = l
-                    .split(',')
-                    .map(|f| f.trim().parse().unwrap_or(f64::NAN))
-                    .collect();
-                Some(StreamRow {
-                    time: *fields.first()?,
-                    values: columns
-                        .iter()
-                        .map(|&c| fields.get(c).copied().unwrap_or(f64::NAN))
-                        .collect(),
-                })
+        let width = channels.len().max(1);
+        let rows = times
+            .iter()
+            .zip(values.chunks_exact(width))
+            .map(|(&time, row)| StreamRow {
+                time,
+                values: columns.iter().map(|&c| row[c]).collect(),
             })
             .collect();
         return Ok(rows);
