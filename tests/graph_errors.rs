@@ -654,3 +654,47 @@ fn a_misspelt_include_lists_the_graph_keys() {
         ],
     );
 }
+
+#[test]
+fn two_sinks_writing_one_file() {
+    let text = GOOD.to_owned()
+        + "\n[nodes.raw]\nkind = \"sink.csv\"\npath = \"./data/../out.csv\"\ninput = \"ft.out\"\n";
+    assert_one(
+        &text,
+        &[
+            "g.toml:20:8: node `raw`: `path` = \"./data/../out.csv\" is written by node `sink` (sink.csv) too",
+            "expected a file that no other node of the graph writes",
+        ],
+    );
+}
+
+#[test]
+fn a_sink_writing_over_an_input() {
+    let text = GOOD.replace("path = \"out.csv\"", "path = \"ft.csv\"");
+    assert_one(
+        &text,
+        &[
+            "g.toml:15:8: node `sink`: `path` = \"ft.csv\" is the file that node `ft` (replay.csv) reads",
+            "expected an output file outside the graph's inputs",
+        ],
+    );
+    // A trial folder's files are all inputs of replay.trial.
+    let trial = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../data/demo/peg_in_hole/trial01"
+    );
+    let text = GOOD
+        .replace(
+            "kind = \"replay.csv\"\npath = \"ft.csv\"",
+            &format!("kind = \"replay.trial\"\npath = \"{trial}\"\nstreams = [\"ft\"]"),
+        )
+        .replace("input = \"ft.out\"", "input = \"ft.ft\"")
+        .replace("path = \"out.csv\"", &format!("path = \"{trial}/cp.csv\""));
+    assert_one(
+        &text,
+        &[&format!(
+            "node `sink`: `path` = \"{trial}/cp.csv\" is in the folder `{trial}` that node `ft` \
+             (replay.trial) reads"
+        )],
+    );
+}

@@ -26,6 +26,19 @@ pub struct ParamDoc {
     pub exclusive_maximum: Option<f64>,
     /// Allowed values of an enumeration.
     pub choices: Vec<String>,
+    /// Whether the parameter names a file (or folder) the node reads or writes, declared on
+    /// the field with `#[schemars(extend("x-segflow-file" = "reads"))]` or `"writes"`.
+    pub file: Option<FileUse>,
+}
+
+/// What a node does with the file a parameter names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FileUse {
+    /// Reads it (a file, or a folder of files).
+    Reads,
+    /// Writes it.
+    Writes,
 }
 
 impl ParamDoc {
@@ -131,6 +144,11 @@ fn param_doc(name: &str, p: &Json, required: bool) -> ParamDoc {
         exclusive_minimum: num("exclusiveMinimum"),
         exclusive_maximum: num("exclusiveMaximum"),
         choices,
+        file: match p.get("x-segflow-file").and_then(Json::as_str) {
+            Some("reads") => Some(FileUse::Reads),
+            Some("writes") => Some(FileUse::Writes),
+            _ => None,
+        },
     }
 }
 

@@ -60,6 +60,7 @@ pub struct Params {
     pub channels: Option<Vec<String>>,
     /// Where to write the subgoals (TOML) at the end of the stream; none by default.
     #[serde(default)]
+    #[schemars(extend("x-segflow-file" = "writes"))]
     pub subgoals: Option<PathBuf>,
 }
 

@@ -31,6 +31,7 @@ use crate::maths::cluster::omm::{
 pub struct Params {
     /// Classify with the models of this file (written by `save`) instead of fitting.
     #[serde(default)]
+    #[schemars(extend("x-segflow-file" = "reads"))]
     pub model: Option<PathBuf>,
     /// Fit: the number of classes k, ≥ 1 (paper 001: 12).
     #[serde(default)]
@@ -67,6 +68,7 @@ pub struct Params {
     pub restarts: u64,
     /// Fit: where to write the models at the end of the stream; none by default.
     #[serde(default)]
+    #[schemars(extend("x-segflow-file" = "writes"))]
     pub save: Option<PathBuf>,
     /// Fit: standardise each channel over the segments' samples; default true.
     #[serde(default = "yes")]

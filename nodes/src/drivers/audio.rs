@@ -19,6 +19,7 @@ pub struct Params {
     pub device: Option<String>,
     /// Instead of a device: a WAV file, played at its recorded pace by default.
     #[serde(default)]
+    #[schemars(extend("x-segflow-file" = "reads"))]
     pub file: Option<PathBuf>,
     /// Device: sample rate, Hz; default the device's.
     #[serde(default)]

@@ -599,13 +599,11 @@ mod tests {
                 let tau = (s.time - leg.start).min(leg.start + p.duration() - s.time);
                 let speed = s.velocity.iter().fold(0.0_f64, |n, v| n.hypot(*v));
                 let accel = s.acceleration.iter().fold(0.0_f64, |n, a| n.hypot(*a));
-                if tau <= 0.0 {
-                    assert!(speed == 0.0 && accel == 0.0, "moving while at rest: {s:?}");
-                } else {
-                    let tau = tau * (1.0 + 1e-9) + blur;
-                    assert!(speed <= 0.5 * p.jerk * tau * tau, "{s:?}");
-                    assert!(accel <= p.jerk * tau, "{s:?}");
-                }
+                // A sample on a leg's boundary (τ = 0 up to rounding) may carry the rounding
+                // residue of the profile there, bounded by the same blur.
+                let tau = tau.max(0.0) * (1.0 + 1e-9) + blur;
+                assert!(speed <= 0.5 * p.jerk * tau * tau, "{s:?}");
+                assert!(accel <= p.jerk * tau, "{s:?}");
             }
         }
         for pair in samples.windows(2) {

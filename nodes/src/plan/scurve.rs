@@ -44,6 +44,7 @@ impl Limit {
 pub struct Params {
     /// A subgoals file written by `cluster.dbscan`; or wire input `subgoals` instead.
     #[serde(default)]
+    #[schemars(extend("x-segflow-file" = "reads"))]
     pub file: Option<PathBuf>,
     /// Velocity limit, in the subgoals' unit per second: one number or one per axis, > 0.
     pub velocity: Limit,

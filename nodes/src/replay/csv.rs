@@ -14,6 +14,7 @@ use segflow::prelude::*;
 pub struct Params {
     /// The CSV file: first column `t` (seconds), then one column per channel named like `fx[N]`.
     /// Relative paths are relative to the working directory.
+    #[schemars(extend("x-segflow-file" = "reads"))]
     pub path: PathBuf,
     /// Stream name carried by every message; default: the file name without extension.
     #[serde(default)]

@@ -22,6 +22,7 @@ use crate::dataset::Trial;
 #[serde(deny_unknown_fields)]
 pub struct Params {
     /// The dataset folder: one subfolder per trial, played in name order.
+    #[schemars(extend("x-segflow-file" = "reads"))]
     pub path: PathBuf,
     /// The streams to play, each on the output port of its name; every trial must have them.
     /// Default: the streams of the first trial.

@@ -17,6 +17,7 @@ use crate::dataset::Trial;
 #[serde(deny_unknown_fields)]
 pub struct Params {
     /// The trial folder (CSV and WAV streams, optional `trial.toml` and `labels.toml`).
+    #[schemars(extend("x-segflow-file" = "reads"))]
     pub path: PathBuf,
     /// The streams to play, each on the output port of its name; default every stream in the
     /// folder.

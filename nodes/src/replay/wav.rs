@@ -15,6 +15,7 @@ use crate::dataset::TrialInfo;
 pub struct Params {
     /// The WAV file (integer PCM or float). Relative paths are relative to the working
     /// directory.
+    #[schemars(extend("x-segflow-file" = "reads"))]
     pub path: PathBuf,
     /// Stream name; default the file name without extension.
     #[serde(default)]

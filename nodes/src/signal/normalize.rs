@@ -22,6 +22,7 @@ pub struct Params {
     pub mean: Option<Vec<f64>>,
     /// A statistics file from `segflow stats`; channels are found by name.
     #[serde(default)]
+    #[schemars(extend("x-segflow-file" = "reads"))]
     pub stats: Option<PathBuf>,
     /// With `stats`: the stream whose statistics apply; default the incoming stream's name.
     #[serde(default)]

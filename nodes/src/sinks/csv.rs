@@ -14,6 +14,7 @@ pub struct Params {
     /// The CSV file to write (parent folders are created). Samples give `t` and one column per
     /// channel; change points `t,index`; segments `start,end,start_index,end_index,label`;
     /// cluster labels `start,end,cluster,label`. Times are in seconds.
+    #[schemars(extend("x-segflow-file" = "writes"))]
     pub path: PathBuf,
 }
 

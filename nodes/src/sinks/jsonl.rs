@@ -15,6 +15,7 @@ pub struct Params {
     /// The file to write (parent folders are created). Each line is an object with `type`
     /// (`sample`, `change_point`, `segment`, `cluster_label`, `gap`), `stream`, `seq` and the
     /// fields of the sample or event; times in seconds, missing values as `null`.
+    #[schemars(extend("x-segflow-file" = "writes"))]
     pub path: PathBuf,
 }
 

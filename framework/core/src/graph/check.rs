@@ -127,6 +127,9 @@ pub fn check_with(
     if diags.is_empty() {
         structure(&nodes, &spans, &mut diags);
     }
+    if diags.is_empty() {
+        super::files::check_files(&nodes, registry, &spans, &mut diags);
+    }
     if diags.is_empty() && links == Links::Verify {
         super::links::check_links(&nodes, &spec.zenoh, &spans, &mut diags);
     }

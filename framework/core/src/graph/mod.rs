@@ -3,6 +3,7 @@
 
 pub mod check;
 pub mod export;
+mod files;
 pub mod links;
 pub mod plan;
 pub mod spec;
