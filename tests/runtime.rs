@@ -400,6 +400,11 @@ async fn a_bad_csv_names_file_line_and_column() {
         err.contains("ft.csv line 3: column `fx[N]`: expected a number, found `abc`"),
         "{err}"
     );
+    // The row read before the bad one reached the sink.
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("o.csv")).unwrap(),
+        "t,fx[N]\n0,1\n"
+    );
 
     std::fs::write(&input, "time,fx[N]\n0,1\n").unwrap();
     let err = run_text(&graph, &[], StopSignal::new())

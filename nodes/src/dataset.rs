@@ -57,7 +57,8 @@ impl StreamCsv {
     }
 
     /// Appends up to `max` rows to `timestamps_ns` and `values` (row-major; an empty cell is
-    /// NaN); the number of rows read, 0 at the end of the file.
+    /// NaN); the number of rows read, 0 at the end of the file. On a bad row, the rows before
+    /// it stay appended.
     pub fn read(
         &mut self,
         max: usize,
@@ -99,22 +100,32 @@ impl StreamCsv {
                         &self.record[0]
                     )
                 })?;
-            timestamps_ns.push(seconds_to_ns(t));
+            // The row's values are checked before any is kept, so that the output holds whole
+            // rows only when a row is refused.
+            let start = values.len();
             for (j, field) in self.record.iter().skip(1).enumerate() {
                 let field = field.trim();
                 let v = if field.is_empty() {
                     f64::NAN
                 } else {
-                    field.parse().map_err(|_| {
+                    let parsed = field.parse().map_err(|_| {
                         anyhow::anyhow!(
                             "{}: column `{}`: expected a number, found `{field}`",
                             location(&self.record),
                             self.channels[j]
                         )
-                    })?
+                    });
+                    match parsed {
+                        Ok(v) => v,
+                        Err(e) => {
+                            values.truncate(start);
+                            return Err(e);
+                        }
+                    }
                 };
                 values.push(v);
             }
+            timestamps_ns.push(seconds_to_ns(t));
             rows += 1;
         }
         Ok(rows)

@@ -40,6 +40,8 @@ pub struct ReplayCsvNode {
     channels: std::sync::Arc<[Channel]>,
     pacer: Pacer,
     rows: u64,
+    /// A bad row's error, returned once the rows read before it are sent.
+    failed: Option<NodeError>,
 }
 
 const OUT: usize = 0;
@@ -73,6 +75,7 @@ impl NodeKind for ReplayCsvNode {
             channels: Vec::new().into(),
             pacer: Pacer::default(),
             rows: 0,
+            failed: None,
         })
     }
 }
@@ -83,9 +86,16 @@ impl ReplayCsvNode {
         let width = self.channels.len();
         let mut timestamps_ns = Vec::with_capacity(self.params.batch);
         let mut values = Vec::with_capacity(self.params.batch * width);
+        if let Some(e) = self.failed.take() {
+            return Err(e);
+        }
         let reader = self.reader.as_mut().expect("started");
-        if reader.read(self.params.batch, &mut timestamps_ns, &mut values)? == 0 {
-            return Ok(None);
+        match reader.read(self.params.batch, &mut timestamps_ns, &mut values) {
+            Ok(0) => return Ok(None),
+            Ok(_) => {}
+            Err(e) if timestamps_ns.is_empty() => return Err(e),
+            // The rows before a bad one go out first; the error follows.
+            Err(e) => self.failed = Some(e),
         }
         Ok(Some(Samples {
             recv_time_ns: now_ns(),
