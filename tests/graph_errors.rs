@@ -698,3 +698,18 @@ fn a_sink_writing_over_an_input() {
         )],
     );
 }
+
+#[test]
+fn a_nan_or_infinite_parameter_without_a_declared_range() {
+    let text = GOOD.replace(
+        "kind = \"signal.lowpass\"\ncutoff_hz = 8.0",
+        "kind = \"signal.normalize\"\nstd = [1.0, inf]\nmean = [0.0, 0.0]",
+    );
+    assert_one(
+        &text,
+        &[
+            "g.toml:10:7: node `lpf`: parameter `std` holds inf, which is not a number a node can use",
+            "expected finite numbers (no nan, inf or -inf)",
+        ],
+    );
+}

@@ -248,6 +248,18 @@ impl Checker<'_> {
                         )
                         .expected(expected),
                     );
+                } else if let Some(bad) = non_finite(value) {
+                    self.diags.push(
+                        Diagnostic::new(
+                            format!(
+                                "node `{}`: parameter `{key}` holds {bad}, which is not a number \
+                                 a node can use",
+                                node.id
+                            ),
+                            self.spans.value(&path),
+                        )
+                        .expected("finite numbers (no nan, inf or -inf)"),
+                    );
                 }
                 fields.params.insert(key.clone(), value.clone());
             } else {
@@ -579,6 +591,21 @@ fn no_such_output(consumer: &str, w: &PendingWire, producer: &Draft, port: &str)
         format!("one of: {}", outs.iter().map(|o| format!("{from_node}.{o}")).collect::<Vec<_>>().join(", "))
     })
     .did_you_mean(closest(port, outs.iter().copied()).map(|o| format!("{from_node}.{o}")).as_deref())
+}
+
+/// The first NaN or infinity in a parameter value, arrays and tables included (searched with
+/// a stack of its own, however deeply the value nests).
+fn non_finite(value: &toml::Value) -> Option<f64> {
+    let mut stack = vec![value];
+    while let Some(v) = stack.pop() {
+        match v {
+            toml::Value::Float(f) if !f.is_finite() => return Some(*f),
+            toml::Value::Array(items) => stack.extend(items.iter().rev()),
+            toml::Value::Table(table) => stack.extend(table.values().rev()),
+            _ => {}
+        }
+    }
+    None
 }
 
 /// The wiring as petgraph; node weights are positions in `nodes`.
