@@ -349,7 +349,7 @@ fn bad_detector_parameters_are_named() {
         (
             "graphs/changepoint/bocpd.toml",
             "detector.merge_s=inf",
-            "inf is not a duration in seconds",
+            "parameter `merge_s` holds inf, which is not a number a node can use",
         ),
         (
             "graphs/changepoint/bocpd.toml",
