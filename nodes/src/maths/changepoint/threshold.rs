@@ -104,15 +104,8 @@ impl ObservationModel for Threshold {
 
     fn marginals_ending_at(&self, sums: &[f64], s: usize, starts: &[usize], out: &mut [f64]) {
         let end = sums[s + 1];
-        if starts.len() == s + 1 {
-            // Every start 0..=s (an exact run): the rows in order.
-            for (o, start) in out.iter_mut().zip(sums) {
-                *o = (end - start) * self.ln_p_o;
-            }
-        } else {
-            for (o, &t) in out.iter_mut().zip(starts) {
-                *o = (end - sums[t]) * self.ln_p_o;
-            }
+        for (o, &t) in out.iter_mut().zip(starts) {
+            *o = (end - sums[t]) * self.ln_p_o;
         }
     }
 }

@@ -108,14 +108,8 @@ impl ObservationModel for ZeroMean {
         let end = &sums[(s + 1) * d..(s + 2) * d];
         let row = |t: usize| &sums[t * d..(t + 1) * d];
         let b = |e: &f64, start: &f64| self.b0 + 0.5 * (e - start);
-        // An exact run asks for every start 0..=s: then the rows are read in order.
-        let every_start = starts.len() == s + 1;
         // Π_d b_d of each segment, their logarithms four at a time.
-        if d == 1 && every_start {
-            for (o, start) in out.iter_mut().zip(sums) {
-                *o = b(&end[0], start);
-            }
-        } else if d == 1 {
+        if d == 1 {
             for (o, &t) in out.iter_mut().zip(starts) {
                 *o = b(&end[0], &sums[t]);
             }
@@ -127,17 +121,9 @@ impl ObservationModel for ZeroMean {
         sum_ln_many(out, |i| {
             end.iter().zip(row(starts[i])).map(|(e, st)| b(e, st))
         });
-        if every_start {
-            // Lengths s + 1 down to 1.
-            let lengths = self.by_length[1..=s + 1].iter().rev();
-            for (o, (term, shape)) in out.iter_mut().zip(lengths) {
-                *o = term - shape * *o;
-            }
-        } else {
-            for (o, &t) in out.iter_mut().zip(starts) {
-                let (term, shape) = self.by_length[s + 1 - t];
-                *o = term - shape * *o;
-            }
+        for (o, &t) in out.iter_mut().zip(starts) {
+            let (term, shape) = self.by_length[s + 1 - t];
+            *o = term - shape * *o;
         }
     }
 
