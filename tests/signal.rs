@@ -231,7 +231,7 @@ fn normalize_names_what_is_wrong() {
 
 #[test]
 fn audio_normalize_drops_and_reports_artefacts_then_scales_to_rho() {
-    let params = "rho = 6.0\nfactor = 2\nartefact_threshold = 0.9";
+    let params = "rho = 6.0\nrate_hz = 2000.0\nartefact_threshold = 0.9";
     let mut h = Harness::new("audio.normalize", params, SAMPLES);
     let n = 400;
     let times: Vec<i64> = (0..n).map(|i| i * 250_000).collect();
@@ -311,7 +311,7 @@ fn audio_normalize_streams_with_a_known_full_scale() {
 fn dft_windows_and_their_channels() {
     let mut h = Harness::new(
         "features.dft",
-        "window = 8\nhop = 4\ncoefficients = 3\ntaper = \"rectangular\"",
+        "window_s = 0.008\nhop_s = 0.004\ncoefficients = 3\ntaper = \"rectangular\"",
         SAMPLES,
     );
     let times: Vec<i64> = (0..20).map(ms).collect();
@@ -343,25 +343,112 @@ fn dft_windows_and_their_channels() {
     // A pause longer than max_gap_s (default 0.1 s) starts the windows afresh.
     let mut h = Harness::new(
         "features.dft",
-        "window = 4\nhop = 4\ncoefficients = 1",
+        "window_s = 0.004\nhop_s = 0.004\ncoefficients = 1",
         SAMPLES,
     );
-    let times = [0, 1, 2, 500, 501, 502, 503].map(ms);
-    h.send(0, batch("a", &["x"], &times, &[1.0; 7])).unwrap();
+    let times: Vec<i64> = [0, 1, 2].into_iter().chain(500..520).map(ms).collect();
+    h.send(0, batch("a", &["x"], &times, &[1.0; 23])).unwrap();
     h.send(0, batch("a", &["x"], &[ms(400)], &[1.0])).unwrap();
     let summary = h.summary();
     let (out, _) = rows(&h.finish());
     assert_eq!(
         out.iter().map(|r| r.0).collect::<Vec<_>>(),
-        [ms(502)],
-        "one window, after the pause"
+        [502, 506, 510, 514, 518].map(ms),
+        "no window spans the pause"
     );
     assert!(summary.contains("1 samples dropped"), "{summary}");
-    let e = Harness::try_new("features.dft", "window = 8\ncoefficients = 6", SAMPLES)
-        .err()
-        .unwrap();
+}
+
+/// The same settings in seconds give windows of the same duration at any sample rate, and a
+/// duration too short for the asked-for coefficients is refused with the samples it makes.
+#[test]
+fn dft_windows_are_seconds_at_any_rate() {
+    let params = "window_s = 0.008\nhop_s = 0.004\ncoefficients = 6\ntaper = \"rectangular\"";
+    let mut stamps = Vec::new();
+    for period_us in [500, 250] {
+        let mut h = Harness::new("features.dft", params, SAMPLES);
+        let times: Vec<i64> = (0..80).map(|i| i * period_us * 1000).collect();
+        h.send(0, batch("a", &["x"], &times, &[1.0; 80])).unwrap();
+        let (out, _) = rows(&h.finish());
+        let windows = (80 * period_us) as f64 / 4000.0;
+        assert!(
+            out.len() as f64 >= windows - 2.0,
+            "{period_us} µs: {}",
+            out.len()
+        );
+        // A constant's DC magnitude is the samples per window: 16 at 2 kHz, 32 at 4 kHz.
+        assert!((out[0].1[0] - 8000.0 / period_us as f64).abs() < 1e-9);
+        stamps.push(out.iter().map(|r| r.0).take(3).collect::<Vec<_>>());
+    }
+    assert_eq!(stamps[0], stamps[1], "windows 4 ms apart at both rates");
+    let mut h = Harness::new("features.dft", params, SAMPLES);
+    let times: Vec<i64> = (0..40).map(ms).collect();
+    let e = h
+        .send(0, batch("a", &["x"], &times, &[1.0; 40]))
+        .unwrap_err();
     assert!(
-        e.starts_with("coefficients: a window of 8 samples has 5"),
+        e.contains("node `n`: window_s = 0.008 s is 8 samples")
+            && e.contains("give 5 coefficients")
+            && e.contains("at least 0.01 s"),
+        "{e}"
+    );
+}
+
+#[test]
+fn savitzky_golay_half_width_is_seconds_at_the_input_rate() {
+    let params = "method = \"savitzky_golay\"\nhalf_width_s = 0.02\norder = 6";
+    // At 1 kHz 0.02 s is 20 samples a side: enough for order 6, and exact on a cubic.
+    let mut h = Harness::new("signal.derivative", params, SAMPLES);
+    let times: Vec<i64> = (0..100).map(ms).collect();
+    let cubic: Vec<f64> = times.iter().map(|t| (*t as f64 * 1e-9).powi(3)).collect();
+    h.send(0, batch("x", &["a"], &times, &cubic)).unwrap();
+    let (out, _) = rows(&h.finish());
+    assert_eq!(out.len(), 100);
+    for (t, r) in &out {
+        let s = *t as f64 * 1e-9;
+        assert!((r[0] - 3.0 * s * s).abs() < 1e-6, "at {s}: {}", r[0]);
+    }
+    // At 100 Hz it is 2 samples a side: 5 in all, too few for order 6.
+    let mut h = Harness::new("signal.derivative", params, SAMPLES);
+    let times: Vec<i64> = (0..40).map(|i| ms(10 * i)).collect();
+    let e = h
+        .send(0, batch("x", &["a"], &times, &[0.0; 40]))
+        .unwrap_err();
+    assert!(
+        e.contains("node `n`: half_width_s = 0.02 s is 2 samples on each side")
+            && e.contains("order 6")
+            && e.contains("at least 0.03 s"),
+        "{e}"
+    );
+}
+
+#[test]
+fn audio_normalize_subsamples_to_a_rate_at_any_input_rate() {
+    for (period_ns, kept) in [(125_000, 4), (250_000, 2), (500_000, 1)] {
+        let mut h = Harness::new("audio.normalize", "rate_hz = 2000.0", SAMPLES);
+        let times: Vec<i64> = (0..400).map(|i| i * period_ns).collect();
+        let values: Vec<f64> = (0..400).map(|i| (i as f64 * 0.01).sin()).collect();
+        h.send(0, batch("audio", &["mic"], &times, &values))
+            .unwrap();
+        let summary = h.summary();
+        let (out, _) = rows(&h.finish());
+        assert_eq!(out.len(), 400 / kept, "{period_ns} ns");
+        let step = out[1].0 - out[0].0;
+        assert_eq!(step, 500_000, "2 kHz out of {period_ns} ns input");
+        assert_eq!(
+            summary.contains(&format!("one in {kept} kept")),
+            kept > 1,
+            "{summary}"
+        );
+    }
+    let mut h = Harness::new("audio.normalize", "rate_hz = 10.0", SAMPLES);
+    let times: Vec<i64> = (0..40).map(|i| i * 125_000).collect();
+    let e = h
+        .send(0, batch("audio", &["mic"], &times, &[0.0; 40]))
+        .unwrap_err();
+    assert!(
+        e.contains("node `n`: rate_hz = 10 keeps one sample in 800")
+            && e.contains("at most one in 64"),
         "{e}"
     );
 }
@@ -603,15 +690,17 @@ fn every_streaming_node_refuses_a_stream_that_changes_its_channels() {
         ("signal.derivative", ""),
         ("signal.normalize", "std = [1.0, 1.0]"),
         ("audio.normalize", ""),
-        ("features.dft", "window = 4\ncoefficients = 2"),
+        ("features.dft", "window_s = 0.004\ncoefficients = 2"),
         ("stream.merge", ""),
         ("stream.align", "rate_hz = 10.0"),
     ] {
         let mut h = Harness::new(kind, params, SAMPLES);
-        h.send(0, batch("s", &["a", "b"], &[0, 1], &[1.0, 2.0, 3.0, 4.0]))
+        // Enough samples for the nodes that work in seconds to know the sample period.
+        let times: Vec<i64> = (0..20).map(ms).collect();
+        h.send(0, batch("s", &["a", "b"], &times, &[1.0; 40]))
             .unwrap();
         let e = h
-            .send(0, batch("s", &["a", "b", "c"], &[2], &[1.0, 2.0, 3.0]))
+            .send(0, batch("s", &["a", "b", "c"], &[ms(20)], &[1.0, 2.0, 3.0]))
             .unwrap_err();
         assert!(
             e.contains("node `n`") && e.contains("from 2 to 3 channels"),
@@ -716,7 +805,7 @@ fn the_audio_chain_reports_its_artefacts() {
     assert!(result.status.success(), "{stderr}");
     let all = stdout + &stderr;
     assert!(
-        all.contains("8000 samples in, 2000 out; 2 artefacts dropped"),
+        all.contains("8000 samples in, 2000 out (one in 4 kept); 2 artefacts dropped"),
         "{all}"
     );
     let text = std::fs::read_to_string(&out).unwrap();

@@ -138,7 +138,7 @@ fn main() {
         ("signal.lowpass", "cutoff_hz = 8.0"),
         (
             "signal.derivative",
-            "method = \"savitzky_golay\"\nhalf_width = 3\norder = 2",
+            "method = \"savitzky_golay\"\nhalf_width_s = 0.024\norder = 2",
         ),
         ("signal.normalize", "std = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]"),
     ];
@@ -155,12 +155,18 @@ fn main() {
         let click = if i % 100_000 == 5 { 5.0 } else { 0.0 };
         0.3 * (i as f64 * 0.02).sin() + 0.1 * (rng.uniform() - 0.5) + click
     });
+    // 256 and 128 samples of the audio subsampled to a quarter of 44.1 kHz.
+    let dft = format!(
+        "window_s = {}\nhop_s = {}\ncoefficients = 10",
+        256.0 / 11_025.0,
+        128.0 / 11_025.0
+    );
     let audio_chain = [
         (
             "audio.normalize",
-            "rho = 12.0\nfactor = 4\nartefact_threshold = 1.0\nfull_scale = 1.0",
+            "rho = 12.0\nrate_hz = 11025.0\nartefact_threshold = 1.0\nfull_scale = 1.0",
         ),
-        ("features.dft", "window = 256\nhop = 128\ncoefficients = 10"),
+        ("features.dft", dft.as_str()),
     ];
     row(
         "paper 001 audio: artefacts, ÷4 anti-aliased, scale → DFT 256/128, 10 coefficients, 44.1 kHz",
@@ -172,9 +178,9 @@ fn main() {
     let audio_full = [
         (
             "audio.normalize",
-            "rho = 12.0\nfactor = 4\nartefact_threshold = 1.0",
+            "rho = 12.0\nrate_hz = 11025.0\nartefact_threshold = 1.0",
         ),
-        ("features.dft", "window = 256\nhop = 128\ncoefficients = 10"),
+        ("features.dft", dft.as_str()),
     ];
     row(
         "the same with the peak measured over the stream (emitted at its end)",

@@ -10,6 +10,7 @@ mod drivers;
 pub mod features;
 pub mod mask;
 pub mod maths;
+mod period;
 pub mod plan;
 pub mod protocol;
 pub mod replay;

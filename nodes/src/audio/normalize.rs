@@ -1,6 +1,6 @@
 //! `audio.normalize`: the audio preprocessing of paper 001 §3.1. Samples above an artefact
-//! threshold are dropped (each run of them reported as a gap), the rest subsampled by an
-//! integer factor behind an anti-aliasing filter, and scaled so that the amplitudes span
+//! threshold are dropped (each run of them reported as a gap), the rest subsampled to a
+//! chosen rate (an integer step) behind an anti-aliasing filter, and scaled so that the amplitudes span
 //! ±`rho`.
 //!
 //! The paper says only "normalized to a given variance range with respect to the amplitudes
@@ -16,6 +16,7 @@ use segflow::prelude::*;
 
 use crate::batch::check_width;
 use crate::maths::decimate::{Decimator, antialias_taps};
+use crate::period::{ByPeriod, samples_in, shown};
 
 /// Parameters of `audio.normalize`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
@@ -26,16 +27,17 @@ pub struct Params {
     #[serde(default = "default_rho")]
     #[schemars(extend("exclusiveMinimum" = 0.0))]
     pub rho: f64,
-    /// Keep every `factor`-th sample, 1 to 64, behind a low-pass at the new Nyquist
-    /// frequency; default 1 (no subsampling).
-    #[serde(default = "one")]
-    #[schemars(range(min = 1, max = 64))]
-    pub factor: usize,
-    /// Anti-aliasing filter taps on each side of the kept sample; default 8 · factor (no
-    /// filter when factor is 1).
+    /// Subsample to about this rate: every n-th sample is kept, n = round(input rate /
+    /// rate_hz) from 1 to 64, behind a low-pass at the new Nyquist frequency; default: no
+    /// subsampling.
     #[serde(default)]
-    #[schemars(range(min = 1, max = 4096))]
-    pub filter_half_length: Option<usize>,
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub rate_hz: Option<f64>,
+    /// The anti-aliasing filter's reach on each side of a kept sample, in seconds; default 8
+    /// periods of the subsampled rate.
+    #[serde(default)]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub filter_s: Option<f64>,
     /// Samples whose amplitude exceeds this (input units) are recording artefacts: dropped,
     /// counted and reported as gaps; default none.
     #[serde(default)]
@@ -52,9 +54,11 @@ fn default_rho() -> f64 {
     12.0
 }
 
-fn one() -> usize {
-    1
-}
+/// The largest subsampling step.
+const MAX_STEP: usize = 64;
+
+/// Filter taps on each side, at most.
+const MAX_HALF_LENGTH: usize = 4096;
 
 /// What leaves the node, in order (kept until the scale is known when it is measured).
 enum Item {
@@ -80,7 +84,13 @@ impl Decimated {
 pub struct AudioNormalizeNode {
     id: String,
     params: Params,
-    decimator: Decimator,
+    decimator: ByPeriod<Decimator>,
+    stream: Stream,
+}
+
+/// The node's state apart from the subsampler.
+struct Stream {
+    params: Params,
     width: Option<usize>,
     channels: Option<Arc<[Channel]>>,
     stream: String,
@@ -113,7 +123,7 @@ impl NodeKind for AudioNormalizeNode {
     const OUTPUTS: &'static [OutputPort] = &[OutputPort {
         name: "out",
         kind: MessageKind::Samples,
-        doc: "the preprocessed audio, every factor-th kept sample with its own time; a gap for each run of dropped artefacts",
+        doc: "the preprocessed audio: every n-th sample (n from `rate_hz`) with its own time; a gap for each run of dropped artefacts",
     }];
 
     fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
@@ -126,33 +136,69 @@ impl NodeKind for AudioNormalizeNode {
                 return Err(ParamError::field(name, "must be a finite amplitude"));
             }
         }
-        // Without subsampling there is nothing to anti-alias.
-        let half = match params.factor {
-            1 => 0,
-            f => params.filter_half_length.unwrap_or(8 * f),
+        for (name, v) in [("rate_hz", params.rate_hz), ("filter_s", params.filter_s)] {
+            if v.is_some_and(|v| !v.is_finite()) {
+                return Err(ParamError::field(name, "must be a finite number"));
+            }
+        }
+        // Without subsampling there is nothing to anti-alias, nor a period to wait for.
+        let decimator = match params.rate_hz {
+            None => ByPeriod::ready(Decimator::new(1, antialias_taps(1, 0))),
+            Some(_) => ByPeriod::learning(),
         };
         Ok(AudioNormalizeNode {
             id: ctx.node_id.clone(),
-            decimator: Decimator::new(params.factor, antialias_taps(params.factor, half)),
+            decimator,
+            stream: Stream {
+                params: params.clone(),
+                width: None,
+                channels: None,
+                stream: String::new(),
+                artefacts: None,
+                dropped: 0,
+                non_finite: 0,
+                last_t: None,
+                out_of_order: 0,
+                seen: 0,
+                held: Vec::new(),
+                peak: Vec::new(),
+                current: Decimated::default(),
+                sent: 0,
+            },
             params,
-            width: None,
-            channels: None,
-            stream: String::new(),
-            artefacts: None,
-            dropped: 0,
-            non_finite: 0,
-            last_t: None,
-            out_of_order: 0,
-            seen: 0,
-            held: Vec::new(),
-            peak: Vec::new(),
-            current: Decimated::default(),
-            sent: 0,
         })
     }
 }
 
-impl AudioNormalizeNode {
+/// The subsampler for the input's sample period (none when the input has no period or the
+/// node does not subsample).
+fn subsampler(id: &str, params: &Params, period_s: Option<f64>) -> Result<Decimator, NodeError> {
+    let (Some(rate), Some(period)) = (params.rate_hz, period_s) else {
+        return Ok(Decimator::new(1, antialias_taps(1, 0)));
+    };
+    let step = ((1.0 / period / rate).round() as usize).max(1);
+    if step > MAX_STEP {
+        anyhow::bail!(
+            "node `{id}`: rate_hz = {rate} keeps one sample in {step} of this input's {} Hz; at most one in {MAX_STEP}, give a higher rate_hz",
+            shown(1.0 / period)
+        );
+    }
+    let half = match (step, params.filter_s) {
+        (1, _) => 0,
+        (_, Some(reach)) => samples_in(reach, period, 1),
+        (_, None) => 8 * step,
+    };
+    if half > MAX_HALF_LENGTH {
+        anyhow::bail!(
+            "node `{id}`: filter_s = {} s is {half} taps on each side at this input's {} Hz; at most {MAX_HALF_LENGTH}, give a shorter filter_s",
+            params.filter_s.unwrap_or(f64::NAN),
+            shown(1.0 / period)
+        );
+    }
+    Ok(Decimator::new(step, antialias_taps(step, half)))
+}
+
+impl Stream {
     /// Closes the current run of dropped artefacts: a gap from its first to its last sample.
     fn close_artefacts(&mut self) {
         if let Some((from_ns, to_ns)) = self.artefacts.take() {
@@ -183,16 +229,15 @@ impl AudioNormalizeNode {
         }
     }
 
-    fn filter_block(&mut self, times: &[i64], values: &[f64]) {
+    fn filter_block(&mut self, decimator: &mut Decimator, times: &[i64], values: &[f64]) {
         let current = &mut self.current;
-        self.decimator
-            .push_block(times, values, &mut |t, v| current.push(t, v));
+        decimator.push_block(times, values, &mut |t, v| current.push(t, v));
     }
 
     /// The decimator's pending samples, and the end of the current run.
-    fn flush_run(&mut self) {
+    fn flush_run(&mut self, decimator: &mut Decimator) {
         let current = &mut self.current;
-        self.decimator.flush(&mut |t, v| current.push(t, v));
+        decimator.flush(&mut |t, v| current.push(t, v));
         self.keep();
     }
 
@@ -231,18 +276,25 @@ impl AudioNormalizeNode {
     }
 }
 
-impl Node for AudioNormalizeNode {
-    fn process(&mut self, _input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+impl Stream {
+    /// Drops artefacts from one message, subsamples and scales the rest; holds or sends.
+    fn handle(
+        &mut self,
+        id: &str,
+        decimator: &mut Decimator,
+        msg: Message,
+        out: &mut Outputs,
+    ) -> Result<(), NodeError> {
         let Body::Samples(s) = &msg.body else {
             if let Body::Gap(gap) = msg.body {
-                self.flush_run();
+                self.flush_run(decimator);
                 self.close_artefacts();
                 self.held.push(Item::Gap(gap));
                 self.send_if_streaming(out);
             }
             return Ok(());
         };
-        check_width(&mut self.width, &self.id, s.channels.len())?;
+        check_width(&mut self.width, id, s.channels.len())?;
         if self.channels.is_none() {
             self.channels = Some(s.channels.clone());
             self.stream = msg.stream.clone();
@@ -264,7 +316,11 @@ impl Node for AudioNormalizeNode {
                 continue;
             }
             if let Some(start) = run_start.take() {
-                self.filter_block(&s.timestamps_ns[start..i], &s.values[start * w..i * w]);
+                self.filter_block(
+                    decimator,
+                    &s.timestamps_ns[start..i],
+                    &s.values[start * w..i * w],
+                );
             }
             if !in_order {
                 self.out_of_order += 1;
@@ -280,22 +336,22 @@ impl Node for AudioNormalizeNode {
                 Some(run) => run.1 = t,
                 None => {
                     // No filter window spans the hole: what came before goes out first.
-                    self.flush_run();
+                    self.flush_run(decimator);
                     self.artefacts = Some((t, t));
                 }
             }
         }
         if let Some(start) = run_start {
-            self.filter_block(&s.timestamps_ns[start..], &s.values[start * w..]);
+            self.filter_block(decimator, &s.timestamps_ns[start..], &s.values[start * w..]);
         }
         self.last_t = last_t;
         self.keep();
         self.send_if_streaming(out);
         Ok(())
     }
-
-    fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
-        self.flush_run();
+    /// Ends the stream: everything held goes out, scaled.
+    fn finish(&mut self, decimator: &mut Decimator, out: &mut Outputs) -> Result<(), NodeError> {
+        self.flush_run(decimator);
         self.close_artefacts();
         let width = self.width.unwrap_or(0);
         let scale: Vec<f64> = match self.params.full_scale {
@@ -311,11 +367,42 @@ impl Node for AudioNormalizeNode {
         self.send_held(out, &scale);
         Ok(())
     }
+}
+
+impl Node for AudioNormalizeNode {
+    fn process(&mut self, _input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+        self.decimator.process(
+            msg,
+            |period| subsampler(&self.id, &self.params, Some(period)),
+            |decimator, msg| self.stream.handle(&self.id, decimator, msg, out),
+        )
+    }
+
+    fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        // A short input: what was held goes through now, with the period it showed.
+        self.decimator.finish(
+            |period| subsampler(&self.id, &self.params, period),
+            |decimator, msg| self.stream.handle(&self.id, decimator, msg, out),
+        )?;
+        match self.decimator.part_mut() {
+            Some(decimator) => self.stream.finish(decimator, out),
+            None => Ok(()),
+        }
+    }
 
     fn summary(&self) -> Option<String> {
+        let s = &self.stream;
         Some(format!(
-            "{} samples in, {} out; {} artefacts dropped, {} NaN or infinite samples dropped, {} out of order dropped",
-            self.seen, self.sent, self.dropped, self.non_finite, self.out_of_order
+            "{} samples in, {} out{}; {} artefacts dropped, {} NaN or infinite samples dropped, {} out of order dropped",
+            s.seen,
+            s.sent,
+            match self.decimator.part().map_or(1, Decimator::factor) {
+                1 => String::new(),
+                n => format!(" (one in {n} kept)"),
+            },
+            s.dropped,
+            s.non_finite,
+            s.out_of_order
         ))
     }
 }

@@ -5,13 +5,11 @@ use std::collections::VecDeque;
 
 use segflow::prelude::*;
 
-use super::{
-    PERIOD_INTERVALS, Recorded, ThinParams, Thinning, change, check_seconds, check_width,
-    sample_period_s, skipped_note,
-};
+use super::{Recorded, ThinParams, Thinning, change, check_seconds, check_width, skipped_note};
 use crate::maths::changepoint::bocpd::{Bocpd, Rule};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
 use crate::maths::changepoint::{apply_scales, channel_scales, standardize};
+use crate::period::{PERIOD_INTERVALS, sample_period_s};
 
 /// Which detection rule.
 #[derive(

@@ -6,11 +6,12 @@ use segflow::message::{Body, Segment};
 use segflow::prelude::*;
 use serde::Deserialize as _;
 
-use super::{Recorded, ThinParams, Thinning, change, check_seconds, sample_period_s, skipped_note};
+use super::{Recorded, ThinParams, Thinning, change, check_seconds, skipped_note};
 use crate::maths::changepoint::choice::{AnyModel, ModelName, Prior};
 use crate::maths::changepoint::fearnhead::{Fearnhead, Pelt, Segmentation};
 use crate::maths::changepoint::standardize;
 use crate::maths::parallel::{parallel_map, workers};
+use crate::period::sample_period_s;
 
 /// One model or several.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, schemars::JsonSchema)]

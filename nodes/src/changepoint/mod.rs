@@ -75,26 +75,6 @@ impl Recorded {
     }
 }
 
-/// Intervals the sample period is taken from: the median of the stream's first ones, so one
-/// late sample does not set it, and the same whatever the batching.
-pub(crate) const PERIOD_INTERVALS: usize = 16;
-
-/// The sample period in seconds: the median of the first [`PERIOD_INTERVALS`] positive
-/// intervals of `timestamps_ns`; `None` with fewer than two distinct times.
-pub(crate) fn sample_period_s(timestamps_ns: &[i64]) -> Option<f64> {
-    let mut intervals: Vec<i64> = timestamps_ns
-        .windows(2)
-        .map(|w| w[1] - w[0])
-        .filter(|d| *d > 0)
-        .take(PERIOD_INTERVALS)
-        .collect();
-    if intervals.is_empty() {
-        return None;
-    }
-    intervals.sort_unstable();
-    Some(intervals[intervals.len() / 2] as f64 * 1e-9)
-}
-
 /// Settings that thin a detector's change points, shared by every detector kind (flattened
 /// into its parameters).
 #[derive(
@@ -475,14 +455,5 @@ mod thinning_tests {
         };
         let err = bad.check().unwrap_err();
         assert!(format!("{err:?}").contains("min_segment_s"), "{err:?}");
-    }
-
-    #[test]
-    fn the_period_is_the_median_of_the_first_intervals() {
-        let mut t: Vec<i64> = (0..40).map(|i| i * 10_000_000).collect();
-        t[3] += 7_000_000; // one late sample
-        assert_eq!(sample_period_s(&t), Some(0.01));
-        assert_eq!(sample_period_s(&[5]), None);
-        assert_eq!(sample_period_s(&[5, 5, 5]), None);
     }
 }

@@ -7,21 +7,23 @@ use segflow::prelude::*;
 
 use crate::batch::{Rows, check_width};
 use crate::maths::dft::{SlidingDft, Taper};
+use crate::period::{ByPeriod, samples_in, shown};
 
 /// Parameters of `features.dft`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
-    /// Samples per window, 2 to 1048576; default 256.
+    /// Seconds per window, > 0 (2 to 1048576 samples); default 0.064.
     #[serde(default = "default_window")]
-    #[schemars(range(min = 2, max = 1048576))]
-    pub window: usize,
-    /// Samples from one window to the next, ≥ 1; default half the window.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub window_s: f64,
+    /// Seconds from one window to the next, > 0 (at least one sample); default half the
+    /// window.
     #[serde(default)]
-    #[schemars(range(min = 1))]
-    pub hop: Option<usize>,
-    /// Coefficients kept, the lowest frequencies from 0 (DC) up, at most window / 2 + 1;
-    /// default 10.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    pub hop_s: Option<f64>,
+    /// Coefficients kept, the lowest frequencies from 0 (DC) up, at most (samples per
+    /// window) / 2 + 1; default 10.
     #[serde(default = "default_coefficients")]
     #[schemars(range(min = 1))]
     pub coefficients: usize,
@@ -39,9 +41,12 @@ fn default_max_gap() -> f64 {
     0.1
 }
 
-fn default_window() -> usize {
-    256
+fn default_window() -> f64 {
+    0.064
 }
+
+/// The longest window, in samples.
+const MAX_WINDOW: usize = 1 << 20;
 
 fn default_coefficients() -> usize {
     10
@@ -50,11 +55,17 @@ fn default_coefficients() -> usize {
 /// The `features.dft` node.
 pub struct DftNode {
     id: String,
+    params: Params,
+    dft: ByPeriod<SlidingDft>,
+    stream: Stream,
+}
+
+/// What the node sends and counts, apart from the transform.
+struct Stream {
     keep: usize,
-    dft: SlidingDft,
     width: Option<usize>,
     channels: Option<Arc<[Channel]>>,
-    stream: String,
+    name: String,
     last_t: Option<i64>,
     max_gap_ns: i64,
     dropped: u64,
@@ -85,37 +96,92 @@ impl NodeKind for DftNode {
                 "must be a finite duration in seconds",
             ));
         }
-        if params.coefficients > params.window / 2 + 1 {
-            return Err(ParamError::field(
-                "coefficients",
-                format!(
-                    "a window of {} samples has {} coefficients (window / 2 + 1)",
-                    params.window,
-                    params.window / 2 + 1
-                ),
-            ));
+        for (name, v) in [("window_s", Some(params.window_s)), ("hop_s", params.hop_s)] {
+            if v.is_some_and(|v| !v.is_finite()) {
+                return Err(ParamError::field(
+                    name,
+                    "must be a finite duration in seconds",
+                ));
+            }
         }
-        let hop = params.hop.unwrap_or((params.window / 2).max(1));
         Ok(DftNode {
             id: ctx.node_id.clone(),
-            keep: params.coefficients,
-            dft: SlidingDft::new(params.window, hop, params.coefficients, params.taper),
-            width: None,
-            channels: None,
-            stream: String::new(),
-            last_t: None,
-            max_gap_ns: (params.max_gap_s * 1e9) as i64,
-            dropped: 0,
-            rows: Rows::default(),
+            dft: ByPeriod::learning(),
+            stream: Stream {
+                keep: params.coefficients,
+                width: None,
+                channels: None,
+                name: String::new(),
+                last_t: None,
+                max_gap_ns: (params.max_gap_s * 1e9) as i64,
+                dropped: 0,
+                rows: Rows::default(),
+            },
+            params,
         })
     }
 }
 
-impl Node for DftNode {
-    fn process(&mut self, _input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+impl DftNode {
+    /// The transform for the input's sample period (the shortest window that holds the
+    /// coefficients when the input has no period).
+    fn transform(
+        id: &str,
+        params: &Params,
+        period_s: Option<f64>,
+    ) -> Result<SlidingDft, NodeError> {
+        let fewest = (2 * params.coefficients).saturating_sub(2).max(2);
+        let (window, hop) = match period_s {
+            Some(p) => {
+                let window = samples_in(params.window_s, p, 1);
+                (
+                    window,
+                    params
+                        .hop_s
+                        .map_or(window / 2, |h| samples_in(h, p, 1))
+                        .max(1),
+                )
+            }
+            None => (fewest, 1),
+        };
+        if !(2..=MAX_WINDOW).contains(&window) {
+            anyhow::bail!(
+                "node `{id}`: window_s = {} s is {window} samples at this input's sample period ({} s); a window holds 2 to {MAX_WINDOW}",
+                params.window_s,
+                shown(period_s.unwrap_or(f64::NAN))
+            );
+        }
+        if params.coefficients > window / 2 + 1 {
+            anyhow::bail!(
+                "node `{id}`: window_s = {} s is {window} samples at this input's sample period ({} s), which give {} coefficients (samples / 2 + 1), not the {} asked for; give window_s of at least {} s or fewer coefficients",
+                params.window_s,
+                shown(period_s.unwrap_or(f64::NAN)),
+                window / 2 + 1,
+                params.coefficients,
+                shown(fewest as f64 * period_s.unwrap_or(f64::NAN))
+            );
+        }
+        Ok(SlidingDft::new(
+            window,
+            hop,
+            params.coefficients,
+            params.taper,
+        ))
+    }
+}
+
+impl Stream {
+    /// Transforms one message (a gap starts the windows afresh) and sends what is ready.
+    fn handle(
+        &mut self,
+        id: &str,
+        dft: &mut SlidingDft,
+        msg: Message,
+        out: &mut Outputs,
+    ) -> Result<(), NodeError> {
         match &msg.body {
             Body::Samples(s) => {
-                check_width(&mut self.width, &self.id, s.channels.len())?;
+                check_width(&mut self.width, id, s.channels.len())?;
                 let keep = self.keep;
                 let channels = self.channels.get_or_insert_with(|| {
                     s.channels
@@ -126,8 +192,8 @@ impl Node for DftNode {
                         })
                         .collect()
                 });
-                if self.stream.is_empty() {
-                    self.stream = msg.stream.clone();
+                if self.name.is_empty() {
+                    self.name = msg.stream.clone();
                 }
                 let rows = &mut self.rows;
                 for (t, row) in s.rows() {
@@ -137,32 +203,50 @@ impl Node for DftNode {
                         continue;
                     }
                     if self.last_t.is_some_and(|last| t - last > self.max_gap_ns) {
-                        self.dft.restart();
+                        dft.restart();
                     }
                     self.last_t = Some(t);
-                    self.dft.push(t, row, &mut |t, m| rows.push(t, m));
+                    dft.push(t, row, &mut |t, m| rows.push(t, m));
                 }
-                rows.send(out, OUT, &self.stream, channels, s.recv_time_ns);
+                rows.send(out, OUT, &self.name, channels, s.recv_time_ns);
             }
             Body::Gap(_) => {
                 // No window spans a hole.
-                self.dft.restart();
+                dft.restart();
                 out.send(OUT, msg);
             }
             _ => out.send(OUT, msg),
         }
         Ok(())
     }
+}
+
+impl Node for DftNode {
+    fn process(&mut self, _input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+        self.dft.process(
+            msg,
+            |period| Self::transform(&self.id, &self.params, Some(period)),
+            |dft, msg| self.stream.handle(&self.id, dft, msg, out),
+        )
+    }
+
+    fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        // A short input: what was held goes through now, with the period it showed.
+        self.dft.finish(
+            |period| Self::transform(&self.id, &self.params, period),
+            |dft, msg| self.stream.handle(&self.id, dft, msg, out),
+        )
+    }
 
     fn summary(&self) -> Option<String> {
-        let note = if self.dropped > 0 {
+        let note = if self.stream.dropped > 0 {
             format!(
                 "; {} samples dropped (time not after the previous one)",
-                self.dropped
+                self.stream.dropped
             )
         } else {
             String::new()
         };
-        Some(format!("{} windows{note}", self.rows.sent))
+        Some(format!("{} windows{note}", self.stream.rows.sent))
     }
 }

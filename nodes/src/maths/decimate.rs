@@ -64,6 +64,11 @@ impl Decimator {
         }
     }
 
+    /// Input samples per kept one.
+    pub fn factor(&self) -> usize {
+        self.factor
+    }
+
     fn half(&self) -> usize {
         self.taps.len() / 2
     }
