@@ -117,6 +117,57 @@ fn a_bad_graph_is_refused_with_its_location_and_exit_code_2() {
     );
 }
 
+/// A FIFO or a device named as a graph, a settings file or a recording is refused at once
+/// (nothing blocks on it), and so is a CSV whose line never ends.
+#[test]
+fn fifos_devices_and_endless_lines_are_refused_without_hanging() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("pipe.toml");
+    let made = Command::new("mkfifo").arg(&fifo).status().unwrap();
+    assert!(made.success(), "mkfifo");
+    let out = output(segflow_cmd().arg("check").arg(&fifo));
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("it is a FIFO (named pipe), not a regular file"),
+        "{stderr}"
+    );
+    let out = output(segflow_cmd().args(["check", "graphs/demo.toml", "--set-file", "/dev/zero"]));
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("it is a device, not a regular file"),
+        "{stderr}"
+    );
+    let out = output(
+        segflow_cmd()
+            .arg("run")
+            .arg("graphs/demo.toml")
+            .arg("--set")
+            .arg(format!("ft.path={}", fifo.display())),
+    );
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("node `ft` (replay.csv) failed") && stderr.contains("a FIFO"),
+        "{stderr}"
+    );
+    let endless = dir.path().join("endless.csv");
+    let mut body = b"t,fx[N]\n0,".to_vec();
+    body.resize(body.len() + (2 << 20), b'1');
+    std::fs::write(&endless, body).unwrap();
+    let out = output(
+        segflow_cmd()
+            .arg("run")
+            .arg("graphs/demo.toml")
+            .arg("--set")
+            .arg(format!("ft.path={}", endless.display())),
+    );
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("line 2 is longer than 1 MiB"), "{stderr}");
+}
+
 #[test]
 fn a_failing_run_exits_1_naming_the_node() {
     let out = output(segflow_cmd().args([

@@ -397,9 +397,11 @@ async fn a_bad_csv_names_file_line_and_column() {
         .to_string();
     assert!(err.starts_with("node `ft` (replay.csv) failed: "), "{err}");
     assert!(
-        err.contains("ft.csv line 3: column `fx[N]`: expected a number, found `abc`"),
+        err.contains("ft.csv line 3: column `fx[N]`: expected a number, found a cell of 3 characters that is not one"),
         "{err}"
     );
+    // The bad cell's text is not echoed: the file need not be the one the user meant.
+    assert!(!err.contains("abc"), "{err}");
     // The row read before the bad one reached the sink.
     assert_eq!(
         std::fs::read_to_string(dir.path().join("o.csv")).unwrap(),

@@ -6,6 +6,7 @@
 //! those files, reading a stream's CSV, and the per-channel statistics of a dataset that
 //! `signal.normalize` divides by.
 
+use anyhow::Context;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -15,7 +16,7 @@ use segflow::prelude::*;
 /// A stream's CSV file, read a batch of rows at a time.
 pub struct StreamCsv {
     path: PathBuf,
-    reader: csv::Reader<std::fs::File>,
+    reader: csv::Reader<segflow::files::BoundedLines<std::fs::File>>,
     channels: Vec<Channel>,
     record: csv::StringRecord,
 }
@@ -26,15 +27,17 @@ impl StreamCsv {
         let mut reader = csv::ReaderBuilder::new()
             .has_headers(true)
             .flexible(true)
-            .from_path(path)
-            .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", path.display()))?;
+            .from_reader(
+                segflow::files::open_lines(path)
+                    .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", path.display()))?,
+            );
         let headers = reader
             .headers()
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         let first = headers.get(0).map(str::trim).unwrap_or("");
         if first != "t" && first != "t[s]" {
             anyhow::bail!(
-                "{} line 1: the first column must be `t` (time in seconds), found `{first}`",
+                "{} line 1: the first column must be `t` (time in seconds); is it a CSV of a recording?",
                 path.display()
             );
         }
@@ -95,9 +98,9 @@ impl StreamCsv {
                 .filter(|t: &f64| t.is_finite())
                 .ok_or_else(|| {
                     anyhow::anyhow!(
-                        "{}: column `t`: expected a time in seconds, found `{}`",
+                        "{}: column `t`: expected a time in seconds, found {}",
                         location(&self.record),
-                        &self.record[0]
+                        not_a_number(&self.record[0])
                     )
                 })?;
             // The row's values are checked before any is kept, so that the output holds whole
@@ -110,9 +113,10 @@ impl StreamCsv {
                 } else {
                     let parsed = field.parse().map_err(|_| {
                         anyhow::anyhow!(
-                            "{}: column `{}`: expected a number, found `{field}`",
+                            "{}: column `{}`: expected a number, found {}",
                             location(&self.record),
-                            self.channels[j]
+                            self.channels[j],
+                            not_a_number(field)
                         )
                     });
                     match parsed {
@@ -312,7 +316,7 @@ impl Trial {
 /// Refuses labels that parse but make no sense, naming the file, the line of the offending
 /// table and what was expected.
 fn check_labels(labels: &Labels, path: &Path) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let text = segflow::files::read_text(path).unwrap_or_default();
     let at = |table: &str, n: usize| match table_line(&text, table, n) {
         Some(line) => format!("{} line {line}", path.display()),
         None => path.display().to_string(),
@@ -385,12 +389,18 @@ pub fn read_trial_info(dir: &Path) -> anyhow::Result<Option<TrialInfo>> {
 
 /// Parses a TOML file if it exists; an error names the file and the line.
 fn read_optional_toml<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<Option<T>> {
-    let text = match std::fs::read_to_string(path) {
+    let text = match segflow::files::read_text(path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => anyhow::bail!("cannot read {}: {e}", path.display()),
     };
-    toml::from_str(&text).map(Some).map_err(|e| {
+    parse_toml(path, &text).map(Some)
+}
+
+/// Parses a data file's TOML; an error names the file and the line, and shows none of the
+/// file's text (it need not be the file the user meant).
+fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> anyhow::Result<T> {
+    toml::from_str(text).map_err(|e| {
         let line = e
             .span()
             .map(|span| text[..span.start].matches('\n').count() + 1)
@@ -398,6 +408,20 @@ fn read_optional_toml<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Re
             .unwrap_or_default();
         anyhow::anyhow!("{}{line}: {}", path.display(), e.message())
     })
+}
+
+/// What a cell that is not a number holds, without its text (a data file's content is not
+/// echoed: it need not be the file the user meant).
+fn not_a_number(cell: &str) -> String {
+    let hint = if cell.contains(',') {
+        " (a decimal comma?)"
+    } else {
+        ""
+    };
+    format!(
+        "a cell of {} characters that is not one{hint}",
+        cell.chars().count()
+    )
 }
 
 /// The trial folders of a dataset, in name order: its subfolders that hold one of `streams`,
@@ -458,15 +482,10 @@ pub struct DatasetStats {
 impl DatasetStats {
     /// Reads a statistics file.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
+        let text = segflow::files::read_text(path).map_err(|e| {
             anyhow::anyhow!("cannot read the statistics file {}: {e}", path.display())
         })?;
-        toml::from_str(&text).map_err(|e| {
-            anyhow::anyhow!(
-                "{}: not a statistics file written by `segflow stats`: {e}",
-                path.display()
-            )
-        })
+        parse_toml(path, &text).context("not a statistics file written by `segflow stats`")
     }
 
     /// The statistics of `stream`'s `channel`, or an error that says what the file has.

@@ -7,6 +7,7 @@
 //! moves messages between nodes is `segflow-runtime`.
 
 pub mod diagnostic;
+pub mod files;
 pub mod graph;
 pub mod message;
 pub mod node;

@@ -39,7 +39,7 @@ impl Series {
 pub fn load(dir: &Path, name: &str) -> anyhow::Result<Series> {
     let path = dir.join(name).join(format!("{name}.json"));
     let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        segflow::files::read_text(&path).with_context(|| format!("reading {}", path.display()))?;
     let json: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     let series = json["series"]
@@ -70,7 +70,7 @@ pub fn load(dir: &Path, name: &str) -> anyhow::Result<Series> {
     }
     let annotations_path = dir.join("annotations.json");
     let all: BTreeMap<String, BTreeMap<String, Vec<usize>>> = serde_json::from_str(
-        &std::fs::read_to_string(&annotations_path)
+        &segflow::files::read_text(&annotations_path)
             .with_context(|| format!("reading {}", annotations_path.display()))?,
     )
     .with_context(|| format!("parsing {}", annotations_path.display()))?;

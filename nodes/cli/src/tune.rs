@@ -45,7 +45,7 @@ impl GridAxis {
 pub fn read_grid(path: &Path) -> anyhow::Result<Vec<GridAxis>> {
     let name = path.display();
     let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read the grid {name}"))?;
+        segflow::files::read_text(path).with_context(|| format!("cannot read the grid {name}"))?;
     let table: toml::Table = toml::from_str(&text)
         .map_err(|e| anyhow::anyhow!("grid {name}: {}", e.to_string().trim_end()))?;
     let mut axes = Vec::new();

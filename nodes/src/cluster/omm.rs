@@ -239,7 +239,7 @@ impl Scaling {
 
 impl Models {
     fn load(path: &std::path::Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read it: {e}"))?;
+        let text = segflow::files::read_text(path).map_err(|e| format!("cannot read it: {e}"))?;
         let file: ModelFile = toml::from_str(&text).map_err(|e| e.message().to_owned())?;
         let omm = toml::to_string(&file.omm).map_err(|e| e.to_string())?;
         let set = OmmSet::from_toml_str(&omm).map_err(|e| e.to_string())?;

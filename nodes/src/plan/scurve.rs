@@ -191,7 +191,7 @@ impl ScurveNode {
             return Ok((channels.to_vec(), rows));
         }
         let path = self.params.file.clone().expect("checked in build");
-        let text = std::fs::read_to_string(&path).map_err(|e| {
+        let text = segflow::files::read_text(&path).map_err(|e| {
             anyhow::anyhow!(
                 "node `{}`: cannot read the subgoals file {}: {e}",
                 self.id,

@@ -149,8 +149,10 @@ impl ReplayWavNode {
 impl Node for ReplayWavNode {
     fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
         let path = &self.params.path;
-        let reader = hound::WavReader::open(path)
-            .map_err(|e| anyhow::anyhow!("cannot open {} as WAV: {e}", path.display()))?;
+        let file = segflow::files::open_regular(path)
+            .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", path.display()))?;
+        let reader = hound::WavReader::new(std::io::BufReader::new(file))
+            .map_err(|e| anyhow::anyhow!("cannot read {} as WAV: {e}", path.display()))?;
         let spec = reader.spec();
         if spec.sample_rate == 0 {
             anyhow::bail!(
@@ -252,7 +254,7 @@ mod tests {
         let rows = play(&format!("{params}\nstart_s = 0.0")).unwrap();
         assert_eq!(rows[0].0, 0);
         let e = play("path = \"/nonexistent.wav\"").unwrap_err();
-        assert!(e.contains("cannot open /nonexistent.wav as WAV"), "{e}");
+        assert!(e.contains("cannot open /nonexistent.wav"), "{e}");
         // The sample rate and byte rate fields of the header (bytes 24..32) set to 0.
         let mut bytes = std::fs::read(&path).unwrap();
         bytes[24..32].fill(0);

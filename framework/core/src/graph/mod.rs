@@ -47,7 +47,7 @@ pub fn load_file(
     links: Links,
 ) -> Result<Graph, LoadError> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| LoadError {
+    let text = crate::files::read_text(path).map_err(|e| LoadError {
         sources: Sources::default(),
         diagnostics: vec![
             Diagnostic::new(format!("cannot read graph file {name}: {e}"), None)

@@ -218,7 +218,7 @@ impl Override {
     /// `segflow tune` writes as the best setting).
     pub fn from_file(path: &std::path::Path) -> Result<Vec<Self>, String> {
         let name = path.display();
-        let text = std::fs::read_to_string(path)
+        let text = crate::files::read_text(path)
             .map_err(|e| format!("cannot read the settings file {name}: {e}"))?;
         let table: toml::Table = toml::from_str(&text)
             .map_err(|e| format!("settings file {name}: {}", e.to_string().trim_end()))?;
@@ -470,7 +470,7 @@ impl Reader {
                 );
                 continue;
             }
-            let text = match std::fs::read_to_string(&path) {
+            let text = match crate::files::read_text(&path) {
                 Ok(t) => t,
                 Err(e) => {
                     self.diags.push(

@@ -123,7 +123,7 @@ pub struct DatasetReport {
 /// Whether `graph`'s node `source` is a `replay.dataset` (read, not checked: the checks come
 /// with the evaluation that follows, and report their own mistakes).
 pub fn is_dataset_graph(graph: &Path) -> bool {
-    let Ok(text) = std::fs::read_to_string(graph) else {
+    let Ok(text) = segflow::files::read_text(graph) else {
         return false;
     };
     segflow::graph::spec::parse(&graph.display().to_string(), &text, &[]).is_ok_and(|parsed| {
@@ -298,7 +298,7 @@ impl DatasetMethod {
         let subgoals = match &self.subgoals {
             Some(node) => {
                 let path = files.path(node, "toml");
-                let text = std::fs::read_to_string(&path).with_context(|| {
+                let text = segflow::files::read_text(&path).with_context(|| {
                     format!("node `{node}` wrote no subgoals to {}", path.display())
                 })?;
                 Some(

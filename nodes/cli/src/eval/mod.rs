@@ -554,13 +554,12 @@ fn read_stage(path: &Path) -> anyhow::Result<StageOutput> {
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .flexible(true)
-        .from_path(path)
-        .with_context(|| {
+        .from_reader(segflow::files::open_lines(path).with_context(|| {
             format!(
                 "the graph wrote nothing to {} (is the sink wired to a detector?)",
                 path.display()
             )
-        })?;
+        })?);
     let names: Vec<String> = reader
         .headers()
         .with_context(|| format!("cannot read {}", path.display()))?

@@ -42,7 +42,7 @@ pub fn check(
 
 /// The `streams` of node `source` when it is a `replay.trial`, and every node of the graph.
 fn wanted_streams(graph: &Path, overrides: &[Override]) -> Option<(Vec<String>, Vec<NodeSpec>)> {
-    let text = std::fs::read_to_string(graph).ok()?;
+    let text = segflow::files::read_text(graph).ok()?;
     let parsed =
         segflow::graph::spec::parse(&graph.display().to_string(), &text, overrides).ok()?;
     let source = parsed

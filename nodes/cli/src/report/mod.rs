@@ -598,8 +598,10 @@ fn csv_panel(trial: &Trial, name: &str) -> anyhow::Result<Panel> {
 /// A WAV stream's first channel, scaled to ±1, on the trial clock from the stream's start.
 fn wav_panel(trial: &Trial, name: &str) -> anyhow::Result<Panel> {
     let path = trial.dir.join(format!("{name}.wav"));
-    let mut reader =
-        hound::WavReader::open(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let file = segflow::files::open_regular(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let mut reader = hound::WavReader::new(std::io::BufReader::new(file))
+        .with_context(|| format!("cannot read {} as WAV", path.display()))?;
     let spec = reader.spec();
     let scale = match spec.sample_format {
         hound::SampleFormat::Float => 1.0,
