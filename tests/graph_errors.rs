@@ -713,3 +713,43 @@ fn a_nan_or_infinite_parameter_without_a_declared_range() {
         ],
     );
 }
+
+/// A graph may include files of its own folder and below; one outside (`../`, an absolute
+/// path) only when the user allows it, from the library or the command line.
+#[test]
+fn an_include_outside_the_graph_folder_needs_the_users_word() {
+    let method = "[graph]\ninclude = [\"../shared.toml\"]\n\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"o.csv\"\ninput = \"lpf.out\"\n";
+    let (dir, loaded) = load_with_includes(&[("graphs/m.toml", method), ("shared.toml", SHARED)]);
+    let problems = loaded.expect_err("an include outside the folder is refused");
+    assert!(
+        problems[0].contains("m.toml:2:12:")
+            && problems[0].contains("shared.toml is outside the graph's folder")
+            && problems[0].contains("--allow-outside-includes"),
+        "{problems:#?}"
+    );
+    let graph_file = dir.path().join("graphs/m.toml");
+    let allowed = segflow::graph::load_file_with(
+        &graph_file,
+        &[],
+        &registry(),
+        segflow::graph::Links::Verify,
+        segflow::graph::Includes::Anywhere,
+    )
+    .map_err(|e| e.messages());
+    assert_eq!(allowed.expect("allowed").nodes.len(), 3);
+    let out = crate::support::output(
+        std::process::Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .arg("check")
+            .arg(&graph_file)
+            .arg("--allow-outside-includes"),
+    );
+    let (stdout, stderr) = crate::support::text(&out);
+    assert!(out.status.success(), "{stdout}{stderr}");
+    let out = crate::support::output(
+        std::process::Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .arg("check")
+            .arg(&graph_file),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(crate::support::text(&out).1.contains("is outside the graph's folder"));
+}

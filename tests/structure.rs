@@ -637,7 +637,7 @@ fn eval_shipped(graph: &str, dataset: &Path) -> serde_json::Value {
 fn the_shipped_structure_graphs_run_on_the_demo_data() {
     let demo = support::workspace().join("data/demo");
     let report = eval_shipped(
-        "graphs/subgoals/peg_in_hole.toml",
+        "graphs/sugawara/subgoals.toml",
         &demo.join("peg_in_hole"),
     );
     let goals = &report["subgoals"];

@@ -30,6 +30,10 @@ pub struct GraphArgs {
     /// `[zenoh.<machine>]` settings apply on top, and links between machines are not verified.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+    /// Let the graph include files outside its own folder (by default an include must be in
+    /// the graph file's folder or below it).
+    #[arg(long)]
+    pub allow_outside_includes: bool,
 }
 
 impl GraphArgs {
@@ -46,7 +50,12 @@ impl GraphArgs {
             Some(_) => graph::Links::Trust,
             None => graph::Links::Verify,
         };
-        graph::load_file(&self.graph, &overrides, registry, links).map_err(CliError::Graph)
+        let includes = match self.allow_outside_includes {
+            true => graph::Includes::Anywhere,
+            false => graph::Includes::WithinFolder,
+        };
+        graph::load_file_with(&self.graph, &overrides, registry, links, includes)
+            .map_err(CliError::Graph)
     }
 }
 

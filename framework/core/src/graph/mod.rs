@@ -15,7 +15,7 @@ use crate::registry::Registry;
 
 pub use check::{CheckedNode, Graph, Links, Wire};
 pub use plan::{DEFAULT_MACHINE, Deployment, PlannedNode};
-pub use spec::{GraphSpec, NodeSpec, Override, QueuePolicy};
+pub use spec::{GraphSpec, Includes, NodeSpec, Override, QueuePolicy};
 
 /// Parses and checks graph text (`name` is used in messages).
 pub fn load_str(
@@ -39,12 +39,23 @@ pub fn load_str_with(
     check::check_with(parsed, registry, links)
 }
 
-/// Reads, parses and checks a graph file.
+/// Reads, parses and checks a graph file (its includes within its folder).
 pub fn load_file(
     path: &Path,
     overrides: &[Override],
     registry: &Registry,
     links: Links,
+) -> Result<Graph, LoadError> {
+    load_file_with(path, overrides, registry, links, Includes::default())
+}
+
+/// [`load_file`], choosing which files the graph may include.
+pub fn load_file_with(
+    path: &Path,
+    overrides: &[Override],
+    registry: &Registry,
+    links: Links,
+    includes: Includes,
 ) -> Result<Graph, LoadError> {
     let name = path.display().to_string();
     let text = crate::files::read_text(path).map_err(|e| LoadError {
@@ -54,5 +65,6 @@ pub fn load_file(
                 .expected("a readable TOML file"),
         ],
     })?;
-    load_str_with(&name, &text, overrides, registry, links)
+    let parsed = spec::parse_with(&name, &text, overrides, includes)?;
+    check::check_with(parsed, registry, links)
 }

@@ -290,6 +290,17 @@ struct NodeTable {
     fields: toml::Table,
 }
 
+/// Which files a graph may include.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Includes {
+    /// Only files in the graph file's folder and its subfolders: a graph from elsewhere cannot
+    /// make segflow read (and quote in its errors) a file outside them.
+    #[default]
+    WithinFolder,
+    /// Any file: the user said so on the command line.
+    Anywhere,
+}
+
 /// What stage 1 gathers over the graph file, its includes and the overrides.
 #[derive(Default)]
 struct Reader {
@@ -298,15 +309,39 @@ struct Reader {
     diags: Vec<Diagnostic>,
     /// The files being read, to refuse an include cycle.
     chain: Vec<PathBuf>,
+    /// The folder includes must stay in, unless they may be anywhere.
+    folder: Option<PathBuf>,
 }
 
-/// Parses graph text. `file_name` is used in messages and as the default graph name.
+/// Parses graph text. `file_name` is used in messages, as the default graph name and as the
+/// place includes are relative to (and, by default, must stay within).
 pub fn parse(
     file_name: &str,
     text: &str,
     overrides: &[Override],
 ) -> Result<ParsedGraph, LoadError> {
-    let mut r = Reader::default();
+    parse_with(file_name, text, overrides, Includes::default())
+}
+
+/// [`parse`], choosing which files the graph may include.
+pub fn parse_with(
+    file_name: &str,
+    text: &str,
+    overrides: &[Override],
+    includes: Includes,
+) -> Result<ParsedGraph, LoadError> {
+    let mut r = Reader {
+        folder: match includes {
+            Includes::WithinFolder => Some(canonical(
+                Path::new(file_name)
+                    .parent()
+                    .filter(|p| !p.as_os_str().is_empty())
+                    .unwrap_or(Path::new(".")),
+            )),
+            Includes::Anywhere => None,
+        },
+        ..Reader::default()
+    };
     let Some(Layer { mut root, nodes }) = r.read_layer(file_name, text) else {
         return Err(r.fail());
     };
@@ -463,6 +498,26 @@ impl Reader {
             let path = dir.join(include);
             let name = path.display().to_string();
             let at = own.value(&format!("graph.include[{i}]"));
+            let outside = match (&self.folder, std::fs::canonicalize(&path)) {
+                (Some(folder), Ok(real)) => !real.starts_with(folder),
+                // A file that is not there is reported as unreadable below.
+                _ => false,
+            };
+            if let (true, Some(folder)) = (outside, &self.folder) {
+                self.diags.push(
+                    Diagnostic::new(
+                        format!(
+                            "{name} is outside the graph's folder {}",
+                            folder.display()
+                        ),
+                        at,
+                    )
+                    .expected(
+                        "an include in the graph file's folder or below it; to read this one anyway, give --allow-outside-includes",
+                    ),
+                );
+                continue;
+            }
             if self.chain.contains(&canonical(&path)) {
                 self.diags.push(
                     Diagnostic::new(format!("{name} includes itself, through {file_name}"), at)
