@@ -751,5 +751,9 @@ fn an_include_outside_the_graph_folder_needs_the_users_word() {
             .arg(&graph_file),
     );
     assert_eq!(out.status.code(), Some(2));
-    assert!(crate::support::text(&out).1.contains("is outside the graph's folder"));
+    assert!(
+        crate::support::text(&out)
+            .1
+            .contains("is outside the graph's folder")
+    );
 }

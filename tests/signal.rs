@@ -887,3 +887,27 @@ fn align_sends_a_hole_both_inputs_have_once_and_in_time_order() {
         );
     }
 }
+
+/// The ranges a kind's schema declares hold however the node is built (here straight from the
+/// registry, as an embedding program or a test builds it), not only after `check`.
+#[test]
+fn declared_ranges_hold_when_a_node_is_built_without_check() {
+    let e = Harness::try_new("signal.lowpass", "cutoff_hz = -1.0", SAMPLES)
+        .err()
+        .unwrap();
+    assert!(
+        e.starts_with("cutoff_hz: -1.0 is out of range; expected a value >"),
+        "{e}"
+    );
+    let e = Harness::try_new("features.dft", "window_s = 0.01\ncoefficients = 0", SAMPLES)
+        .err()
+        .unwrap();
+    assert!(e.starts_with("coefficients: 0 is out of range"), "{e}");
+    let e = Harness::try_new("audio.normalize", "rate_hz = nan", SAMPLES)
+        .err()
+        .unwrap();
+    assert!(
+        e.starts_with("rate_hz: holds NaN, which is not a number a node can use"),
+        "{e}"
+    );
+}

@@ -74,6 +74,53 @@ impl ParamDoc {
     }
 }
 
+/// Why a parameter's value is refused whatever the kind: out of its declared range, or not
+/// a finite number.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Refusal {
+    /// What is wrong, to follow "parameter `p`".
+    pub problem: String,
+    /// What was expected.
+    pub expected: String,
+}
+
+impl ParamDoc {
+    /// Checks `value` against what the schema declares (its range) and what no node can use
+    /// (NaN, infinities, anywhere in it): [`crate::graph::check`] and every build of a node
+    /// apply this same rule.
+    pub fn refuse(&self, value: &toml::Value) -> Option<Refusal> {
+        if let Some(bad) = non_finite(value) {
+            return Some(Refusal {
+                problem: format!("holds {bad}, which is not a number a node can use"),
+                expected: "finite numbers (no nan, inf or -inf)".to_owned(),
+            });
+        }
+        let number = value.as_float().or(value.as_integer().map(|i| i as f64));
+        match number.map(|v| self.check_range(v)) {
+            Some(Err(expected)) => Some(Refusal {
+                problem: format!("= {value} is out of range"),
+                expected,
+            }),
+            _ => None,
+        }
+    }
+}
+
+/// The first NaN or infinity in `value`, looked for without recursion (a value can nest
+/// deeply).
+fn non_finite(value: &toml::Value) -> Option<f64> {
+    let mut stack = vec![value];
+    while let Some(v) = stack.pop() {
+        match v {
+            toml::Value::Float(f) if !f.is_finite() => return Some(*f),
+            toml::Value::Array(items) => stack.extend(items.iter().rev()),
+            toml::Value::Table(table) => stack.extend(table.values().rev()),
+            _ => {}
+        }
+    }
+    None
+}
+
 /// The parameters of one node kind.
 #[derive(Debug, Clone, Default)]
 pub struct ParamSchema {

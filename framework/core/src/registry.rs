@@ -157,12 +157,26 @@ pub struct KindInfo {
 }
 
 impl KindInfo {
-    /// Builds a node of this kind from its parameter table.
+    /// Builds a node of this kind from its parameter table, refusing values outside the
+    /// schema's ranges.
     pub fn build(
         &self,
         params: toml::Table,
         ctx: &BuildContext,
     ) -> Result<Box<dyn Node>, ParamError> {
+        // The declared ranges hold however the node is built, not only after `check`.
+        for (key, value) in &params {
+            if let Some(refusal) = self.params.get(key).and_then(|doc| doc.refuse(value)) {
+                return Err(ParamError::field(
+                    key,
+                    format!(
+                        "{}; expected {}",
+                        refusal.problem.trim_start_matches("= "),
+                        refusal.expected
+                    ),
+                ));
+            }
+        }
         (self.build)(params, ctx)
     }
 

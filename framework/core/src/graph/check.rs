@@ -235,30 +235,13 @@ impl Checker<'_> {
                 let wires = self.wirings(&path, port, value);
                 fields.wires.extend(wires);
             } else if let Some(doc) = info.params.get(key) {
-                if let Some(v) = value.as_float().or(value.as_integer().map(|i| i as f64))
-                    && let Err(expected) = doc.check_range(v)
-                {
+                if let Some(refusal) = doc.refuse(value) {
                     self.diags.push(
                         Diagnostic::new(
-                            format!(
-                                "node `{}`: parameter `{key}` = {value} is out of range",
-                                node.id
-                            ),
+                            format!("node `{}`: parameter `{key}` {}", node.id, refusal.problem),
                             self.spans.value(&path),
                         )
-                        .expected(expected),
-                    );
-                } else if let Some(bad) = non_finite(value) {
-                    self.diags.push(
-                        Diagnostic::new(
-                            format!(
-                                "node `{}`: parameter `{key}` holds {bad}, which is not a number \
-                                 a node can use",
-                                node.id
-                            ),
-                            self.spans.value(&path),
-                        )
-                        .expected("finite numbers (no nan, inf or -inf)"),
+                        .expected(refusal.expected),
                     );
                 }
                 fields.params.insert(key.clone(), value.clone());
@@ -591,21 +574,6 @@ fn no_such_output(consumer: &str, w: &PendingWire, producer: &Draft, port: &str)
         format!("one of: {}", outs.iter().map(|o| format!("{from_node}.{o}")).collect::<Vec<_>>().join(", "))
     })
     .did_you_mean(closest(port, outs.iter().copied()).map(|o| format!("{from_node}.{o}")).as_deref())
-}
-
-/// The first NaN or infinity in a parameter value, arrays and tables included (searched with
-/// a stack of its own, however deeply the value nests).
-fn non_finite(value: &toml::Value) -> Option<f64> {
-    let mut stack = vec![value];
-    while let Some(v) = stack.pop() {
-        match v {
-            toml::Value::Float(f) if !f.is_finite() => return Some(*f),
-            toml::Value::Array(items) => stack.extend(items.iter().rev()),
-            toml::Value::Table(table) => stack.extend(table.values().rev()),
-            _ => {}
-        }
-    }
-    None
 }
 
 /// The wiring as petgraph; node weights are positions in `nodes`.
