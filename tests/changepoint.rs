@@ -339,7 +339,7 @@ fn bad_detector_parameters_are_named() {
         (
             "graphs/changepoint/fearnhead.toml",
             "detector.segment_s=nan",
-            "out of range",
+            "parameter `segment_s` holds NaN, which is not a number a node can use",
         ),
         (
             "graphs/changepoint/bocpd.toml",

@@ -162,7 +162,7 @@ fn the_task_structure_reports_draw_paper_000_fig_16_and_paper_001_fig_6_and_rend
     let dir = tempfile::tempdir().unwrap();
     let subgoals = dir.path().join("subgoals.html");
     eval_report(
-        &["graphs/sugawara/subgoals.toml"],
+        &["graphs/subgoals/peg_in_hole.toml"],
         "data/demo/peg_in_hole",
         &subgoals,
     );

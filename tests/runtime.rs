@@ -277,9 +277,18 @@ async fn a_failing_node_is_named_and_downstream_still_flushes() {
         } else {
             "refused message 10"
         };
-        assert_eq!(text, format!("node `bad` (test.faulty) failed: {cause}"));
-        // The nine messages before the failure reached the file.
-        assert_eq!(lines(&dir.path().join("out.csv")).len(), 1 + 9);
+        let out = dir.path().join("out.csv");
+        assert_eq!(
+            text,
+            format!(
+                "node `bad` (test.faulty) failed: {cause}\nwhat the nodes did:\n  sink: wrote 9 rows to {}.partial ({} is as it was: the run failed)",
+                out.display(),
+                out.display()
+            )
+        );
+        // The nine messages before the failure reached the file, kept beside the output.
+        assert_eq!(lines(&dir.path().join("out.csv.partial")).len(), 1 + 9);
+        assert!(!out.exists());
     }
 }
 
@@ -381,6 +390,34 @@ async fn a_multi_input_sink_waits_for_every_stream() {
     assert_eq!(lines(&dir.path().join("out.jsonl")).len(), 120);
 }
 
+/// A full disk (here /dev/full behind the sink's working file) fails the run naming the sink,
+/// the file and how many of its lines are whole; the earlier output stays as it was.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_full_disk_names_the_sink_and_what_is_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("ft.csv");
+    std::fs::write(&input, "t,fx[N]\n0,1\n0.008,2\n").unwrap();
+    let out = dir.path().join("o.csv");
+    std::fs::write(&out, "earlier\n").unwrap();
+    std::os::unix::fs::symlink("/dev/full", dir.path().join("o.csv.partial")).unwrap();
+    let graph = format!(
+        "[nodes.ft]\nkind = \"replay.csv\"\npath = \"{}\"\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}\"\ninput = \"ft.out\"\n",
+        input.display(),
+        out.display()
+    );
+    let err = run_text(&graph, &[], StopSignal::new())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.starts_with("node `sink` (sink.csv) failed: writing ")
+            && err.contains("o.csv.partial: No space left on device")
+            && err.contains("it holds the first 0 lines, each whole"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "earlier\n");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_csv_names_file_line_and_column() {
     let dir = tempfile::tempdir().unwrap();
@@ -402,10 +439,25 @@ async fn a_bad_csv_names_file_line_and_column() {
     );
     // The bad cell's text is not echoed: the file need not be the one the user meant.
     assert!(!err.contains("abc"), "{err}");
-    // The row read before the bad one reached the sink.
+    // The row read before the bad one reached the sink, whose file stays aside: the run
+    // failed, so an earlier o.csv is not replaced by a partial one.
+    assert!(err.contains("what the nodes did:\n  ft: "), "{err}");
+    assert!(
+        err.contains("sink: wrote 1 rows to ")
+            && err.contains("o.csv is as it was: the run failed"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("o.csv.partial")).unwrap(),
+        "t,fx[N]\n0,1\n"
+    );
+    assert!(!dir.path().join("o.csv").exists());
+    std::fs::write(dir.path().join("o.csv"), "earlier\n").unwrap();
+    run_text(&graph, &[], StopSignal::new()).await.unwrap_err();
     assert_eq!(
         std::fs::read_to_string(dir.path().join("o.csv")).unwrap(),
-        "t,fx[N]\n0,1\n"
+        "earlier\n",
+        "a failed run leaves the earlier file as it was"
     );
 
     std::fs::write(&input, "time,fx[N]\n0,1\n").unwrap();

@@ -636,7 +636,10 @@ fn eval_shipped(graph: &str, dataset: &Path) -> serde_json::Value {
 #[test]
 fn the_shipped_structure_graphs_run_on_the_demo_data() {
     let demo = support::workspace().join("data/demo");
-    let report = eval_shipped("graphs/sugawara/subgoals.toml", &demo.join("peg_in_hole"));
+    let report = eval_shipped(
+        "graphs/subgoals/peg_in_hole.toml",
+        &demo.join("peg_in_hole"),
+    );
     let goals = &report["subgoals"];
     assert!(!goals["subgoal"].as_array().unwrap().is_empty(), "{report}");
     assert_eq!(goals["demonstrations"], 3);

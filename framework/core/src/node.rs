@@ -53,6 +53,13 @@ pub trait Node: Send {
         Ok(())
     }
 
+    /// Called instead of [`Node::finish`] when another node failed: a node that replaces an
+    /// earlier result (a sink's file) keeps what it has aside instead. By default the same
+    /// as `finish`, so the rest of the graph still drains.
+    fn abandon(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        self.finish(out)
+    }
+
     /// One line for the end-of-run summary, e.g. where a sink wrote its output.
     fn summary(&self) -> Option<String> {
         None
@@ -196,9 +203,17 @@ impl Outputs {
     }
 }
 
-/// Asks the sources to stop; the rest of the graph then drains and flushes.
+/// Asks the sources to stop; the rest of the graph then drains and flushes. Raised by a
+/// failing node, it also says the run failed, so that sinks keep what they wrote aside instead
+/// of replacing earlier results with a partial one ([`Node::abandon`]).
 #[derive(Debug, Clone, Default)]
-pub struct StopSignal(Arc<AtomicBool>);
+pub struct StopSignal(Arc<StopState>);
+
+#[derive(Debug, Default)]
+struct StopState {
+    requested: AtomicBool,
+    failed: AtomicBool,
+}
 
 impl StopSignal {
     /// A signal not yet raised.
@@ -207,11 +222,20 @@ impl StopSignal {
     }
     /// Raises it.
     pub fn request(&self) {
-        self.0.store(true, Ordering::SeqCst);
+        self.0.requested.store(true, Ordering::SeqCst);
     }
     /// Whether it was raised.
     pub fn is_requested(&self) -> bool {
-        self.0.load(Ordering::SeqCst)
+        self.0.requested.load(Ordering::SeqCst)
+    }
+    /// Raises it because a node failed.
+    pub fn fail(&self) {
+        self.0.failed.store(true, Ordering::SeqCst);
+        self.request();
+    }
+    /// Whether a node failed.
+    pub fn has_failed(&self) -> bool {
+        self.0.failed.load(Ordering::SeqCst)
     }
 }
 

@@ -97,7 +97,7 @@ pub enum RunError {
         message: String,
     },
     /// A node failed while running.
-    #[error("node `{node}` ({kind}) failed: {cause:#}")]
+    #[error("node `{node}` ({kind}) failed: {cause:#}{}", done_before(done))]
     Node {
         /// Node id.
         node: String,
@@ -105,6 +105,8 @@ pub enum RunError {
         kind: String,
         /// What went wrong.
         cause: NodeError,
+        /// Each node's summary when the run ended (what the sinks wrote, and where).
+        done: Vec<(String, String)>,
     },
     /// Zenoh could not be set up.
     #[error("Zenoh: {0:#}")]
@@ -498,7 +500,11 @@ fn drive(
             check_sent(out)?;
         }
     }
-    node.finish(out)?;
+    if stop.has_failed() {
+        node.abandon(out)?;
+    } else {
+        node.finish(out)?;
+    }
     check_sent(out)
 }
 
@@ -564,20 +570,42 @@ async fn join(handles: Vec<tokio::task::JoinHandle<NodeOutcome>>) -> Vec<NodeOut
     outcomes
 }
 
-/// The first failed node, each failure logged.
+/// The first failed node, with what every node had done; later failures are logged (the
+/// first is the run's error, printed once by whoever handles it).
 fn first_failure(outcomes: Vec<NodeOutcome>) -> Option<RunError> {
+    let done: Vec<(String, String)> = outcomes
+        .iter()
+        .filter_map(|o| Some((o.id.clone(), o.summary.clone()?)))
+        .collect();
     let mut first = None;
     for o in outcomes {
         if let Err(cause) = o.result {
-            tracing::error!("node `{}` ({}) failed: {cause:#}", o.id, o.kind);
-            first.get_or_insert(RunError::Node {
-                node: o.id,
-                kind: o.kind,
-                cause,
-            });
+            match first {
+                None => {
+                    first = Some(RunError::Node {
+                        node: o.id,
+                        kind: o.kind,
+                        cause,
+                        done: done.clone(),
+                    })
+                }
+                Some(_) => tracing::error!("node `{}` ({}) failed too: {cause:#}", o.id, o.kind),
+            }
         }
     }
     first
+}
+
+/// The nodes' summaries after a failure, one line each.
+fn done_before(done: &[(String, String)]) -> String {
+    if done.is_empty() {
+        return String::new();
+    }
+    let lines: Vec<String> = done
+        .iter()
+        .map(|(id, s)| format!("\n  {id}: {s}"))
+        .collect();
+    format!("\nwhat the nodes did:{}", lines.concat())
 }
 
 /// Starts supervising the program of an external node. When it fails for good, end-of-stream
@@ -602,7 +630,7 @@ fn start_program(
     Ok(tokio::task::spawn_blocking(move || {
         let result = external::supervise(&id, &params, is_source, handoff, &stop);
         if result.is_err() {
-            stop.request();
+            stop.fail();
             let end = wire::encode(&Message::new(&id, Body::EndOfStream));
             for key in &keys {
                 if let Ok(bytes) = &end
@@ -1100,7 +1128,8 @@ fn spawn_nodes(
             }))
             .unwrap_or_else(|e| Err(anyhow::anyhow!("panicked: {}", panic_message(e.as_ref()))));
             if result.is_err() {
-                stop.request();
+                // Before end-of-stream goes out, so that the sinks downstream know.
+                stop.fail();
             }
             // Downstream nodes finish and flush even when this one failed.
             p.out.end_all();

@@ -181,7 +181,11 @@ impl Node for SinkCsvNode {
     }
 
     fn finish(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
-        self.file.take().map_or(Ok(()), OutputFile::commit)
+        self.file.as_mut().map_or(Ok(()), OutputFile::commit)
+    }
+
+    fn abandon(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        self.file.as_mut().map_or(Ok(()), OutputFile::keep_aside)
     }
 
     fn summary(&self) -> Option<String> {
@@ -193,7 +197,9 @@ impl Node for SinkCsvNode {
         Some(format!(
             "wrote {} rows to {}{gaps}",
             self.rows,
-            self.path.display()
+            self.file
+                .as_ref()
+                .map_or_else(|| self.path.display().to_string(), OutputFile::place)
         ))
     }
 }

@@ -119,14 +119,20 @@ impl Node for SinkJsonlNode {
     }
 
     fn finish(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
-        self.file.take().map_or(Ok(()), OutputFile::commit)
+        self.file.as_mut().map_or(Ok(()), OutputFile::commit)
+    }
+
+    fn abandon(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        self.file.as_mut().map_or(Ok(()), OutputFile::keep_aside)
     }
 
     fn summary(&self) -> Option<String> {
         Some(format!(
             "wrote {} lines to {}",
             self.lines,
-            self.path.display()
+            self.file
+                .as_ref()
+                .map_or_else(|| self.path.display().to_string(), OutputFile::place)
         ))
     }
 }

@@ -12,13 +12,30 @@ use std::time::{Duration, Instant};
 use segflow::prelude::*;
 
 /// A buffered output file, written as `PATH.partial` and renamed to `PATH` when the sink
-/// finishes: a run that dies leaves the previous `PATH` as it was, and what it wrote in
-/// `PATH.partial`, flushed at least once a second (a killed run loses at most a second).
+/// finishes: a run that dies or fails leaves the previous `PATH` as it was, and what it wrote
+/// in `PATH.partial`, flushed at least once a second (a killed run loses at most a second). A
+/// write that fails (a full disk) cuts the file back to its last flushed line, so no line is
+/// torn, and the error says how many lines are whole.
 pub struct OutputFile {
     path: PathBuf,
     partial: PathBuf,
-    writer: BufWriter<File>,
+    /// `None` once committed, kept aside or failed.
+    writer: Option<BufWriter<File>>,
     last_flush: Instant,
+    /// Lines and bytes handed to the writer, and those in the file at the last flush.
+    lines: u64,
+    bytes: u64,
+    flushed_lines: u64,
+    flushed_bytes: u64,
+    place: Place,
+}
+
+/// Where the output is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Place {
+    Partial,
+    Committed,
+    KeptAside,
 }
 
 impl OutputFile {
@@ -34,33 +51,64 @@ impl OutputFile {
         Ok(OutputFile {
             path: path.to_owned(),
             partial,
-            writer: BufWriter::with_capacity(1 << 16, file),
+            writer: Some(BufWriter::with_capacity(1 << 16, file)),
             last_flush: Instant::now(),
+            lines: 0,
+            bytes: 0,
+            flushed_lines: 0,
+            flushed_bytes: 0,
+            place: Place::Partial,
         })
     }
 
     /// Flushes, syncs and renames the file into place.
-    pub fn commit(mut self) -> Result<(), NodeError> {
-        self.flush()?;
-        self.writer
-            .get_ref()
-            .sync_all()
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", self.partial.display()))?;
+    pub fn commit(&mut self) -> Result<(), NodeError> {
+        self.sync()?;
         std::fs::rename(&self.partial, &self.path).map_err(|e| {
             anyhow::anyhow!(
                 "cannot move {} to {}: {e}",
                 self.partial.display(),
                 self.path.display()
             )
-        })
+        })?;
+        self.place = Place::Committed;
+        Ok(())
+    }
+
+    /// Flushes and syncs the file but leaves it as `PATH.partial`: the run failed, and `PATH`
+    /// keeps what an earlier run wrote.
+    pub fn keep_aside(&mut self) -> Result<(), NodeError> {
+        self.sync()?;
+        self.place = Place::KeptAside;
+        Ok(())
+    }
+
+    /// Where the output is, for a summary.
+    pub fn place(&self) -> String {
+        match self.place {
+            Place::Committed => self.path.display().to_string(),
+            Place::Partial => self.partial.display().to_string(),
+            Place::KeptAside => format!(
+                "{} ({} is as it was: the run failed)",
+                self.partial.display(),
+                self.path.display()
+            ),
+        }
     }
 
     /// Writes one line (a newline is added).
     pub fn line(&mut self, text: &str) -> Result<(), NodeError> {
-        self.writer
+        let Some(writer) = self.writer.as_mut() else {
+            anyhow::bail!("{} is closed", self.partial.display());
+        };
+        let written = writer
             .write_all(text.as_bytes())
-            .and_then(|_| self.writer.write_all(b"\n"))
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", self.path.display()))?;
+            .and_then(|_| writer.write_all(b"\n"));
+        if let Err(e) = written {
+            return Err(self.cut(e));
+        }
+        self.lines += 1;
+        self.bytes += text.len() as u64 + 1;
         if self.last_flush.elapsed() > Duration::from_secs(1) {
             self.flush()?;
         }
@@ -70,9 +118,40 @@ impl OutputFile {
     /// Flushes to the operating system.
     pub fn flush(&mut self) -> Result<(), NodeError> {
         self.last_flush = Instant::now();
-        self.writer
-            .flush()
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", self.path.display()))
+        let Some(writer) = self.writer.as_mut() else {
+            return Ok(());
+        };
+        if let Err(e) = writer.flush() {
+            return Err(self.cut(e));
+        }
+        (self.flushed_lines, self.flushed_bytes) = (self.lines, self.bytes);
+        Ok(())
+    }
+
+    fn sync(&mut self) -> Result<(), NodeError> {
+        self.flush()?;
+        let Some(writer) = self.writer.take() else {
+            return Ok(());
+        };
+        let (file, _) = writer.into_parts();
+        file.sync_all()
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", self.partial.display()))
+    }
+
+    /// After a failed write: the file back to its last flushed line (what the writer still
+    /// holds is dropped unwritten), and the error that says what is whole.
+    fn cut(&mut self, e: std::io::Error) -> NodeError {
+        if let Some(writer) = self.writer.take() {
+            let (file, _) = writer.into_parts();
+            // Best effort: on a device that refuses even this, nothing more can be done.
+            let _ = file.set_len(self.flushed_bytes);
+        }
+        anyhow::anyhow!(
+            "writing {}: {e}; it holds the first {} lines, each whole ({} is as it was)",
+            self.partial.display(),
+            self.flushed_lines,
+            self.path.display()
+        )
     }
 }
 
