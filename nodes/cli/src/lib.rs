@@ -1,10 +1,11 @@
 //! The `segflow` command: the runtime's commands (`run`, `check`, `nodes`, `graph`, `status`)
 //! over a registry of node kinds, plus the commands that work on datasets (`stats`,
-//! `simulate`, `eval`, `tune`) and their reports.
+//! `simulate`, `eval`, `tune`) and their reports, and `certs` for mutual TLS between machines.
 //!
 //! A program that adds its own kinds gets the whole command with [`main`]: its `eval` and
 //! `tune` check and run graphs with that program's kinds, as child processes of itself.
 
+pub mod certs;
 pub mod commands;
 pub mod eval;
 pub mod report;
@@ -24,6 +25,7 @@ pub fn main(registry: Registry) -> ExitCode {
             commands::simulate(),
             commands::eval(),
             commands::tune(),
+            certs::certs(),
         ],
     )
 }

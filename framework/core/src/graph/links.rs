@@ -47,25 +47,28 @@ impl Endpoints {
 /// Whether a client connecting to `connect` reaches a listener on `listen`: the same protocol
 /// and address, or the same protocol and port when the listener binds every address.
 pub fn reaches(connect: &str, listen: &str) -> bool {
-    let split = |e: &str| -> Option<(String, String, String)> {
-        let (proto, rest) = e.split_once('/')?;
-        let rest = rest.split('#').next().unwrap_or(rest);
-        let (host, port) = rest.rsplit_once(':')?;
-        Some((
-            proto.to_owned(),
-            host.trim_matches(['[', ']']).to_owned(),
-            port.to_owned(),
-        ))
-    };
     if connect.trim() == listen.trim() {
         return true;
     }
-    match (split(connect), split(listen)) {
+    match (endpoint_parts(connect), endpoint_parts(listen)) {
         (Some((cp, _, cport)), Some((lp, lhost, lport))) => {
             cp == lp && cport == lport && (lhost == "0.0.0.0" || lhost == "::")
         }
         _ => false,
     }
+}
+
+/// An endpoint's protocol, host (without IPv6 brackets) and port; `None` for an endpoint
+/// without a port, such as a Unix socket.
+pub(crate) fn endpoint_parts(endpoint: &str) -> Option<(String, String, String)> {
+    let (proto, rest) = endpoint.split_once('/')?;
+    let rest = rest.split('#').next().unwrap_or(rest);
+    let (host, port) = rest.rsplit_once(':')?;
+    Some((
+        proto.to_owned(),
+        host.trim_matches(['[', ']']).to_owned(),
+        port.to_owned(),
+    ))
 }
 
 fn linked(a: &Endpoints, b: &Endpoints) -> bool {

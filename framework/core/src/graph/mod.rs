@@ -7,6 +7,7 @@ mod files;
 pub mod links;
 pub mod plan;
 pub mod spec;
+pub mod tls;
 
 use std::path::Path;
 
