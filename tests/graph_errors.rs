@@ -473,7 +473,8 @@ fn machines_that_exchange_data_must_be_linked() {
         &[
             "g.toml:4:8: machines `lab` and `gpu` exchange data (ft -> sink) but neither connects to an endpoint the other listens on",
             "Zenoh peers do not relay",
-            "add e.g. `listen = [\"tcp/0.0.0.0:7447\"]` to [zenoh.lab] and `connect = [\"tcp/<address of lab>:7447\"]` to [zenoh.gpu]",
+            "add e.g. `listen = [\"tls/0.0.0.0:7447\"]` and `tls = { dir = \"certs\" }` to [zenoh.lab], `connect = [\"tls/<address of lab>:7447\"]` and `tls = { dir = \"certs\" }` to [zenoh.gpu]",
+            "(a `tcp/` listener would take any peer on the network, unauthenticated)",
         ],
     );
     // Without any [zenoh] table the machines cannot find each other either.
@@ -490,6 +491,28 @@ fn machines_that_exchange_data_must_be_linked() {
             "listen = [\"tcp/10.0.0.3:7000\"]",
         );
     assert_eq!(problems(&text), Vec::<String>::new());
+}
+
+#[test]
+fn tls_settings_are_located_in_the_file() {
+    let tls = TWO_MACHINES.replace("tcp/", "tls/");
+    assert_eq!(
+        problems(&tls),
+        [
+            "g.toml:7:8: [zenoh.gpu] uses `tls/10.0.0.2:7447` but has no certificates (expected \
+             `tls = { dir = \"certs\" }` in [zenoh.gpu]); `segflow certs GRAPH --out certs` \
+             writes every machine's certificates",
+            "g.toml:4:8: [zenoh.lab] uses `tls/0.0.0.0:7447` but has no certificates (expected \
+             `tls = { dir = \"certs\" }` in [zenoh.lab]); `segflow certs GRAPH --out certs` \
+             writes every machine's certificates"
+        ]
+    );
+    let found = problems(&tls.replace("[zenoh.gpu]\n", "[zenoh.gpu]\ntls = \"certs\"\n"));
+    assert_eq!(
+        found[0],
+        "g.toml:8:7: [zenoh.gpu] `tls` must be a table, found string (expected tls = { dir = \
+         \"certs\" }, the folder `segflow certs` wrote)"
+    );
 }
 
 #[test]

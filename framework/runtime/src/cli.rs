@@ -100,8 +100,9 @@ pub enum Command {
     Status {
         #[command(flatten)]
         graph: GraphArgs,
-        /// Connect with this machine's `[zenoh]` settings (without its listeners); by default
-        /// connect to every endpoint the graph's machines listen on or connect to.
+        /// Connect with this machine's `[zenoh]` settings (without its listeners; with its
+        /// certificates when it has `tls`, and then required); by default connect to every
+        /// endpoint the graph's machines listen on or connect to.
         #[arg(long)]
         machine: Option<String>,
         /// Extra endpoint to connect to, e.g. tcp/192.168.1.20:7447. Repeatable.
@@ -293,6 +294,7 @@ fn show_status(
     let settings = status_settings(&checked, machine, connect)?;
     let alive = tokio_runtime()?.block_on(status::alive_nodes(
         &checked.name,
+        machine.unwrap_or("status"),
         &settings,
         graph.zenoh_config.as_deref(),
         timeout,
@@ -322,6 +324,17 @@ fn status_settings(
             .and_then(toml::Value::as_table)
             .cloned()
             .ok_or_else(|| CliError::Usage(format!("the graph has no [zenoh.{m}] table")))?,
+        None if checked
+            .zenoh
+            .values()
+            .any(|t| t.get(graph::tls::KEY).is_some()) =>
+        {
+            return Err(CliError::Usage(
+                "the graph's links take only peers with its certificates: pass --machine NAME \
+                 to connect with that machine's"
+                    .into(),
+            ));
+        }
         None => toml::Table::new(),
     };
     settings.remove("listen");

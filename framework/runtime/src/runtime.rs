@@ -754,9 +754,12 @@ struct Transport {
 
 impl Transport {
     async fn open(share: &Share<'_>, options: &RunOptions) -> Result<Transport, RunError> {
-        let mut config =
-            crate::transport::session_config(&share.zenoh, options.zenoh_config.as_deref())
-                .map_err(RunError::Transport)?;
+        let mut config = crate::transport::session_config(
+            &options.machine,
+            &share.zenoh,
+            options.zenoh_config.as_deref(),
+        )
+        .map_err(RunError::Transport)?;
         let socket_dir = if share.programs.is_empty() {
             None
         } else {

@@ -8,14 +8,16 @@ use std::time::Duration;
 use crate::peers::{status_key, token_key};
 use segflow::graph::{DEFAULT_MACHINE, Graph};
 
-/// The ids of the nodes of `graph` whose tokens answer within `timeout`.
+/// The ids of the nodes of `graph` whose tokens answer within `timeout`, asked with
+/// `settings`, the Zenoh settings of `machine` (whose certificates a `tls` shorthand names).
 pub async fn alive_nodes(
     graph: &str,
+    machine: &str,
     settings: &toml::Table,
     zenoh_config: Option<&Path>,
     timeout: Duration,
 ) -> anyhow::Result<BTreeSet<String>> {
-    let config = crate::transport::session_config(settings, zenoh_config)?;
+    let config = crate::transport::session_config(machine, settings, zenoh_config)?;
     let session = zenoh::open(config)
         .await
         .map_err(|e| anyhow::anyhow!("cannot open a Zenoh session: {e}"))?;

@@ -215,7 +215,7 @@ async fn framework(
 }
 
 fn hermetic_config() -> zenoh::Config {
-    segflow_runtime::transport::session_config(&toml::Table::new(), None).expect("valid")
+    segflow_runtime::transport::session_config("bench", &toml::Table::new(), None).expect("valid")
 }
 
 /// The same chain in raw Zenoh: publisher, `hops` forwarders, subscriber; payloads of `size`
@@ -451,8 +451,8 @@ fn child(role: &str) {
                 "listen".into(),
                 toml::Value::Array(vec![(*endpoint).into()]),
             );
-            let config =
-                segflow_runtime::transport::session_config(&settings, None).expect("valid");
+            let config = segflow_runtime::transport::session_config("bench", &settings, None)
+                .expect("valid");
             let session = zenoh::open(config).wait().expect("zenoh opens");
             let publisher = session
                 .declare_publisher("raw/x")
@@ -557,10 +557,11 @@ fn raw_two_processes(messages: u64, batch: u64, size: usize, interval_us: u64) -
     let mut child = spawn_child(format!("raw|{endpoint}|{messages}|{size}|{interval_us}"));
     let mut settings = toml::Table::new();
     settings.insert("connect".into(), toml::Value::Array(vec![endpoint.into()]));
-    let session =
-        zenoh::open(segflow_runtime::transport::session_config(&settings, None).expect("valid"))
-            .wait()
-            .expect("opens");
+    let session = zenoh::open(
+        segflow_runtime::transport::session_config("bench", &settings, None).expect("valid"),
+    )
+    .wait()
+    .expect("opens");
     let (tx, rx) = flume::bounded::<zenoh::sample::Sample>(64);
     let subscriber = session
         .declare_subscriber("raw/x")

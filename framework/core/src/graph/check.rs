@@ -1107,9 +1107,11 @@ input = { from = "lpf.out", queue_size = 8, queue_policy = "drop_oldest" }
             [
                 "machines `default` and `gpu` exchange data (det -> sink) but neither connects to \
               an endpoint the other listens on (expected a direct Zenoh link: Zenoh peers do \
-              not relay for each other); add e.g. `listen = [\"tcp/0.0.0.0:7447\"]` to \
-              [zenoh.default] and `connect = [\"tcp/<address of default>:7447\"]` to \
-              [zenoh.gpu]"
+              not relay for each other); add e.g. `listen = [\"tls/0.0.0.0:7447\"]` and \
+              `tls = { dir = \"certs\" }` to [zenoh.default], `connect = \
+              [\"tls/<address of default>:7447\"]` and `tls = { dir = \"certs\" }` to \
+              [zenoh.gpu], and write the certificates with `segflow certs GRAPH --out certs` \
+              (a `tcp/` listener would take any peer on the network, unauthenticated)"
             ]
         );
         let graph = load_str_with("g.toml", &text, &[], &registry(), Links::Trust)

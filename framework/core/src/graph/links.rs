@@ -80,7 +80,8 @@ fn linked(a: &Endpoints, b: &Endpoints) -> bool {
     one_way(a, b) || one_way(b, a)
 }
 
-/// Checks `[zenoh.*]` names and the links between machines that exchange data.
+/// Checks `[zenoh.*]` names, their TLS settings, and the links between machines that exchange
+/// data.
 pub fn check_links(
     nodes: &[CheckedNode],
     zenoh: &toml::Table,
@@ -98,6 +99,7 @@ pub fn check_links(
         .collect();
     let machines: BTreeSet<&str> = machine_of.values().copied().collect();
     check_machine_tables(&machines, zenoh, spans, diags);
+    super::tls::check_tls(zenoh, spans, diags);
     // Each pair of machines once, named producer first as its first edge has it.
     let mut pairs: BTreeMap<(&str, &str), Exchange> = BTreeMap::new();
     for node in nodes {
@@ -137,7 +139,8 @@ pub fn check_links(
                 )
                 .expected("a direct Zenoh link: Zenoh peers do not relay for each other")
                 .help(format!(
-                    "add e.g. `listen = [\"tcp/0.0.0.0:7447\"]` to [zenoh.{a}] and `connect = [\"tcp/<address of {a}>:7447\"]` to [zenoh.{b}]"
+                    "add e.g. `listen = [\"tls/0.0.0.0:7447\"]` and `{tls}` to [zenoh.{a}], `connect = [\"tls/<address of {a}>:7447\"]` and `{tls}` to [zenoh.{b}], and write the certificates with `segflow certs GRAPH --out certs` (a `tcp/` listener would take any peer on the network, unauthenticated)",
+                    tls = super::tls::EXAMPLE
                 )),
             );
         }
