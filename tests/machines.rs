@@ -1,6 +1,7 @@
 //! One graph split over several OS processes ("machines") on loopback: identical results,
 //! no loss when a machine starts late, a lost machine noticed within 2 s with every sink
-//! flushed, and a clear error when a peer never comes.
+//! flushed, a clear error when a peer never comes, and links over mutual TLS that take the
+//! graph's machines and no other peer.
 
 use crate::support;
 
@@ -577,4 +578,231 @@ input = "lpf.out"
     );
     assert!(one.status.success(), "{:?}", text(&one));
     assert_eq!(std::fs::read_to_string(single).unwrap(), out);
+}
+
+/// `src` on machine `lab` (listening on `tls/127.0.0.1:port`) → `sink` on `analysis`
+/// (connecting to it), both with `tls = { dir = DIR/certs }`; returns the graph file.
+fn tls_graph(dir: &Path, input: &Path, port: u16) -> PathBuf {
+    let certs = dir.join("certs");
+    let path = dir.join("graph.toml");
+    std::fs::write(
+        &path,
+        format!(
+            r#"[graph]
+name = "tls"
+[zenoh.lab]
+listen = ["tls/127.0.0.1:{port}"]
+tls = {{ dir = "{certs}" }}
+[zenoh.analysis]
+connect = ["tls/127.0.0.1:{port}"]
+tls = {{ dir = "{certs}" }}
+[nodes.src]
+kind = "replay.csv"
+machine = "lab"
+path = "{input}"
+batch = 5
+pace = "recorded"
+[nodes.sink]
+kind = "sink.csv"
+machine = "analysis"
+path = "{out}"
+input = "src.out"
+"#,
+            certs = certs.display(),
+            input = input.display(),
+            out = dir.join("out.csv").display(),
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// `segflow certs GRAPH --out DIR`, which must succeed.
+fn make_certs(graph: &Path, out: &Path) {
+    let made = output(segflow().arg("certs").arg(graph).arg("--out").arg(out));
+    assert!(made.status.success(), "{:?}", text(&made));
+}
+
+/// A Zenoh session of the test with `settings` (a `[zenoh.<machine>]` table as `machine`'s),
+/// counting the samples it receives on the graph's keys.
+struct Listener {
+    _session: zenoh::Session,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+    samples: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl Listener {
+    fn open(machine: &str, settings: &str) -> Listener {
+        use zenoh::Wait as _;
+        let table: toml::Table = settings.parse().expect("valid TOML");
+        let config = segflow_runtime::transport::session_config(machine, &table, None)
+            .expect("a valid configuration");
+        let session = zenoh::open(config).wait().expect("a session opens");
+        let samples = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let counter = samples.clone();
+        let subscriber = session
+            .declare_subscriber("segflow/tls/**")
+            .callback(move |_| {
+                counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            })
+            .wait()
+            .expect("a subscriber");
+        Listener {
+            _session: session,
+            _subscriber: subscriber,
+            samples,
+        }
+    }
+
+    fn samples(&self) -> usize {
+        self.samples.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+#[test]
+fn tls_links_take_the_graphs_machines_and_no_other_peer() {
+    let dir = tempfile::tempdir().unwrap();
+    // 5 s of recording at its own pace, for the strangers to try their way in meanwhile.
+    let input = write_input(dir.path(), 625);
+    let port = support::free_port();
+    let g = tls_graph(dir.path(), &input, port);
+    let certs = dir.path().join("certs");
+    make_certs(&g, &certs);
+    // A stranger's certificates: the same machine names, another authority.
+    let other = dir.path().join("other");
+    make_certs(&g, &other);
+    let ca = certs.join("analysis/ca.pem");
+    let endpoint = format!("127.0.0.1:{port}");
+    let strangers = [
+        (
+            "plain TCP",
+            Listener::open("analysis", &format!("connect = [\"tcp/{endpoint}\"]")),
+        ),
+        (
+            "TLS trusting the graph's authority, without a certificate",
+            Listener::open(
+                "analysis",
+                &format!(
+                    "connect = [\"tls/{endpoint}\"]\n\
+                     transport.link.tls.root_ca_certificate = {:?}",
+                    ca.display().to_string()
+                ),
+            ),
+        ),
+        (
+            "TLS with another authority's certificate",
+            Listener::open(
+                "analysis",
+                &format!(
+                    "connect = [\"tls/{endpoint}\"]\ntls = {{ dir = {:?} }}",
+                    other.display().to_string()
+                ),
+            ),
+        ),
+    ];
+    // The control: a peer with the graph's certificate does receive the data.
+    let insider = Listener::open(
+        "analysis",
+        &format!(
+            "connect = [\"tls/{endpoint}\"]\ntls = {{ dir = {:?} }}",
+            certs.display().to_string()
+        ),
+    );
+    let consumer = run_machine(&g, "analysis");
+    let producer = run_machine(&g, "lab");
+    let (p, c) = (producer.wait(), consumer.wait());
+    assert!(p.status.success(), "{:?}", text(&p));
+    assert!(c.status.success(), "{:?}", text(&c));
+    let out = std::fs::read_to_string(dir.path().join("out.csv")).unwrap();
+    assert_eq!(out.lines().count(), 626, "every row over the TLS link");
+    assert!(
+        insider.samples() > 0,
+        "a peer with the graph's certificate receives the data"
+    );
+    for (who, stranger) in &strangers {
+        assert_eq!(stranger.samples(), 0, "{who} received the run's data");
+    }
+}
+
+#[test]
+fn missing_certificates_are_named_with_their_machine() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 10);
+    let g = tls_graph(dir.path(), &input, support::free_port());
+    let certs = dir.path().join("certs");
+    // Before `segflow certs`, check says where the files should be and what writes them.
+    let out = output(segflow().arg("check").arg(&g));
+    assert_eq!(out.status.code(), Some(2), "{:?}", text(&out));
+    assert!(
+        text(&out)
+            .1
+            .contains("`segflow certs GRAPH --out DIR` writes them"),
+        "{:?}",
+        text(&out)
+    );
+    make_certs(&g, &certs);
+    // Made once: a second run refuses to replace them.
+    let again = output(segflow().arg("certs").arg(&g).arg("--out").arg(&certs));
+    assert_eq!(again.status.code(), Some(1), "{:?}", text(&again));
+    assert!(
+        text(&again).1.contains("pass --force to replace them"),
+        "{:?}",
+        text(&again)
+    );
+    // A machine's folder with a file missing: check names the machine and the file.
+    let key = certs.join("analysis/key.pem");
+    std::fs::remove_file(&key).unwrap();
+    let out = output(segflow().arg("check").arg(&g));
+    assert_eq!(out.status.code(), Some(2), "{:?}", text(&out));
+    let message = format!(
+        "[zenoh.analysis] `tls`: the private key {} does not exist",
+        key.display()
+    );
+    assert!(text(&out).1.contains(&message), "{:?}", text(&out));
+    // A machine whose folder is elsewhere passes check here but cannot run here.
+    std::fs::remove_dir_all(certs.join("analysis")).unwrap();
+    let out = output(segflow().arg("check").arg(&g));
+    assert!(out.status.success(), "{:?}", text(&out));
+    let out = output(segflow().arg("run").arg(&g).args(["--machine", "analysis"]));
+    assert_eq!(out.status.code(), Some(1), "{:?}", text(&out));
+    let message = format!(
+        "[zenoh.analysis] `tls`: the certificate authority {} does not exist",
+        certs.join("analysis/ca.pem").display()
+    );
+    assert!(text(&out).1.contains(&message), "{:?}", text(&out));
+}
+
+#[test]
+fn a_machine_with_another_authoritys_certificate_cannot_join() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 10);
+    let g = tls_graph(dir.path(), &input, support::free_port());
+    let certs = dir.path().join("certs");
+    make_certs(&g, &certs);
+    // The analysis machine's folder from another run of `segflow certs`.
+    let other = dir.path().join("other");
+    make_certs(&g, &other);
+    std::fs::remove_dir_all(certs.join("analysis")).unwrap();
+    std::fs::rename(other.join("analysis"), certs.join("analysis")).unwrap();
+    let run = |machine: &str| {
+        ChildGuard::spawn(segflow().arg("run").arg(&g).args([
+            "--machine",
+            machine,
+            "--wait-timeout",
+            "2",
+        ]))
+    };
+    let (producer, consumer) = (run("lab"), run("analysis"));
+    let (p, c) = (producer.wait(), consumer.wait());
+    assert_eq!(p.status.code(), Some(1), "{:?}", text(&p));
+    assert_eq!(c.status.code(), Some(1), "{:?}", text(&c));
+    assert!(
+        text(&c).1.contains(
+            "connects to [tls/127.0.0.1:"
+        ) && text(&c).1.contains(
+            "over mutual TLS (every machine needs its own folder from the same `segflow certs` run"
+        ),
+        "{:?}",
+        text(&c)
+    );
 }

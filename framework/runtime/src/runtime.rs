@@ -1051,8 +1051,15 @@ async fn wait_for_peers(
             Some(file) => format!("uses the Zenoh configuration {}", file.display()),
             None => {
                 let e = Endpoints::of(Some(&share.zenoh));
+                // A refused certificate shows only on the listener's side, as a warning.
+                let tls = if share.zenoh.contains_key(segflow::graph::tls::KEY) {
+                    " over mutual TLS (every machine needs its own folder from the same \
+                     `segflow certs` run, made after the graph's addresses last changed)"
+                } else {
+                    ""
+                };
                 format!(
-                    "listens on [{}] and connects to [{}]",
+                    "listens on [{}] and connects to [{}]{tls}",
                     e.listen.join(", "),
                     e.connect.join(", ")
                 )
