@@ -741,6 +741,16 @@ fn missing_certificates_are_named_with_their_machine() {
         text(&out)
     );
     make_certs(&g, &certs);
+    // `status` must connect as one of the machines, with its certificate.
+    let out = output(segflow().arg("status").arg(&g));
+    assert_eq!(out.status.code(), Some(2), "{:?}", text(&out));
+    assert!(
+        text(&out)
+            .1
+            .contains("pass --machine NAME to connect with that machine's certificate"),
+        "{:?}",
+        text(&out)
+    );
     // Made once: a second run refuses to replace them.
     let again = output(segflow().arg("certs").arg(&g).arg("--out").arg(&certs));
     assert_eq!(again.status.code(), Some(1), "{:?}", text(&again));

@@ -331,7 +331,7 @@ fn status_settings(
         {
             return Err(CliError::Usage(
                 "the graph's links take only peers with its certificates: pass --machine NAME \
-                 to connect with that machine's"
+                 to connect with that machine's certificate"
                     .into(),
             ));
         }
