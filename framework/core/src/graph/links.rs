@@ -47,25 +47,28 @@ impl Endpoints {
 /// Whether a client connecting to `connect` reaches a listener on `listen`: the same protocol
 /// and address, or the same protocol and port when the listener binds every address.
 pub fn reaches(connect: &str, listen: &str) -> bool {
-    let split = |e: &str| -> Option<(String, String, String)> {
-        let (proto, rest) = e.split_once('/')?;
-        let rest = rest.split('#').next().unwrap_or(rest);
-        let (host, port) = rest.rsplit_once(':')?;
-        Some((
-            proto.to_owned(),
-            host.trim_matches(['[', ']']).to_owned(),
-            port.to_owned(),
-        ))
-    };
     if connect.trim() == listen.trim() {
         return true;
     }
-    match (split(connect), split(listen)) {
+    match (endpoint_parts(connect), endpoint_parts(listen)) {
         (Some((cp, _, cport)), Some((lp, lhost, lport))) => {
             cp == lp && cport == lport && (lhost == "0.0.0.0" || lhost == "::")
         }
         _ => false,
     }
+}
+
+/// An endpoint's protocol, host (without IPv6 brackets) and port; `None` for an endpoint
+/// without a port, such as a Unix socket.
+pub(crate) fn endpoint_parts(endpoint: &str) -> Option<(String, String, String)> {
+    let (proto, rest) = endpoint.split_once('/')?;
+    let rest = rest.split('#').next().unwrap_or(rest);
+    let (host, port) = rest.rsplit_once(':')?;
+    Some((
+        proto.to_owned(),
+        host.trim_matches(['[', ']']).to_owned(),
+        port.to_owned(),
+    ))
 }
 
 fn linked(a: &Endpoints, b: &Endpoints) -> bool {
@@ -77,7 +80,8 @@ fn linked(a: &Endpoints, b: &Endpoints) -> bool {
     one_way(a, b) || one_way(b, a)
 }
 
-/// Checks `[zenoh.*]` names and the links between machines that exchange data.
+/// Checks `[zenoh.*]` names, their TLS settings, and the links between machines that exchange
+/// data.
 pub fn check_links(
     nodes: &[CheckedNode],
     zenoh: &toml::Table,
@@ -95,6 +99,7 @@ pub fn check_links(
         .collect();
     let machines: BTreeSet<&str> = machine_of.values().copied().collect();
     check_machine_tables(&machines, zenoh, spans, diags);
+    super::tls::check_tls(zenoh, spans, diags);
     // Each pair of machines once, named producer first as its first edge has it.
     let mut pairs: BTreeMap<(&str, &str), Exchange> = BTreeMap::new();
     for node in nodes {
@@ -134,7 +139,8 @@ pub fn check_links(
                 )
                 .expected("a direct Zenoh link: Zenoh peers do not relay for each other")
                 .help(format!(
-                    "add e.g. `listen = [\"tcp/0.0.0.0:7447\"]` to [zenoh.{a}] and `connect = [\"tcp/<address of {a}>:7447\"]` to [zenoh.{b}]"
+                    "add e.g. `listen = [\"tls/0.0.0.0:7447\"]` and `{tls}` to [zenoh.{a}], `connect = [\"tls/<address of {a}>:7447\"]` and `{tls}` to [zenoh.{b}], and write the certificates with `segflow certs GRAPH --out certs` (a `tcp/` listener would take any peer on the network, unauthenticated)",
+                    tls = super::tls::EXAMPLE
                 )),
             );
         }
