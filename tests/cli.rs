@@ -292,6 +292,40 @@ fn stops_cleanly_on(signal: i32, name: &str) {
     );
 }
 
+/// A replay at recorded pace holds a batch until its last sample is due; a stop while it
+/// waits sends the samples that were due by then (before, the whole batch was lost).
+#[test]
+fn ctrl_c_sends_the_due_part_of_a_batch_waiting_for_its_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_csv = dir.path().join("partial.csv");
+    let mut cmd = segflow_cmd();
+    // 500 samples of 125 Hz: the first batch is due only 4 s after the start.
+    cmd.args([
+        "run",
+        "graphs/demo.toml",
+        "--set",
+        "ft.pace=recorded",
+        "--set",
+        "ft.batch=500",
+        "--set",
+    ])
+    .arg(format!("sink.path={}", out_csv.display()));
+    let child = ChildGuard::spawn(&mut cmd);
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let out = child.wait();
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    let rows = std::fs::read_to_string(&out_csv).unwrap().lines().count() - 1;
+    // Up to 1.5 s of the recording, not the whole 4 s batch, and not nothing.
+    assert!((20..=190).contains(&rows), "{rows} rows: {stderr}");
+    assert!(
+        stderr.contains(&format!("ft: sent {rows} samples")),
+        "{stderr}"
+    );
+}
+
 #[test]
 fn ctrl_c_stops_the_sources_flushes_the_sinks_and_exits_0() {
     stops_cleanly_on(libc::SIGINT, "Ctrl-C");

@@ -130,6 +130,15 @@ impl Node for ReplayCsvNode {
         Ok(Flow::Continue)
     }
 
+    fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        // Stopped while a batch waited for its time: what was due goes out.
+        if let Some(batch) = self.pacer.due_now() {
+            self.rows += batch.len() as u64;
+            out.send_samples(OUT, &self.stream, batch);
+        }
+        Ok(())
+    }
+
     fn summary(&self) -> Option<String> {
         Some(format!(
             "sent {} samples from {}",

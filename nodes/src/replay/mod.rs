@@ -45,6 +45,22 @@ impl Pacer {
         self.held.take()
     }
 
+    /// At a stop: the samples of the held batch that are due by now (what a live source
+    /// would have delivered by this moment); the later ones are dropped with the batch.
+    pub fn due_now(&mut self) -> Option<Samples> {
+        let mut batch = self.held.take()?;
+        let (t0_wall, t0) = self.clock?;
+        let played_ns = t0 + t0_wall.elapsed().as_nanos().min(i64::MAX as u128) as i64;
+        let due = batch.timestamps_ns.partition_point(|t| *t <= played_ns);
+        if due == 0 {
+            return None;
+        }
+        let width = batch.channels.len();
+        batch.timestamps_ns.truncate(due);
+        batch.values.truncate(due * width);
+        Some(batch)
+    }
+
     /// `batch` when it may go now, after waiting up to 50 ms for it (so that a source returns
     /// promptly and a stop request is seen); otherwise it is held and `None` comes back.
     pub fn due(&mut self, pace: Pace, batch: Samples) -> Option<Samples> {

@@ -237,6 +237,17 @@ impl Node for ReplayTrialNode {
         Ok(Flow::Continue)
     }
 
+    fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        // Stopped while a batch waited for its time: what was due goes out.
+        if let Some(batch) = self.pacer.due_now() {
+            let port = self.held_port;
+            self.sent[port] += batch.len() as u64;
+            let stream = self.players[port].name.clone();
+            out.send_samples(port, &stream, batch);
+        }
+        Ok(())
+    }
+
     fn summary(&self) -> Option<String> {
         let parts: Vec<String> = self
             .players

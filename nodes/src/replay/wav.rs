@@ -47,7 +47,9 @@ pub struct ReplayWavNode {
     rate: f64,
     /// Integer samples are divided by this (full scale 1); 1 for float files.
     full_scale: f64,
+    /// Frames read, and sent.
     frames: u64,
+    sent: u64,
     pacer: Pacer,
 }
 
@@ -84,6 +86,7 @@ impl NodeKind for ReplayWavNode {
             rate: 1.0,
             full_scale: 1.0,
             frames: 0,
+            sent: 0,
             pacer: Pacer::default(),
         })
     }
@@ -184,16 +187,26 @@ impl Node for ReplayWavNode {
             return Ok(Flow::Finished);
         };
         if let Some(batch) = self.pacer.due(self.params.pace, batch) {
+            self.sent += batch.len() as u64;
             out.send_samples(OUT, &self.stream, batch);
         }
         Ok(Flow::Continue)
     }
 
+    fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
+        // Stopped while a batch waited for its time: what was due goes out.
+        if let Some(batch) = self.pacer.due_now() {
+            self.sent += batch.len() as u64;
+            out.send_samples(OUT, &self.stream, batch);
+        }
+        Ok(())
+    }
+
     fn summary(&self) -> Option<String> {
         Some(format!(
             "sent {} frames ({:.3} s) from {}",
-            self.frames,
-            self.frames as f64 / self.rate,
+            self.sent,
+            self.sent as f64 / self.rate,
             self.params.path.display()
         ))
     }
