@@ -2,7 +2,7 @@
 
 use crate::support;
 
-use std::process::Command;
+use std::process::{Command, Output};
 
 use support::{ChildGuard, output, text};
 
@@ -254,9 +254,9 @@ fn every_command_has_help() {
 
 /// Runs the demo at recorded pace, sends `signal` after 1.5 s, and checks that the run
 /// drained, flushed everything it read and exited 0.
-fn stops_cleanly_on(signal: i32, name: &str) {
-    let dir = tempfile::tempdir().unwrap();
-    let out_csv = dir.path().join("partial.csv");
+/// The demo graph replayed at recorded pace in batches of `batch` samples into `out_csv`,
+/// sent `signal` after 1.5 s; what it printed when it ended.
+fn paced_demo_stopped_by(signal: i32, batch: usize, out_csv: &std::path::Path) -> Output {
     let mut cmd = segflow_cmd();
     cmd.args([
         "run",
@@ -264,15 +264,21 @@ fn stops_cleanly_on(signal: i32, name: &str) {
         "--set",
         "ft.pace=recorded",
         "--set",
-        "ft.batch=8",
-        "--set",
     ])
+    .arg(format!("ft.batch={batch}"))
+    .arg("--set")
     .arg(format!("sink.path={}", out_csv.display()));
     let child = ChildGuard::spawn(&mut cmd);
     std::thread::sleep(std::time::Duration::from_millis(1500));
     // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
     assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
-    let out = child.wait();
+    child.wait()
+}
+
+fn stops_cleanly_on(signal: i32, name: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let out_csv = dir.path().join("partial.csv");
+    let out = paced_demo_stopped_by(signal, 8, &out_csv);
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(0), "{name}: {stderr}");
     assert!(
@@ -298,23 +304,8 @@ fn stops_cleanly_on(signal: i32, name: &str) {
 fn ctrl_c_sends_the_due_part_of_a_batch_waiting_for_its_time() {
     let dir = tempfile::tempdir().unwrap();
     let out_csv = dir.path().join("partial.csv");
-    let mut cmd = segflow_cmd();
     // 500 samples of 125 Hz: the first batch is due only 4 s after the start.
-    cmd.args([
-        "run",
-        "graphs/demo.toml",
-        "--set",
-        "ft.pace=recorded",
-        "--set",
-        "ft.batch=500",
-        "--set",
-    ])
-    .arg(format!("sink.path={}", out_csv.display()));
-    let child = ChildGuard::spawn(&mut cmd);
-    std::thread::sleep(std::time::Duration::from_millis(1500));
-    // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
-    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
-    let out = child.wait();
+    let out = paced_demo_stopped_by(libc::SIGINT, 500, &out_csv);
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(0), "{stderr}");
     let rows = std::fs::read_to_string(&out_csv).unwrap().lines().count() - 1;
