@@ -52,23 +52,79 @@ impl Autoregressive {
         1 + p + p * (p + 1) / 2
     }
 
-    /// [`ObservationModel::marginals_ending_at`] for order `P`.
-    fn marginals_order<const P: usize>(
-        &self,
+    /// Whether `other` has this model's prior and channels, so that the two differ in their
+    /// order alone and one factorisation at the higher order serves both.
+    fn same_prior(&self, other: &Self) -> bool {
+        (self.nu, self.gamma, self.delta_sq, self.channels)
+            == (other.nu, other.gamma, other.delta_sq, other.channels)
+    }
+
+    /// [`ObservationModel::marginals_ending_at_together`] of AR models, `sums[m]` the
+    /// running sums of `models[m]`. Models of one prior share one LDLᵀ factorisation at their
+    /// highest order: AR(p)'s normal matrix is the leading p×p block of AR(P)'s, so the first
+    /// p steps of AR(P)'s factorisation are AR(p)'s own, operation for operation (the same
+    /// marginals to the bit, at a fraction of the arithmetic).
+    pub(crate) fn marginals_of_orders(
+        models: &[&Autoregressive],
+        sums: &[&[f64]],
+        s: usize,
+        starts: &[usize],
+        acc: &mut [Vec<f64>],
+    ) {
+        let highest = (0..models.len()).max_by_key(|&m| models[m].order);
+        match highest {
+            Some(h) if models.iter().all(|m| m.same_prior(models[h])) => {
+                Self::marginals_family(models, sums[h], models[h].order, s, starts, acc)
+            }
+            _ => {
+                for ((model, sums), acc) in models.iter().zip(sums).zip(acc) {
+                    let out = std::slice::from_mut(acc);
+                    Self::marginals_family(&[model], sums, model.order, s, starts, out);
+                }
+            }
+        }
+    }
+
+    /// [`Autoregressive::marginals_by_factor`] for a highest order known at run time.
+    fn marginals_family<A: AsMut<[f64]>>(
+        family: &[&Autoregressive],
+        sums: &[f64],
+        order: usize,
+        s: usize,
+        starts: &[usize],
+        outs: &mut [A],
+    ) {
+        match order {
+            1 => Self::marginals_by_factor::<1, A>(family, sums, s, starts, outs),
+            2 => Self::marginals_by_factor::<2, A>(family, sums, s, starts, outs),
+            3 => Self::marginals_by_factor::<3, A>(family, sums, s, starts, outs),
+            4 => Self::marginals_by_factor::<4, A>(family, sums, s, starts, outs),
+            5 => Self::marginals_by_factor::<5, A>(family, sums, s, starts, outs),
+            6 => Self::marginals_by_factor::<6, A>(family, sums, s, starts, outs),
+            7 => Self::marginals_by_factor::<7, A>(family, sums, s, starts, outs),
+            _ => Self::marginals_by_factor::<8, A>(family, sums, s, starts, outs),
+        }
+    }
+
+    /// The marginals of every model of `family` (one prior, orders up to `P`) for the
+    /// segments from `starts` to `s` into `outs`, from `sums`, the running sums of an
+    /// order-`P` model: one factorisation per candidate and channel for all of them.
+    fn marginals_by_factor<const P: usize, A: AsMut<[f64]>>(
+        family: &[&Autoregressive],
         sums: &[f64],
         s: usize,
         starts: &[usize],
-        out: &mut [f64],
+        outs: &mut [A],
     ) {
-        let width = self.channels * self.additive_per_channel();
-        let per_channel = self.additive_per_channel();
+        let first = family[0];
+        let per_channel = 1 + P + P * (P + 1) / 2;
+        let width = first.channels * per_channel;
         let end = &sums[(s + 1) * width..(s + 2) * width];
-        let inverse_prior = 1.0 / self.delta_sq;
-        // Per candidate, the products over channels of γ + the residual sum, then those of
-        // det(HᵀH + δ⁻²I); their logarithms four at a time.
-        let count = out.len();
-        let mut logs = vec![0.0; 2 * count];
-        let (spreads, determinants) = logs.split_at_mut(count);
+        let inverse_prior = 1.0 / first.delta_sq;
+        // Per model and candidate, the products over channels of γ + the residual sum, then
+        // those of det(HᵀH + δ⁻²I); their logarithms four at a time, model by model.
+        let count = starts.len();
+        let mut logs = vec![1.0; 2 * count * family.len()];
         let channels = |t: usize| {
             let start = &sums[t * width..(t + 1) * width];
             end.chunks_exact(per_channel)
@@ -76,40 +132,54 @@ impl Autoregressive {
                 .map(|(e, st)| ldl_solve::<P, f64>(|i| e[i] - st[i], inverse_prior, 1.0))
         };
         let mut done = 0;
-        if self.channels == 1 {
+        if first.channels == 1 {
             // Four segments at a time, their sums gathered into the lanes.
-            let (gamma, prior) = (f64x4::splat(self.gamma), f64x4::splat(inverse_prior));
+            let (gamma, prior) = (f64x4::splat(first.gamma), f64x4::splat(inverse_prior));
             for (i, four) in starts.chunks_exact(4).enumerate() {
                 let rows: [&[f64]; 4] = std::array::from_fn(|k| &sums[four[k] * width..]);
                 let sum = |j: usize| {
                     f64x4::splat(end[j]) - f64x4::from(std::array::from_fn(|k| rows[k][j]))
                 };
-                let (rss, det) = ldl_solve::<P, f64x4>(sum, prior, f64x4::ONE);
-                spreads[4 * i..4 * i + 4].copy_from_slice(&(gamma + rss).to_array());
-                determinants[4 * i..4 * i + 4].copy_from_slice(&det.to_array());
+                let factors = ldl_solve::<P, f64x4>(sum, prior, f64x4::ONE);
+                for (model, logs) in family.iter().zip(logs.chunks_exact_mut(2 * count)) {
+                    let (rss, det) = factors[model.order - 1];
+                    logs[4 * i..4 * i + 4].copy_from_slice(&(gamma + rss).to_array());
+                    logs[count + 4 * i..count + 4 * i + 4].copy_from_slice(&det.to_array());
+                }
             }
             done = count - count % 4;
         }
-        let rest = spreads[done..].iter_mut().zip(&mut determinants[done..]);
-        for ((spread, det), &t) in rest.zip(&starts[done..]) {
-            (*spread, *det) = channels(t).fold((1.0, 1.0), |(spread, det), (rss, d)| {
-                (spread * (self.gamma + rss), det * d)
-            });
+        for (i, &t) in starts.iter().enumerate().skip(done) {
+            for factors in channels(t) {
+                for (model, logs) in family.iter().zip(logs.chunks_exact_mut(2 * count)) {
+                    let (rss, det) = factors[model.order - 1];
+                    logs[i] *= first.gamma + rss;
+                    logs[count + i] *= det;
+                }
+            }
         }
-        if self.channels == 1 {
-            // One channel: no product that could leave the normal range.
-            ln_in_place(&mut logs);
-        } else {
-            sum_ln_many(spreads, |i| {
-                channels(starts[i]).map(|(rss, _)| self.gamma + rss)
-            });
-            sum_ln_many(determinants, |i| channels(starts[i]).map(|(_, det)| det));
-        }
-        let (ln_spreads, ln_determinants) = logs.split_at(count);
-        let terms = ln_spreads.iter().zip(ln_determinants);
-        for ((o, &t), (ln_spread, ln_det)) in out.iter_mut().zip(starts).zip(terms) {
-            let (term, exponent) = self.by_length[s + 1 - t];
-            *o = term - exponent * ln_spread - 0.5 * ln_det;
+        for ((model, logs), out) in family
+            .iter()
+            .zip(logs.chunks_exact_mut(2 * count))
+            .zip(outs)
+        {
+            let k = model.order - 1;
+            if first.channels == 1 {
+                // One channel: no product that could leave the normal range.
+                ln_in_place(logs);
+            }
+            let (spreads, determinants) = logs.split_at_mut(count);
+            if first.channels > 1 {
+                sum_ln_many(spreads, |i| {
+                    channels(starts[i]).map(|f| first.gamma + f[k].0)
+                });
+                sum_ln_many(determinants, |i| channels(starts[i]).map(|f| f[k].1));
+            }
+            let terms = spreads.iter().zip(determinants.iter());
+            for ((o, &t), (ln_spread, ln_det)) in out.as_mut().iter_mut().zip(starts).zip(terms) {
+                let (term, exponent) = model.by_length[s + 1 - t];
+                *o = term - exponent * ln_spread - 0.5 * ln_det;
+            }
         }
     }
 
@@ -313,16 +383,19 @@ impl ObservationModel for Autoregressive {
     }
 
     fn marginals_ending_at(&self, sums: &[f64], s: usize, starts: &[usize], out: &mut [f64]) {
-        match self.order {
-            1 => self.marginals_order::<1>(sums, s, starts, out),
-            2 => self.marginals_order::<2>(sums, s, starts, out),
-            3 => self.marginals_order::<3>(sums, s, starts, out),
-            4 => self.marginals_order::<4>(sums, s, starts, out),
-            5 => self.marginals_order::<5>(sums, s, starts, out),
-            6 => self.marginals_order::<6>(sums, s, starts, out),
-            7 => self.marginals_order::<7>(sums, s, starts, out),
-            _ => self.marginals_order::<8>(sums, s, starts, out),
-        }
+        Self::marginals_family(&[self], sums, self.order, s, starts, &mut [out]);
+    }
+
+    fn marginals_ending_at_together(
+        models: &[Self],
+        sums: &[Vec<f64>],
+        s: usize,
+        starts: &[usize],
+        acc: &mut [Vec<f64>],
+    ) {
+        let models: Vec<&Autoregressive> = models.iter().collect();
+        let sums: Vec<&[f64]> = sums.iter().map(Vec::as_slice).collect();
+        Self::marginals_of_orders(&models, &sums, s, starts, acc);
     }
 
     fn log_marginal(&self, stats: &[f64]) -> f64 {
@@ -346,9 +419,11 @@ impl ObservationModel for Autoregressive {
 /// The residual sum yy − bᵀG⁻¹b and det G of one channel's segment, whose sums (yy, b, the
 /// upper triangle of HᵀH by rows) are `sum(0..)`, G = HᵀH + `inverse_prior`·I, by LDLᵀ:
 /// G = L D Lᵀ with L unit lower triangular, det G = Π D, and with c = L⁻¹b the residual sum
-/// is yy − Σ c²/D. `T` is f64, or f64x4 for four segments at once.
+/// is yy − Σ c²/D. Element k − 1 of the result is that pair for the leading k×k block (the
+/// first k lags): AR(k)'s, which the first k rows give. `T` is f64, or f64x4 for four
+/// segments at once.
 #[inline(always)]
-fn ldl_solve<const P: usize, T>(sum: impl Fn(usize) -> T, inverse_prior: T, one: T) -> (T, T)
+fn ldl_solve<const P: usize, T>(sum: impl Fn(usize) -> T, inverse_prior: T, one: T) -> [(T, T); P]
 where
     T: Copy + Default + Add<Output = T> + Sub<Output = T> + Mul<Output = T> + Div<Output = T>,
 {
@@ -359,6 +434,7 @@ where
     let mut inverse_d = [T::default(); P];
     let mut c = [T::default(); P];
     let (mut residual_ss, mut det) = (sum(0), one);
+    let mut by_order = [(T::default(), T::default()); P];
     for i in 0..P {
         // Row i of L from the rows above it; then D_i, then c_i.
         for j in 0..i {
@@ -379,8 +455,9 @@ where
         c[i] = ci;
         residual_ss = residual_ss - ci * ci * inverse_d[i];
         det = det * diagonal;
+        by_order[i] = (residual_ss, det);
     }
-    (residual_ss, det)
+    by_order
 }
 
 /// ln det of the symmetric positive definite `p × p` matrix `m`, by Cholesky.
@@ -447,6 +524,78 @@ mod tests {
                 (chain - closed).abs() < 1e-9,
                 "AR({order}): {chain} vs {closed}"
             );
+        }
+    }
+
+    /// Running sums of `model`'s additive numbers over `rows` (`channels` wide), three lags
+    /// with zeros before the first row.
+    fn running_sums(model: &Autoregressive, rows: &[f64], channels: usize) -> Vec<f64> {
+        let k = model.additive_len();
+        let n = rows.len() / channels;
+        let mut sums = vec![0.0; (n + 1) * k];
+        for i in 0..n {
+            let past: Vec<f64> = (1..=3)
+                .flat_map(|lag| {
+                    (0..channels).map(move |c| match i.checked_sub(lag) {
+                        Some(j) => rows[j * channels + c],
+                        None => 0.0,
+                    })
+                })
+                .collect();
+            let now = &rows[i * channels..(i + 1) * channels];
+            let (done, next) = sums.split_at_mut((i + 1) * k);
+            model.additive(Sample { now, past: &past }, &mut next[..k]);
+            for (v, before) in next[..k].iter_mut().zip(&done[i * k..]) {
+                *v += before;
+            }
+        }
+        sums
+    }
+
+    #[test]
+    fn one_factorisation_gives_every_order_its_own_marginals() {
+        use crate::maths::changepoint::testing::piecewise;
+        for channels in [1, 2] {
+            let rows = piecewise(&[(70, 1.0), (50, 3.0)], channels, 7);
+            let n = rows.len() / channels;
+            // Out of order, so that the highest is found; and a set whose priors differ,
+            // which goes model by model.
+            let shared = [2, 3, 1].map(|p| Autoregressive::new(p, 2.0, 0.2, 0.8, channels));
+            let mut mixed = shared.clone();
+            mixed[1] = Autoregressive::new(3, 2.0, 0.5, 0.8, channels);
+            for mut models in [shared, mixed] {
+                models.iter_mut().for_each(|m| m.reserve(n + 1));
+                let sums: Vec<Vec<f64>> = models
+                    .iter()
+                    .map(|m| running_sums(m, &rows, channels))
+                    .collect();
+                for s in [0, 1, 2, 5, 6, 7, 40, n - 1] {
+                    // Every start (exact), and some (pruned), counts not all multiples of 4.
+                    let every: Vec<usize> = (0..=s).collect();
+                    let some: Vec<usize> = (0..=s).filter(|t| t % 3 != 1).collect();
+                    for starts in [every, some] {
+                        let mut together = vec![vec![0.0; starts.len()]; 3];
+                        Autoregressive::marginals_ending_at_together(
+                            &models,
+                            &sums,
+                            s,
+                            &starts,
+                            &mut together,
+                        );
+                        for ((model, sums), together) in models.iter().zip(&sums).zip(&together) {
+                            let mut alone = vec![0.0; starts.len()];
+                            model.marginals_ending_at(sums, s, &starts, &mut alone);
+                            // The same operations: the same numbers to the bit.
+                            assert_eq!(together, &alone, "AR({}), s {s}", model.order);
+                        }
+                        // From the first sample, what the updates give.
+                        let mut model = models[0].clone();
+                        let prefix = &rows[..(s + 1) * channels];
+                        let (chain, _) = chain_and_marginal(&mut model, prefix, channels);
+                        assert!((together[0][0] - chain).abs() < 1e-9 * chain.abs().max(1.0));
+                    }
+                }
+            }
         }
     }
 

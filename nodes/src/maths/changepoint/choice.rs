@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::autoregressive::Autoregressive;
 use super::known_variance::KnownVariance;
-use super::model::{ObservationModel, Sample};
+use super::model::{ObservationModel, Sample, marginals_one_by_one};
 use super::normal_gamma::NormalGamma;
 use super::threshold::Threshold;
 use super::zero_mean::ZeroMean;
@@ -223,5 +223,29 @@ impl ObservationModel for AnyModel {
     }
     fn marginals_ending_at(&self, sums: &[f64], s: usize, starts: &[usize], out: &mut [f64]) {
         each!(self, m => m.marginals_ending_at(sums, s, starts, out))
+    }
+    // A set of AR models only (paper 001's AR(1..3)) shares its factorisations; any other
+    // set goes model by model.
+    fn marginals_ending_at_together(
+        models: &[Self],
+        sums: &[Vec<f64>],
+        s: usize,
+        starts: &[usize],
+        acc: &mut [Vec<f64>],
+    ) {
+        let autoregressive: Option<Vec<&Autoregressive>> = models
+            .iter()
+            .map(|m| match m {
+                AnyModel::Autoregressive(ar) => Some(ar),
+                _ => None,
+            })
+            .collect();
+        match autoregressive {
+            Some(ar) => {
+                let sums: Vec<&[f64]> = sums.iter().map(Vec::as_slice).collect();
+                Autoregressive::marginals_of_orders(&ar, &sums, s, starts, acc);
+            }
+            None => marginals_one_by_one(models, sums, s, starts, acc),
+        }
     }
 }

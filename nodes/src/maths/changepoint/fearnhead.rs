@@ -549,10 +549,10 @@ fn marginals_from_sums<M: ObservationModel>(
     starts: &[usize],
     acc: &mut [Vec<f64>],
 ) {
-    for ((model, acc), sums) in models.iter().zip(acc).zip(sums) {
+    for acc in acc.iter_mut() {
         acc.resize(starts.len(), 0.0);
-        model.marginals_ending_at(sums, s, starts, acc);
     }
+    M::marginals_ending_at_together(models, sums, s, starts, acc);
 }
 
 /// P(a segment starts at t | data) for every t, from the shares a column at a time, the last

@@ -71,6 +71,36 @@ pub trait ObservationModel {
     fn marginals_ending_at(&self, sums: &[f64], s: usize, starts: &[usize], out: &mut [f64]) {
         let _ = (sums, s, starts, out);
     }
+
+    /// [`ObservationModel::marginals_ending_at`] of every model of a set into `acc[m]`
+    /// (already `starts.len()` long), `sums[m]` the running sums of `models[m]`: one call per
+    /// sample for the whole set, so that models which share work override it (AR models of
+    /// one prior take every order's marginal from one factorisation).
+    fn marginals_ending_at_together(
+        models: &[Self],
+        sums: &[Vec<f64>],
+        s: usize,
+        starts: &[usize],
+        acc: &mut [Vec<f64>],
+    ) where
+        Self: Sized,
+    {
+        marginals_one_by_one(models, sums, s, starts, acc);
+    }
+}
+
+/// [`ObservationModel::marginals_ending_at_together`] with no shared work: each model's
+/// marginals by its own [`ObservationModel::marginals_ending_at`].
+pub(crate) fn marginals_one_by_one<M: ObservationModel>(
+    models: &[M],
+    sums: &[Vec<f64>],
+    s: usize,
+    starts: &[usize],
+    acc: &mut [Vec<f64>],
+) {
+    for ((model, sums), acc) in models.iter().zip(sums).zip(acc) {
+        model.marginals_ending_at(sums, s, starts, acc);
+    }
 }
 
 /// [`ObservationModel::predict_update`] of one segment through the model's batch method, for
@@ -88,19 +118,81 @@ pub(crate) fn predict_one<M: ObservationModel + ?Sized>(
 
 /// Natural logarithms of positive normal numbers in place, four at a time (`wide`'s SIMD
 /// logarithm, within about an ulp of `f64::ln`). Anything else (zero, subnormal, infinite) is
-/// left to `f64::ln`, lane by lane.
+/// left to `f64::ln`, lane by lane. On a CPU with AVX2 the same operations run four lanes to
+/// an instruction instead of two (the same numbers to the bit: no fused multiply-adds).
 pub(crate) fn ln_in_place(values: &mut [f64]) {
-    let (low, high) = (f64x4::splat(f64::MIN_POSITIVE), f64x4::splat(f64::INFINITY));
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2.
+        unsafe { ln_in_place_avx2(values) };
+        return;
+    }
+    ln_in_place_lanes(values);
+}
+
+/// [`ln_in_place`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn ln_in_place_avx2(values: &mut [f64]) {
+    ln_in_place_lanes(values);
+}
+
+/// [`ln_in_place`] for whatever the caller is compiled for: lane by lane, which the compiler
+/// vectorises.
+#[inline(always)]
+fn ln_in_place_lanes(values: &mut [f64]) {
     let mut chunks = values.chunks_exact_mut(4);
     for chunk in &mut chunks {
-        let v = f64x4::from([chunk[0], chunk[1], chunk[2], chunk[3]]);
-        if (v.simd_ge(low) & v.simd_lt(high)).all() {
-            chunk.copy_from_slice(&v.ln().to_array());
+        if chunk
+            .iter()
+            .all(|v| *v >= f64::MIN_POSITIVE && *v < f64::INFINITY)
+        {
+            chunk.iter_mut().for_each(|v| *v = ln_normal(*v));
         } else {
             chunk.iter_mut().for_each(|x| *x = x.ln());
         }
     }
     chunks.into_remainder().iter_mut().for_each(|x| *x = x.ln());
+}
+
+/// ln of a positive normal number by the operations of `wide`'s `f64x4::ln` in a build
+/// without FMA, one lane of it (Cephes' rational approximation on [√½, √2), with ln 2 split
+/// in two), so that the vectorised and lane-by-lane logarithms agree to the bit.
+#[inline(always)]
+fn ln_normal(v: f64) -> f64 {
+    const P: [f64; 6] = [
+        7.708_387_337_558_854E0,
+        1.793_686_785_078_198_2E1,
+        1.449_892_253_416_109_3E1,
+        4.705_791_198_788_817E0,
+        4.974_949_949_767_47E-1,
+        1.018_756_638_045_809_3E-4,
+    ];
+    const Q: [f64; 5] = [
+        2.312_516_201_267_653_4E1,
+        7.115_447_506_185_639E1,
+        8.298_752_669_127_766E1,
+        4.522_791_458_375_322_5E1,
+        1.128_735_871_891_674_6E1,
+    ];
+    const LN2_HI: f64 = f64::from_bits(0x3FE6_2E42_FEE0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3DEA_39EF_3579_3C76);
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    let bits = v.to_bits();
+    // The mantissa in [½, 1) and the exponent, as `wide` takes them from the bits.
+    let m = f64::from_bits((bits & 0x000F_FFFF_FFFF_FFFF) | 0x3FE0_0000_0000_0000);
+    let e = f64::from_bits((bits >> 52) | TWO_52.to_bits()) - (TWO_52 + 1023.0);
+    let above = m > std::f64::consts::SQRT_2 * 0.5;
+    let (x, fe) = if above { (m, e + 1.0) } else { (m + m, e) };
+    let x = x - 1.0;
+    let x2 = x * x;
+    let x4 = x2 * x2;
+    let px = (P[3] * x + P[2]) * x2 + ((P[5] * x + P[4]) * x4 + (P[1] * x + P[0]));
+    let px = x2 * x * px;
+    let qx = x2 * (x * Q[3] + Q[2]) + (x4 * (Q[4] + x) + (x * Q[1] + Q[0]));
+    let res = fe * LN2_LO + px / qx;
+    let res = res + (x - x2 * 0.5);
+    fe * LN2_HI + res
 }
 
 /// `ln Γ(a + ½) − ln Γ(a)` for `a = a0 + n/2`, n = 0, 1, 2, …: the Student-t normaliser of
@@ -282,5 +374,51 @@ pub(crate) mod testing {
             chain += model.predict_update(&mut stats, Sample { now, past: &past });
         }
         (chain, model.log_marginal(&stats))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// `wide`'s logarithm where it is the reference: x86-64 builds without FMA, whose
+    /// `mul_add` is a multiply then an add.
+    #[cfg(all(target_arch = "x86_64", not(target_feature = "fma")))]
+    #[test]
+    fn logarithms_are_wides_to_the_bit() {
+        use super::{ln_in_place, ln_in_place_lanes};
+        use wide::f64x4;
+        // Random normal numbers of every exponent, and the edges: powers of two, √½ times
+        // them, and their neighbours.
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut values: Vec<f64> = (0..40_000)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                f64::from_bits(state & 0x7fff_ffff_ffff_ffff)
+            })
+            .filter(|v| v.is_normal())
+            .collect();
+        for k in -1022..1024 {
+            let p = 2f64.powi(k);
+            for v in [p, p * std::f64::consts::FRAC_1_SQRT_2] {
+                let bits = v.to_bits();
+                values.extend([bits - 1, bits, bits + 1].map(f64::from_bits));
+            }
+        }
+        values.retain(|v| v.is_normal());
+        values.extend([1.0, 0.2, f64::MIN_POSITIVE, f64::MAX]);
+        values.truncate(values.len() / 4 * 4);
+        let by_wide: Vec<u64> = values
+            .chunks_exact(4)
+            .flat_map(|c| f64x4::from([c[0], c[1], c[2], c[3]]).ln().to_array())
+            .map(f64::to_bits)
+            .collect();
+        let (mut dispatched, mut lanes) = (values.clone(), values.clone());
+        ln_in_place(&mut dispatched);
+        ln_in_place_lanes(&mut lanes);
+        for (i, ((d, l), w)) in dispatched.iter().zip(&lanes).zip(&by_wide).enumerate() {
+            assert_eq!(d.to_bits(), *w, "ln {:e}", values[i]);
+            assert_eq!(l.to_bits(), *w, "ln {:e}", values[i]);
+        }
     }
 }
