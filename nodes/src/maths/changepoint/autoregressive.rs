@@ -8,6 +8,7 @@
 //! the residual sum and the determinant, with no statistics kept per candidate. BOCPD
 //! updates each run's statistics by recursive least squares instead.
 
+use std::cell::RefCell;
 use std::ops::{Add, Div, Mul, Sub};
 
 use wide::f64x4;
@@ -124,63 +125,93 @@ impl Autoregressive {
         // Per model and candidate, the products over channels of γ + the residual sum, then
         // those of det(HᵀH + δ⁻²I); their logarithms four at a time, model by model.
         let count = starts.len();
-        let mut logs = vec![1.0; 2 * count * family.len()];
-        let channels = |t: usize| {
-            let start = &sums[t * width..(t + 1) * width];
-            end.chunks_exact(per_channel)
-                .zip(start.chunks_exact(per_channel))
-                .map(|(e, st)| ldl_solve::<P, f64>(|i| e[i] - st[i], inverse_prior, 1.0))
-        };
-        let mut done = 0;
-        if first.channels == 1 {
-            // Four segments at a time, their sums gathered into the lanes.
-            let (gamma, prior) = (f64x4::splat(first.gamma), f64x4::splat(inverse_prior));
-            for (i, four) in starts.chunks_exact(4).enumerate() {
-                let rows: [&[f64]; 4] = std::array::from_fn(|k| &sums[four[k] * width..]);
-                let sum = |j: usize| {
-                    f64x4::splat(end[j]) - f64x4::from(std::array::from_fn(|k| rows[k][j]))
-                };
-                let factors = ldl_solve::<P, f64x4>(sum, prior, f64x4::ONE);
-                for (model, logs) in family.iter().zip(logs.chunks_exact_mut(2 * count)) {
-                    let (rss, det) = factors[model.order - 1];
-                    logs[4 * i..4 * i + 4].copy_from_slice(&(gamma + rss).to_array());
-                    logs[count + 4 * i..count + 4 * i + 4].copy_from_slice(&det.to_array());
-                }
-            }
-            done = count - count % 4;
+        if count == 0 {
+            return;
         }
-        for (i, &t) in starts.iter().enumerate().skip(done) {
-            for factors in channels(t) {
-                for (model, logs) in family.iter().zip(logs.chunks_exact_mut(2 * count)) {
-                    let (rss, det) = factors[model.order - 1];
-                    logs[i] *= first.gamma + rss;
-                    logs[count + i] *= det;
-                }
+        SCRATCH.with_borrow_mut(|scratch| {
+            // Every number is written before it is read: no fill.
+            let len = 2 * count * family.len();
+            if scratch.len() < len {
+                scratch.resize(len, 0.0);
             }
-        }
-        for ((model, logs), out) in family
-            .iter()
-            .zip(logs.chunks_exact_mut(2 * count))
-            .zip(outs)
-        {
-            let k = model.order - 1;
+            let logs = &mut scratch[..len];
+            let channels = |t: usize| {
+                let start = &sums[t * width..(t + 1) * width];
+                end.chunks_exact(per_channel)
+                    .zip(start.chunks_exact(per_channel))
+                    .map(|(e, st)| ldl_solve::<P, f64>(|i| e[i] - st[i], inverse_prior, 1.0))
+            };
+            let mut done = 0;
             if first.channels == 1 {
-                // One channel: no product that could leave the normal range.
-                ln_in_place(logs);
+                // Four segments at a time, their sums gathered into the lanes.
+                let (gamma, prior) = (f64x4::splat(first.gamma), f64x4::splat(inverse_prior));
+                for (i, four) in starts.chunks_exact(4).enumerate() {
+                    let rows: [&[f64]; 4] = std::array::from_fn(|k| &sums[four[k] * width..]);
+                    let sum = |j: usize| {
+                        f64x4::splat(end[j]) - f64x4::from(std::array::from_fn(|k| rows[k][j]))
+                    };
+                    let factors = ldl_solve::<P, f64x4>(sum, prior, f64x4::ONE);
+                    for (model, logs) in family.iter().zip(logs.chunks_exact_mut(2 * count)) {
+                        let (rss, det) = factors[model.order - 1];
+                        logs[4 * i..4 * i + 4].copy_from_slice(&(gamma + rss).to_array());
+                        logs[count + 4 * i..count + 4 * i + 4].copy_from_slice(&det.to_array());
+                    }
+                }
+                done = count - count % 4;
             }
-            let (spreads, determinants) = logs.split_at_mut(count);
-            if first.channels > 1 {
-                sum_ln_many(spreads, |i| {
-                    channels(starts[i]).map(|f| first.gamma + f[k].0)
-                });
-                sum_ln_many(determinants, |i| channels(starts[i]).map(|f| f[k].1));
+            for (i, &t) in starts.iter().enumerate().skip(done) {
+                for logs in logs.chunks_exact_mut(2 * count) {
+                    (logs[i], logs[count + i]) = (1.0, 1.0);
+                }
+                for factors in channels(t) {
+                    for (model, logs) in family.iter().zip(logs.chunks_exact_mut(2 * count)) {
+                        let (rss, det) = factors[model.order - 1];
+                        logs[i] *= first.gamma + rss;
+                        logs[count + i] *= det;
+                    }
+                }
             }
-            let terms = spreads.iter().zip(determinants.iter());
-            for ((o, &t), (ln_spread, ln_det)) in out.as_mut().iter_mut().zip(starts).zip(terms) {
-                let (term, exponent) = model.by_length[s + 1 - t];
-                *o = term - exponent * ln_spread - 0.5 * ln_det;
+            for ((model, logs), out) in family
+                .iter()
+                .zip(logs.chunks_exact_mut(2 * count))
+                .zip(outs)
+            {
+                let k = model.order - 1;
+                if first.channels == 1 {
+                    // One channel: no product that could leave the normal range.
+                    ln_in_place(logs);
+                }
+                let (spreads, determinants) = logs.split_at_mut(count);
+                if first.channels > 1 {
+                    sum_ln_many(spreads, |i| {
+                        channels(starts[i]).map(|f| first.gamma + f[k].0)
+                    });
+                    sum_ln_many(determinants, |i| channels(starts[i]).map(|f| f[k].1));
+                }
+                // Four candidates at a time, then the rest one by one.
+                let (out, whole) = (out.as_mut(), count - count % 4);
+                let lanes = |v: &[f64]| f64x4::from([v[0], v[1], v[2], v[3]]);
+                let fours = (out[..whole].chunks_exact_mut(4))
+                    .zip(starts.chunks_exact(4))
+                    .zip(spreads.chunks_exact(4).zip(determinants.chunks_exact(4)));
+                for ((o, t), (ln_spread, ln_det)) in fours {
+                    let by_length: [(f64, f64); 4] =
+                        std::array::from_fn(|i| model.by_length[s + 1 - t[i]]);
+                    let term = f64x4::from(std::array::from_fn(|i| by_length[i].0));
+                    let exponent = f64x4::from(std::array::from_fn(|i| by_length[i].1));
+                    let (ln_spread, ln_det) = (lanes(ln_spread), lanes(ln_det));
+                    let v = from_logs(term, exponent, ln_spread, ln_det, f64x4::splat(0.5));
+                    o.copy_from_slice(&v.to_array());
+                }
+                let rest = spreads[whole..].iter().zip(&determinants[whole..]);
+                for ((o, &t), (ln_spread, ln_det)) in
+                    out[whole..].iter_mut().zip(&starts[whole..]).zip(rest)
+                {
+                    let (term, exponent) = model.by_length[s + 1 - t];
+                    *o = from_logs(term, exponent, *ln_spread, *ln_det, 0.5);
+                }
             }
-        }
+        });
     }
 
     fn per_channel(&self) -> usize {
@@ -414,6 +445,28 @@ impl ObservationModel for Autoregressive {
             })
             .sum()
     }
+}
+
+thread_local! {
+    /// [`Autoregressive::marginals_by_factor`]'s products and their logarithms, kept from one
+    /// call to the next: a new buffer for every sample cost a fill of 2 × models × live
+    /// candidates numbers, a tenth of the AR stage.
+    static SCRATCH: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
+}
+
+/// A segment's log marginal from the logarithms of its γ + residual sum and its determinant:
+/// `term` − `exponent` · `ln_spread` − ½ `ln_det`, with the part that depends on its length
+/// alone (`term`, and the `exponent` (n + ν)/2) from the by-length table. `T` is f64, or
+/// f64x4 for four segments at once (the same operations lane by lane).
+#[inline(always)]
+fn from_logs<T: Copy + Sub<Output = T> + Mul<Output = T>>(
+    term: T,
+    exponent: T,
+    ln_spread: T,
+    ln_det: T,
+    half: T,
+) -> T {
+    term - exponent * ln_spread - half * ln_det
 }
 
 /// The residual sum yy − bᵀG⁻¹b and det G of one channel's segment, whose sums (yy, b, the
