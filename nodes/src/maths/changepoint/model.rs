@@ -141,6 +141,17 @@ fn ln_in_place_avx2(values: &mut [f64]) {
 /// vectorises.
 #[inline(always)]
 fn ln_in_place_lanes(values: &mut [f64]) {
+    let whole = values.len() - values.len() % 4;
+    // Usually every number is in range: one test of all of them (a vectorised reduction),
+    // then the logarithms with no test per chunk.
+    let in_range = values[..whole].iter().fold(true, |all, v| {
+        all & (*v >= f64::MIN_POSITIVE) & (*v < f64::INFINITY)
+    });
+    if in_range {
+        values[..whole].iter_mut().for_each(|v| *v = ln_normal(*v));
+        values[whole..].iter_mut().for_each(|x| *x = x.ln());
+        return;
+    }
     let mut chunks = values.chunks_exact_mut(4);
     for chunk in &mut chunks {
         if chunk
@@ -419,6 +430,25 @@ mod tests {
         for (i, ((d, l), w)) in dispatched.iter().zip(&lanes).zip(&by_wide).enumerate() {
             assert_eq!(d.to_bits(), *w, "ln {:e}", values[i]);
             assert_eq!(l.to_bits(), *w, "ln {:e}", values[i]);
+        }
+        // A chunk with a number out of range is f64::ln's, the others still wide's; so are
+        // the last numbers that make no chunk.
+        for odd in [0.0, 1e-310, f64::INFINITY, -1.0] {
+            let mut some = values[..14].to_vec();
+            some[5] = odd;
+            let expected: Vec<u64> = (some.iter().enumerate())
+                .map(|(i, v)| match i {
+                    4..8 | 12.. => v.ln().to_bits(),
+                    _ => by_wide[i],
+                })
+                .collect();
+            let (mut dispatched, mut lanes) = (some.clone(), some.clone());
+            ln_in_place(&mut dispatched);
+            ln_in_place_lanes(&mut lanes);
+            for got in [dispatched, lanes] {
+                let got: Vec<u64> = got.iter().map(|v| v.to_bits()).collect();
+                assert_eq!(got, expected, "with {odd:e}");
+            }
         }
     }
 }
