@@ -7,12 +7,13 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use natnet::Decoder;
 use natnet::net::{CommandClient, DataClient, MIN_DATA_BUFFER, RawCommandClient};
-use natnet::{Decoder, FrameOfData, Message as NatMessage};
 use segflow::message::{Body, now_ns};
 use segflow::prelude::*;
 
 use super::{READ_SLICE, Recovery, seconds};
+use crate::protocol::natnet::{self as natnet_protocol, FrameClock};
 
 /// How often a unicast client tells the server it is still there (as the crate's probe).
 const KEEPALIVE: Duration = Duration::from_millis(250);
@@ -110,30 +111,6 @@ struct Session {
     fresh: bool,
 }
 
-/// Frame times made to increase across reconnections.
-#[derive(Debug, Default)]
-struct FrameClock {
-    offset_ns: i64,
-    last_ns: Option<i64>,
-}
-
-impl FrameClock {
-    /// The stamp for a frame at `t_ns`, or `None` for a late datagram. After a reconnection
-    /// (`fresh`) a clock that went back (Motive restarted) continues from the last stamp.
-    fn stamp(&mut self, t_ns: i64, fresh: bool) -> Option<i64> {
-        let t = t_ns + self.offset_ns;
-        match self.last_ns {
-            Some(last) if t <= last && fresh => {
-                self.offset_ns += last + 1 - t;
-                self.last_ns = Some(last + 1);
-            }
-            Some(last) if t <= last => return None,
-            _ => self.last_ns = Some(t),
-        }
-        self.last_ns
-    }
-}
-
 /// The `driver.natnet` node.
 pub struct NatNetNode {
     params: Params,
@@ -153,24 +130,6 @@ pub struct NatNetNode {
 }
 
 const OUT: usize = 0;
-
-/// Position and roll/pitch/yaw (intrinsic Z-Y-X) of a pose; NaN when not tracked.
-fn pose_row(frame: &FrameOfData, id: i32, row: &mut Vec<f64>) -> bool {
-    let Some(body) = frame
-        .rigid_bodies
-        .iter()
-        .find(|b| b.id == id && b.tracking_valid())
-    else {
-        row.extend([f64::NAN; 6]);
-        return false;
-    };
-    let [x, y, z, w] = body.orientation.map(f64::from);
-    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
-    let (roll, pitch, yaw) = q.euler_angles();
-    row.extend(body.position.map(f64::from));
-    row.extend([roll, pitch, yaw]);
-    true
-}
 
 impl NatNetNode {
     fn server(&self) -> SocketAddrV4 {
@@ -265,27 +224,26 @@ impl NatNetNode {
             return Ok(());
         }
         let session = self.session.as_mut().expect("connected");
-        let frame = match session.decoder.parse(&self.buf[..len]) {
-            Ok(decoded) => match decoded.into_message() {
-                NatMessage::FrameOfData(frame) => frame,
-                _ => return Ok(()),
-            },
-            Err(e) => {
-                self.bad += 1;
-                if self.bad.is_power_of_two() {
-                    tracing::warn!(
-                        "{}: skipped a malformed NatNet datagram ({e}); {} so far",
-                        self.node,
-                        self.bad
-                    );
+        let poses =
+            match natnet_protocol::poses(session.decoder, &self.buf[..len], &self.params.bodies) {
+                Ok(Some(poses)) => poses,
+                Ok(None) => return Ok(()),
+                Err(e) => {
+                    self.bad += 1;
+                    if self.bad.is_power_of_two() {
+                        tracing::warn!(
+                            "{}: skipped a malformed NatNet datagram ({e}); {} so far",
+                            self.node,
+                            self.bad
+                        );
+                    }
+                    self.last_error = Some(e.to_string());
+                    return Ok(());
                 }
-                self.last_error = Some(e.to_string());
-                return Ok(());
-            }
-        };
+            };
         self.last_frame = Instant::now();
         let t_ns = match self.params.clock {
-            Clock::Frame => (frame.timing.timestamp * 1e9).round() as i64,
+            Clock::Frame => poses.t_ns,
             Clock::Host => now_ns(),
         };
         let fresh = std::mem::take(&mut session.fresh);
@@ -293,12 +251,7 @@ impl NatNetNode {
             self.late += 1;
             return Ok(());
         };
-        let mut values = Vec::with_capacity(self.channels.len());
-        for &id in &self.params.bodies {
-            if !pose_row(&frame, id, &mut values) {
-                self.untracked += 1;
-            }
-        }
+        self.untracked += poses.untracked;
         self.sent += 1;
         out.send_samples(
             OUT,
@@ -307,7 +260,7 @@ impl NatNetNode {
                 recv_time_ns: now_ns(),
                 channels: self.channels.clone(),
                 timestamps_ns: vec![t_ns],
-                values,
+                values: poses.values,
             },
         );
         Ok(())
@@ -403,7 +356,7 @@ impl Node for NatNetNode {
             }
         } else if let Err(e) = self.read(out) {
             self.session = None;
-            let since = self.clock.last_ns.unwrap_or_else(now_ns);
+            let since = self.clock.last_ns().unwrap_or_else(now_ns);
             self.recovery
                 .lose(&self.node, &what, format!("{e:#}"), since);
         }
@@ -425,21 +378,5 @@ impl Node for NatNetNode {
             s.push_str(&format!("; last malformed: {e}"));
         }
         Some(s)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn frame_clock_drops_late_frames_and_rebases_after_a_restart() {
-        let mut c = FrameClock::default();
-        assert_eq!(c.stamp(100, true), Some(100));
-        assert_eq!(c.stamp(200, false), Some(200));
-        assert_eq!(c.stamp(150, false), None);
-        // Motive restarted: its clock is back at 10; the stream continues after 200.
-        assert_eq!(c.stamp(10, true), Some(201));
-        assert_eq!(c.stamp(20, false), Some(211));
     }
 }

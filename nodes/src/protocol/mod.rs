@@ -4,3 +4,4 @@
 pub mod cyberglove;
 pub mod fsr;
 pub mod leptrino;
+pub mod natnet;
