@@ -60,9 +60,10 @@ pub fn record(header: u8, values: &[u8]) -> Vec<u8> {
     r
 }
 
-/// A sensor byte as a fraction of its range, 0 to 1.
+/// A sensor byte as a fraction of its range, 0 to 1. The bytes a glove sends are 1..=254; a
+/// 255 (line noise, a wrong baud rate) is taken as 254, so that the value stays in range.
 pub fn fraction(byte: u8) -> f64 {
-    f64::from(byte.saturating_sub(1)) / 253.0
+    f64::from(byte.clamp(1, 254) - 1) / 253.0
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -191,5 +192,11 @@ mod tests {
         assert_eq!(query_reply(b"?N\x12\x00", b'S'), None);
         assert!(setter_echo(b"U\x00", b'U'));
         assert_eq!((fraction(1), fraction(254)), (0.0, 1.0));
+        // Out of the protocol's range; 255 was 254/253 before (found by the fuzz target).
+        assert_eq!((fraction(0), fraction(255)), (0.0, 1.0));
+        let mut d = RecordDecoder::new(1, STREAM);
+        let mut got = Vec::new();
+        d.feed(&record(STREAM, &[255]), &mut |r| got.push(fraction(r[0])));
+        assert_eq!(got, [1.0]);
     }
 }

@@ -67,12 +67,16 @@ pub struct FrameClock {
 impl FrameClock {
     /// The stamp for a frame at `t_ns`, or `None` for a late datagram. After a reconnection
     /// (`fresh`) a clock that went back (Motive restarted) continues from the last stamp.
+    /// The arithmetic saturates: a frame's timestamp is the server's to choose, and one at
+    /// the end of the i64 range (292 years) must not overflow. Stamps still only increase; after
+    /// a saturation, frames may be dropped as late.
     pub fn stamp(&mut self, t_ns: i64, fresh: bool) -> Option<i64> {
-        let t = t_ns + self.offset_ns;
+        let t = t_ns.saturating_add(self.offset_ns);
         match self.last_ns {
             Some(last) if t <= last && fresh => {
-                self.offset_ns += last + 1 - t;
-                self.last_ns = Some(last + 1);
+                let next = last.checked_add(1)?;
+                self.offset_ns = self.offset_ns.saturating_add(next.saturating_sub(t));
+                self.last_ns = Some(next);
             }
             Some(last) if t <= last => return None,
             _ => self.last_ns = Some(t),
@@ -99,5 +103,20 @@ mod tests {
         // Motive restarted: its clock is back at 10; the stream continues after 200.
         assert_eq!(c.stamp(10, true), Some(201));
         assert_eq!(c.stamp(20, false), Some(211));
+    }
+
+    #[test]
+    fn frame_clock_saturates_at_the_ends_of_its_range() {
+        // A timestamp of 1e300 s saturates to i64::MAX; a restart then had `last + 1` overflow.
+        let mut c = FrameClock::default();
+        assert_eq!(c.stamp(i64::MAX, true), Some(i64::MAX));
+        assert_eq!(c.stamp(0, true), None);
+        assert_eq!(c.stamp(5, false), None);
+        // A clock back at i64::MIN after a restart had `last + 1 - t` overflow.
+        let mut c = FrameClock::default();
+        assert_eq!(c.stamp(10, true), Some(10));
+        assert_eq!(c.stamp(i64::MIN, true), Some(11));
+        // The offset saturated: what follows is late rather than out of order.
+        assert_eq!(c.stamp(i64::MIN + 1, false), None);
     }
 }

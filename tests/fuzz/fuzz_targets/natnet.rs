@@ -21,11 +21,15 @@ fuzz_target!(|data: &[u8]| {
     let decoder = Decoder::new(VERSIONS[usize::from(mode % 4)]).expect("a supported version");
     let bodies = [1, 2, -1];
     let mut clock = FrameClock::default();
+    let mut last = None;
     let mut fresh = mode & 4 != 0;
     for datagram in split(rest) {
         if let Ok(Some(p)) = poses(decoder, datagram, &bodies) {
             assert_eq!(p.values.len(), 6 * bodies.len(), "six values per body");
-            let _ = clock.stamp(p.t_ns, std::mem::take(&mut fresh));
+            if let Some(t) = clock.stamp(p.t_ns, std::mem::take(&mut fresh)) {
+                assert!(last.is_none_or(|last| t > last), "stamps increase");
+                last = Some(t);
+            }
             fresh = mode & 8 != 0;
         }
     }
