@@ -55,6 +55,9 @@ pub struct ReplayWavNode {
 
 const OUT: usize = 0;
 
+/// The latest (and earliest) start time, in seconds, a recording may have.
+const MAX_START_S: f64 = 1e9;
+
 impl NodeKind for ReplayWavNode {
     type Params = Params;
     const KIND: &'static str = "replay.wav";
@@ -137,7 +140,10 @@ impl ReplayWavNode {
             return Ok(None);
         }
         let timestamps_ns = (self.frames..self.frames + frames)
-            .map(|k| self.start_ns + (k as f64 * 1e9 / self.rate).round() as i64)
+            .map(|k| {
+                self.start_ns
+                    .saturating_add((k as f64 * 1e9 / self.rate).round() as i64)
+            })
             .collect();
         self.frames += frames;
         Ok(Some(Samples {
@@ -172,7 +178,15 @@ impl Node for ReplayWavNode {
             .map(|c| Channel::new(format!("ch{c}"), ""))
             .collect::<Vec<_>>()
             .into();
-        self.start_ns = (self.start_s()? * 1e9).round() as i64;
+        let start_s = self.start_s()?;
+        // Nanoseconds on an i64 reach ±292 years; a start beyond ±1e9 s is a mistake.
+        if start_s.abs() > MAX_START_S {
+            anyhow::bail!(
+                "{}: a start time of {start_s:e} s is out of range; expected a time within ±{MAX_START_S:e} s (start_s, or the trial's trial.toml)",
+                path.display()
+            );
+        }
+        self.start_ns = (start_s * 1e9).round() as i64;
         self.reader = Some(reader);
         Ok(())
     }
@@ -266,6 +280,8 @@ mod tests {
         assert_eq!(rows[1].1, [100.0 / 32768.0, -0.5]);
         let rows = play(&format!("{params}\nstart_s = 0.0")).unwrap();
         assert_eq!(rows[0].0, 0);
+        let e = play(&format!("{params}\nstart_s = 1e300")).unwrap_err();
+        assert!(e.contains("a start time of 1e300 s is out of range"), "{e}");
         let e = play("path = \"/nonexistent.wav\"").unwrap_err();
         assert!(e.contains("cannot open /nonexistent.wav"), "{e}");
         // The sample rate and byte rate fields of the header (bytes 24..32) set to 0.
