@@ -573,10 +573,7 @@ async fn join(handles: Vec<tokio::task::JoinHandle<NodeOutcome>>) -> Vec<NodeOut
 /// The first failed node, with what every node had done; later failures are logged (the
 /// first is the run's error, printed once by whoever handles it).
 fn first_failure(outcomes: Vec<NodeOutcome>) -> Option<RunError> {
-    let done: Vec<(String, String)> = outcomes
-        .iter()
-        .filter_map(|o| Some((o.id.clone(), o.summary.clone()?)))
-        .collect();
+    let done = summaries(&outcomes);
     let mut first = None;
     for o in outcomes {
         if let Err(cause) = o.result {
@@ -594,6 +591,14 @@ fn first_failure(outcomes: Vec<NodeOutcome>) -> Option<RunError> {
         }
     }
     first
+}
+
+/// `(node id, summary)` of the nodes that report one.
+fn summaries(outcomes: &[NodeOutcome]) -> Vec<(String, String)> {
+    outcomes
+        .iter()
+        .filter_map(|o| Some((o.id.clone(), o.summary.clone()?)))
+        .collect()
 }
 
 /// The nodes' summaries after a failure, one line each.
@@ -1168,10 +1173,7 @@ fn conclude(
     outcomes: Vec<NodeOutcome>,
     peers: &Peers,
 ) -> Result<RunReport, RunError> {
-    let summaries = outcomes
-        .iter()
-        .filter_map(|o| Some((o.id.clone(), o.summary.clone()?)))
-        .collect();
+    let summaries = summaries(&outcomes);
     if let Some(e) = first_failure(outcomes) {
         return Err(e);
     }

@@ -83,7 +83,6 @@ impl Decimated {
 /// The `audio.normalize` node.
 pub struct AudioNormalizeNode {
     id: String,
-    params: Params,
     decimator: ByPeriod<Decimator>,
     stream: Stream,
 }
@@ -150,7 +149,7 @@ impl NodeKind for AudioNormalizeNode {
             id: ctx.node_id.clone(),
             decimator,
             stream: Stream {
-                params: params.clone(),
+                params,
                 width: None,
                 channels: None,
                 stream: String::new(),
@@ -165,15 +164,18 @@ impl NodeKind for AudioNormalizeNode {
                 current: Decimated::default(),
                 sent: 0,
             },
-            params,
         })
     }
 }
 
 /// The subsampler for the input's sample period (none when the input has no period or the
 /// node does not subsample).
-fn subsampler(id: &str, params: &Params, period_s: Option<f64>) -> Result<Decimator, NodeError> {
-    let (Some(rate), Some(period)) = (params.rate_hz, period_s) else {
+fn subsampler(
+    id: &str,
+    (rate_hz, filter_s): (Option<f64>, Option<f64>),
+    period_s: Option<f64>,
+) -> Result<Decimator, NodeError> {
+    let (Some(rate), Some(period)) = (rate_hz, period_s) else {
         return Ok(Decimator::new(1, antialias_taps(1, 0)));
     };
     let step = ((1.0 / period / rate).round() as usize).max(1);
@@ -183,7 +185,7 @@ fn subsampler(id: &str, params: &Params, period_s: Option<f64>) -> Result<Decima
             shown(1.0 / period)
         );
     }
-    let half = match (step, params.filter_s) {
+    let half = match (step, filter_s) {
         (1, _) => 0,
         (_, Some(reach)) => samples_in(reach, period, 1),
         (_, None) => 8 * step,
@@ -191,7 +193,7 @@ fn subsampler(id: &str, params: &Params, period_s: Option<f64>) -> Result<Decima
     if half > MAX_HALF_LENGTH {
         anyhow::bail!(
             "node `{id}`: filter_s = {} s is {half} taps on each side at this input's {} Hz; at most {MAX_HALF_LENGTH}, give a shorter filter_s",
-            params.filter_s.unwrap_or(f64::NAN),
+            filter_s.unwrap_or(f64::NAN),
             shown(1.0 / period)
         );
     }
@@ -199,6 +201,11 @@ fn subsampler(id: &str, params: &Params, period_s: Option<f64>) -> Result<Decima
 }
 
 impl Stream {
+    /// `rate_hz` and `filter_s`, what the subsampler is made from.
+    fn subsampling(&self) -> (Option<f64>, Option<f64>) {
+        (self.params.rate_hz, self.params.filter_s)
+    }
+
     /// Closes the current run of dropped artefacts: a gap from its first to its last sample.
     fn close_artefacts(&mut self) {
         if let Some((from_ns, to_ns)) = self.artefacts.take() {
@@ -371,17 +378,19 @@ impl Stream {
 
 impl Node for AudioNormalizeNode {
     fn process(&mut self, _input: usize, msg: Message, out: &mut Outputs) -> Result<(), NodeError> {
+        let subsampling = self.stream.subsampling();
         self.decimator.process(
             msg,
-            |period| subsampler(&self.id, &self.params, Some(period)),
+            |period| subsampler(&self.id, subsampling, Some(period)),
             |decimator, msg| self.stream.handle(&self.id, decimator, msg, out),
         )
     }
 
     fn finish(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
         // A short input: what was held goes through now, with the period it showed.
+        let subsampling = self.stream.subsampling();
         self.decimator.finish(
-            |period| subsampler(&self.id, &self.params, period),
+            |period| subsampler(&self.id, subsampling, period),
             |decimator, msg| self.stream.handle(&self.id, decimator, msg, out),
         )?;
         match self.decimator.part_mut() {
