@@ -816,3 +816,130 @@ fn a_machine_with_another_authoritys_certificate_cannot_join() {
         text(&c)
     );
 }
+
+/// A stranger's Zenoh session on a graph's open `tcp/` listener, which puts forged rows and a
+/// forged end-of-stream on the edge `src.out` of graph `forge` until dropped.
+struct Forger {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<usize>>,
+}
+
+impl Forger {
+    const FORGED_VALUE: f64 = 12345.0;
+
+    fn start(endpoint: &str) -> Forger {
+        use segflow::message::{Body, Channel, Message, Samples};
+        use zenoh::Wait as _;
+        let table: toml::Table = format!("connect = [{endpoint:?}]").parse().unwrap();
+        let config = segflow_runtime::transport::session_config("stranger", &table, None)
+            .expect("a valid configuration");
+        let session = zenoh::open(config).wait().expect("a session opens");
+        let rows = Samples {
+            recv_time_ns: 0,
+            channels: vec![Channel::new("fx", "N"), Channel::new("fz", "N")].into(),
+            timestamps_ns: vec![0],
+            values: vec![Self::FORGED_VALUE; 2],
+        };
+        let forged = [
+            segflow::wire::encode(&Message::new("src", Body::Samples(rows))).unwrap(),
+            segflow::wire::encode(&Message::new("src", Body::EndOfStream)).unwrap(),
+        ];
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stopped = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut sent = 0;
+            while !stopped.load(std::sync::atomic::Ordering::Relaxed) {
+                for bytes in &forged {
+                    session
+                        .put("segflow/forge/src/out", bytes.clone())
+                        .wait()
+                        .unwrap();
+                    sent += 1;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            sent
+        });
+        Forger {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops forging; returns how many messages were put.
+    fn finish(mut self) -> usize {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap()
+    }
+}
+
+impl Drop for Forger {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+#[test]
+fn a_forged_publisher_on_a_graph_key_changes_nothing_and_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    // 5 s of recording at its own pace, for the forger to put its messages meanwhile.
+    let input = write_input(dir.path(), 625);
+    let (lab, analysis) = (support::free_port(), support::free_port());
+    let g = dir.path().join("graph.toml");
+    std::fs::write(
+        &g,
+        format!(
+            r#"[graph]
+name = "forge"
+[zenoh.lab]
+listen = ["tcp/127.0.0.1:{lab}"]
+[zenoh.analysis]
+listen = ["tcp/127.0.0.1:{analysis}"]
+connect = ["tcp/127.0.0.1:{lab}"]
+[nodes.src]
+kind = "replay.csv"
+machine = "lab"
+path = "{input}"
+batch = 5
+pace = "recorded"
+[nodes.sink]
+kind = "sink.csv"
+machine = "analysis"
+path = "{out}"
+input = "src.out"
+"#,
+            input = input.display(),
+            out = dir.path().join("raw.csv").display(),
+        ),
+    )
+    .unwrap();
+    let forger = Forger::start(&format!("tcp/127.0.0.1:{analysis}"));
+    let consumer = run_machine(&g, "analysis");
+    let producer = run_machine(&g, "lab");
+    let (p, c) = (producer.wait(), consumer.wait());
+    let forged = forger.finish();
+    assert!(p.status.success(), "{:?}", text(&p));
+    let (stdout, stderr) = text(&c);
+    assert!(c.status.success(), "{stdout}{stderr}");
+    assert!(forged > 100, "only {forged} forged messages were put");
+    // Every row of the producer, in order, and none of the forger's; the forged end-of-stream
+    // ended nothing early.
+    let out = std::fs::read_to_string(dir.path().join("raw.csv")).unwrap();
+    assert!(
+        !out.contains(&Forger::FORGED_VALUE.to_string()),
+        "a forged row reached the sink"
+    );
+    assert_eq!(rows_in_order(dir.path()), 625, "{stdout}{stderr}");
+    // The summary counts what was refused on the edge, and says why.
+    let refused: u64 = stderr
+        .lines()
+        .find(|l| l.contains("src.out -> sink.input"))
+        .and_then(|l| l.split(", ").find(|p| p.ends_with(" refused")))
+        .and_then(|p| p.trim_end_matches(" refused").parse().ok())
+        .unwrap_or_else(|| panic!("no refused count in the summary: {stderr}"));
+    assert!(refused > 50, "{stderr}");
+    assert!(
+        stderr.contains("came from a Zenoh session that never ran their producer"),
+        "{stderr}"
+    );
+}

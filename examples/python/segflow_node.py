@@ -31,7 +31,7 @@ import zenoh
 
 import segflow_wire as wire
 
-HANDOFF_VERSION = 1
+HANDOFF_VERSION = 2
 
 
 class Node:
@@ -48,6 +48,9 @@ class Node:
             for port, o in self._outputs.items()
         }
         self._seq = {port: 0 for port in self._outputs}
+        # Consumers accept a message only from the session that holds this node's token, which
+        # they tell by the message's source.
+        self._source_sn = {port: 0 for port in self._outputs}
         self.stopping = threading.Event()
 
     def send(self, port: str, body: wire.Body, stream: Optional[str] = None) -> None:
@@ -56,7 +59,10 @@ class Node:
             raise KeyError(f"node `{self.id}` has no output `{port}` (it has: {', '.join(self._outputs) or 'none'})")
         msg = wire.Message(stream if stream is not None else self.id, self._seq[port], body)
         self._seq[port] += 1
-        self._publishers[port].put(wire.encode(msg))
+        publisher = self._publishers[port]
+        source = zenoh.SourceInfo(publisher.id, self._source_sn[port])
+        self._source_sn[port] = (self._source_sn[port] + 1) % 2**32
+        publisher.put(wire.encode(msg), source_info=source)
 
     def _wait_matched(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -128,7 +134,7 @@ def run(process: Optional[Callable[[Node, int, wire.Message], None]] = None,
             if not list(session.liveliness().get(i["producer_alive"], timeout=1.0)):
                 inbox.put((n, None))
     node._wait_matched(handoff["wait_timeout_s"])
-    token = session.liveliness().declare_token(handoff["alive"])
+    token = session.liveliness().declare_token(f"{handoff['alive']}/{session.zid()}")
     try:
         if inputs:
             if process is None:

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 use serde_json::Value as Json;
 
-use crate::peers::token_key;
+use crate::peers::{token_prefix, tokens_of};
 use crate::runtime::StopSignal;
 use segflow::graph::plan::{Deployment, PlannedNode};
 use segflow::graph::spec::PeerLoss;
@@ -24,7 +24,7 @@ use segflow::registry::{BuildContext, DeclaredOutput, InputPort, NodeKind, Outpu
 pub const KIND: &str = "external";
 
 /// The version of the [`Handoff`] layout; a program should refuse one it does not know.
-pub const HANDOFF_VERSION: u32 = 1;
+pub const HANDOFF_VERSION: u32 = 2;
 
 /// When a program that failed is started again.
 #[derive(
@@ -213,7 +213,7 @@ impl Handoff {
                     from: i.from.clone(),
                     key: i.key.clone(),
                     kind: i.kind,
-                    producer_alive: token_key(graph, i.from.split('.').next().unwrap_or_default()),
+                    producer_alive: tokens_of(graph, i.from.split('.').next().unwrap_or_default()),
                 })
                 .collect(),
             outputs: node
@@ -230,12 +230,12 @@ impl Handoff {
                             .iter()
                             .filter(|e| e.from == from)
                             .filter_map(|e| e.to.split('.').next())
-                            .map(|consumer| token_key(graph, consumer))
+                            .map(|consumer| tokens_of(graph, consumer))
                             .collect(),
                     }
                 })
                 .collect(),
-            alive: token_key(graph, &node.id),
+            alive: token_prefix(graph, &node.id),
             zenoh: serde_json::json!({
                 "mode": "client",
                 "connect": { "endpoints": [endpoint] },

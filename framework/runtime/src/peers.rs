@@ -1,21 +1,74 @@
 //! The nodes on other machines that this machine exchanges data with, watched through Zenoh
 //! liveliness tokens: waited for at start-up, and noticed when they vanish mid-run.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use zenoh::sample::SampleKind;
+use zenoh::session::ZenohId;
 
 use segflow::graph::spec::PeerLoss;
 use segflow::message::{Body, Gap, Message, now_ns};
 
 use crate::lock;
 
-/// The liveliness key of a running node.
-pub fn token_key(graph: &str, node: &str) -> String {
+/// Where the liveliness tokens of `node` live; each session running it adds its Zenoh id, so
+/// that consumers know which session's messages to accept.
+pub fn token_prefix(graph: &str, node: &str) -> String {
     format!("segflow/{graph}/@alive/{node}")
+}
+
+/// The liveliness token of `node` run by the Zenoh session `zid`.
+pub fn token_key(graph: &str, node: &str, zid: &ZenohId) -> String {
+    format!("{}/{zid}", token_prefix(graph, node))
+}
+
+/// The token by which the runtime session `zid`, which runs `node` as an external program,
+/// may speak for it (it ends the program's outputs when the program fails for good). It does not
+/// make the node alive.
+pub fn supervisor_key(graph: &str, node: &str, zid: &ZenohId) -> String {
+    format!("{}/supervisor", token_key(graph, node, zid))
+}
+
+/// Matches the tokens of `node` (`*`: of every node) whichever session holds them.
+pub fn tokens_of(graph: &str, node: &str) -> String {
+    format!("{}/*", token_prefix(graph, node))
+}
+
+/// The node and the session of a token key of `graph` (not of a supervisor's).
+pub fn parse_token<'k>(graph: &str, key: &'k str) -> Option<(&'k str, ZenohId)> {
+    let rest = key.strip_prefix(&token_prefix(graph, ""))?;
+    let (node, zid) = rest.split_once('/')?;
+    Some((node, zid.parse().ok()?))
+}
+
+/// The node and the session of a supervisor's token key of `graph`.
+fn parse_supervisor<'k>(graph: &str, key: &'k str) -> Option<(&'k str, ZenohId)> {
+    parse_token(graph, key.strip_suffix("/supervisor")?)
+}
+
+/// The Zenoh sessions that have held each node's token during this run: an input accepts a
+/// message only from one of its producer's, so that a stranger on the graph's keys (another run
+/// of the same graph on the network, or a forger without a forged source) changes nothing.
+#[derive(Default)]
+pub(crate) struct Senders(Mutex<HashMap<String, Vec<ZenohId>>>);
+
+impl Senders {
+    /// Records that `zid` runs `node`.
+    pub fn add(&self, node: &str, zid: ZenohId) {
+        let mut known = lock(&self.0);
+        let sessions = known.entry(node.to_owned()).or_default();
+        if !sessions.contains(&zid) {
+            sessions.push(zid);
+        }
+    }
+
+    /// Whether `zid` has run `node` in this run.
+    pub fn ran(&self, node: &str, zid: &ZenohId) -> bool {
+        lock(&self.0).get(node).is_some_and(|s| s.contains(zid))
+    }
 }
 
 /// The key on which a machine's runtime answers which nodes it knows to be alive (its own and
@@ -60,8 +113,36 @@ impl Remote {
 
 #[derive(Default)]
 struct State {
-    alive: BTreeSet<String>,
+    /// The sessions holding each node's token now (a restarted node may briefly have two).
+    alive: BTreeMap<String, BTreeSet<ZenohId>>,
     lost: Vec<(String, String)>,
+}
+
+impl State {
+    /// Records a token; returns whether its node was not alive before.
+    fn appeared(&mut self, node: &str, zid: ZenohId) -> bool {
+        let sessions = self.alive.entry(node.to_owned()).or_default();
+        let was_dead = sessions.is_empty();
+        sessions.insert(zid);
+        was_dead
+    }
+
+    /// Forgets a token; returns whether its node has no other.
+    fn vanished(&mut self, node: &str, zid: &ZenohId) -> bool {
+        let Some(sessions) = self.alive.get_mut(node) else {
+            return false;
+        };
+        sessions.remove(zid);
+        if sessions.is_empty() {
+            self.alive.remove(node);
+            return true;
+        }
+        false
+    }
+
+    fn is_alive(&self, node: &str) -> bool {
+        self.alive.contains_key(node)
+    }
 }
 
 /// Watches the remote nodes of one run.
@@ -78,33 +159,42 @@ impl Peers {
         session: &zenoh::Session,
         graph: &str,
         remote: BTreeMap<String, Remote>,
+        senders: Arc<Senders>,
         on_lost: impl Fn() + Send + Sync + 'static,
     ) -> anyhow::Result<Peers> {
         let remote = Arc::new(remote);
         let state = Arc::new(Mutex::new(State::default()));
-        let prefix = token_key(graph, "");
-        let (watched, shared) = (remote.clone(), state.clone());
+        let (watched, shared, graph_name) = (remote.clone(), state.clone(), graph.to_owned());
         let subscriber = session
             .liveliness()
-            .declare_subscriber(token_key(graph, "*"))
+            .declare_subscriber(format!("{}**", token_prefix(graph, "")))
             .history(true)
             .callback(move |sample| {
-                let Some(node) = sample.key_expr().as_str().strip_prefix(&prefix) else {
+                let key = sample.key_expr().as_str();
+                if let Some((node, zid)) = parse_supervisor(&graph_name, key) {
+                    senders.add(node, zid);
+                    return;
+                }
+                let Some((node, zid)) = parse_token(&graph_name, key) else {
                     return;
                 };
+                if sample.kind() == SampleKind::Put {
+                    // Known before the node can send: its data is accepted from now on.
+                    senders.add(node, zid);
+                }
                 let mut state = lock(&shared);
                 // Every token seen is remembered (for `segflow status`); only the nodes this
                 // machine exchanges data with are acted upon.
                 let Some(peer) = watched.get(node) else {
                     match sample.kind() {
-                        SampleKind::Put => state.alive.insert(node.to_owned()),
-                        SampleKind::Delete => state.alive.remove(node),
+                        SampleKind::Put => state.appeared(node, zid),
+                        SampleKind::Delete => state.vanished(node, &zid),
                     };
                     return;
                 };
                 match sample.kind() {
                     SampleKind::Put => {
-                        if !state.alive.insert(node.to_owned()) {
+                        if !state.appeared(node, zid) {
                             return;
                         }
                         if state.lost.iter().any(|(n, _)| n == node) {
@@ -112,8 +202,7 @@ impl Peers {
                         }
                     }
                     SampleKind::Delete => {
-                        state.alive.remove(node);
-                        if peer.finished() {
+                        if !state.vanished(node, &zid) || peer.finished() {
                             return;
                         }
                         tracing::warn!("lost node `{node}` on machine `{}`", peer.machine);
@@ -180,7 +269,7 @@ impl Peers {
                 let state = lock(&self.state);
                 self.remote
                     .iter()
-                    .filter(|(n, _)| !state.alive.contains(*n))
+                    .filter(|(n, _)| !state.is_alive(n))
                     .map(|(n, r)| (n.clone(), r.machine.clone()))
                     .collect()
             };
@@ -202,7 +291,7 @@ impl Peers {
         while Instant::now() < deadline {
             let any_alive = {
                 let state = lock(&self.state);
-                nodes.iter().any(|n| state.alive.contains(n))
+                nodes.iter().any(|n| state.is_alive(n))
             };
             if !any_alive {
                 return;
@@ -214,7 +303,7 @@ impl Peers {
 
     /// The nodes of other machines seen alive now.
     pub fn alive(&self) -> BTreeSet<String> {
-        lock(&self.state).alive.clone()
+        lock(&self.state).alive.keys().cloned().collect()
     }
 
     /// The nodes lost before they finished, `(node, machine)`.

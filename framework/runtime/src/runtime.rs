@@ -12,13 +12,15 @@ use std::time::{Duration, Instant};
 
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
-use zenoh::sample::Sample;
+use zenoh::sample::{Sample, SourceInfo, SourceSn};
 
 pub use segflow::node::StopSignal;
 
 use crate::external::{self, Handoff};
 use crate::lock;
-use crate::peers::{Inject, InputLink, Peers, Remote, status_key, token_key};
+use crate::peers::{
+    Inject, InputLink, Peers, Remote, Senders, status_key, supervisor_key, token_key,
+};
 use segflow::graph::links::Endpoints;
 use segflow::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, PlannedOutput};
 use segflow::graph::spec::{PeerLoss, QueuePolicy};
@@ -149,6 +151,8 @@ struct EdgeStats {
     /// Change points, segments or cluster labels: what an event edge carries.
     events: AtomicU64,
     dropped: AtomicU64,
+    /// Messages on the edge's key from a session that never ran its producer.
+    refused: AtomicU64,
 }
 
 /// What one edge carried.
@@ -168,6 +172,8 @@ pub struct EdgeReport {
     pub events: u64,
     /// Messages dropped by a `drop_oldest` queue.
     pub dropped: u64,
+    /// Messages refused because they came from a session that never ran the producer.
+    pub refused: u64,
 }
 
 impl EdgeReport {
@@ -181,6 +187,7 @@ impl EdgeReport {
             samples: count(&edge.stats.samples),
             events: count(&edge.stats.events),
             dropped: count(&edge.stats.dropped),
+            refused: count(&edge.stats.refused),
         }
     }
 
@@ -218,6 +225,11 @@ impl RunReport {
     pub fn dropped(&self) -> u64 {
         self.edges.iter().map(|e| e.dropped).sum()
     }
+
+    /// Total messages refused on this machine for not coming from their producer's session.
+    pub fn refused(&self) -> u64 {
+        self.edges.iter().map(|e| e.refused).sum()
+    }
 }
 
 impl fmt::Display for RunReport {
@@ -237,9 +249,13 @@ impl fmt::Display for RunReport {
             .unwrap_or(0);
         for e in &self.edges {
             let name = format!("{} -> {}", e.from, e.to);
+            let refused = match e.refused {
+                0 => String::new(),
+                n => format!(", {n} refused"),
+            };
             writeln!(
                 f,
-                "  {name:<width$}  {} in {} messages, {} dropped",
+                "  {name:<width$}  {} in {} messages, {} dropped{refused}",
                 e.carried(),
                 e.messages,
                 e.dropped
@@ -253,6 +269,14 @@ impl fmt::Display for RunReport {
                 f,
                 "  warning: {} messages were dropped by drop_oldest queues",
                 self.dropped()
+            )?;
+        }
+        if self.refused() > 0 {
+            writeln!(
+                f,
+                "  warning: {} messages were refused: they came from a Zenoh session that never \
+                 ran their producer (another run of this graph on the network, or a forger)",
+                self.refused()
             )?;
         }
         Ok(())
@@ -324,6 +348,9 @@ struct Edge {
     // Undeclared before its publisher.
     _matching: zenoh::matching::MatchingListener<()>,
     publisher: zenoh::pubsub::Publisher<'static>,
+    /// Sequence number of the next message, sent with the publisher's id as its source, by
+    /// which consumers tell the producer's messages from a stranger's.
+    sent: SourceSn,
     /// Whether any Zenoh subscriber (another machine, a tool, a same-process consumer in
     /// `LocalEdges::Zenoh` mode) listens; nothing is encoded while none does.
     listened: Arc<AtomicBool>,
@@ -337,8 +364,11 @@ impl Publish for Edge {
         let end = matches!(msg.body, Body::EndOfStream);
         if self.listened.load(Ordering::Acquire) {
             let bytes = wire::encode(&msg)?;
+            let source = SourceInfo::new(self.publisher.id(), self.sent);
+            self.sent = self.sent.wrapping_add(1);
             self.publisher
                 .put(bytes)
+                .source_info(source)
                 .wait()
                 .map_err(|e| anyhow::anyhow!("Zenoh put on {}: {e}", self.publisher.key_expr()))?;
         }
@@ -397,18 +427,33 @@ impl InputQueue {
 }
 
 /// Subscribes an input to its producer's key; also returns the queue (to tell it about a lost
-/// producer) and a flag raised when end-of-stream arrives.
+/// producer) and a flag raised when end-of-stream arrives. Only messages from a session that
+/// has run the producer are taken; the rest are counted as refused.
 async fn subscribe(
     session: &zenoh::Session,
     input: &PlannedInput,
+    senders: Arc<Senders>,
 ) -> anyhow::Result<(InputQueue, Queue, Arc<AtomicBool>)> {
     let (queue, rx) = Queue::new(input);
     let stats = queue.stats.clone();
     let ended = Arc::new(AtomicBool::new(false));
     let (filler, flag) = (queue.clone(), ended.clone());
+    let producer = input.from.split('.').next().unwrap_or_default().to_owned();
     let subscriber = session
         .declare_subscriber(input.key.clone())
         .callback(move |sample: Sample| {
+            let source = sample.source_info().map(|s| s.source_id().zid());
+            if !source.is_some_and(|zid| senders.ran(&producer, &zid)) {
+                let seen = filler.stats.refused.fetch_add(1, Ordering::Relaxed);
+                if seen == 0 {
+                    tracing::warn!(
+                        "refused a message on {} from {}: that session never ran `{producer}`",
+                        sample.key_expr(),
+                        source.map_or("an unnamed session".into(), |z| format!("session {z}"))
+                    );
+                }
+                return;
+            }
             // The header is enough; a large payload split over several buffers is not joined.
             let mut head = [0u8; wire::HEADER_LEN];
             let end = std::io::Read::read_exact(&mut sample.payload().reader(), &mut head).is_ok()
@@ -552,6 +597,7 @@ async fn declare_edge(
     listened.fetch_or(now.matching(), Ordering::AcqRel);
     Ok(Edge {
         publisher,
+        sent: 0,
         listened,
         _matching: matching,
         direct,
@@ -615,7 +661,7 @@ fn done_before(done: &[(String, String)]) -> String {
 
 /// Starts supervising the program of an external node. When it fails for good, end-of-stream
 /// is sent on its outputs for it, so its consumers everywhere finish.
-fn start_program(
+async fn start_program(
     deployment: &Deployment,
     planned: &PlannedNode,
     endpoint: &str,
@@ -631,15 +677,25 @@ fn start_program(
     let handoff = Handoff::of(deployment, planned, &params, endpoint, options.peer_timeout);
     let (id, is_source) = (planned.id.clone(), planned.inputs.is_empty());
     let keys: Vec<String> = planned.outputs.iter().map(|o| o.key.clone()).collect();
+    // Lets the consumers take this session's end-of-stream for the program's.
+    let supervisor = session
+        .liveliness()
+        .declare_token(supervisor_key(&deployment.graph, &id, &session.zid()))
+        .await
+        .map_err(|e| build_error(format!("cannot declare its supervisor's token: {e}")))?;
     let (stop, session) = (options.stop.clone(), session.clone());
     Ok(tokio::task::spawn_blocking(move || {
+        let _speaks_for_it = supervisor;
         let result = external::supervise(&id, &params, is_source, handoff, &stop);
         if result.is_err() {
             stop.fail();
             let end = wire::encode(&Message::new(&id, Body::EndOfStream));
             for key in &keys {
                 if let Ok(bytes) = &end
-                    && let Err(e) = session.put(key, bytes.clone()).wait()
+                    && let Err(e) = session
+                        .put(key, bytes.clone())
+                        .source_info(SourceInfo::new(session.id(), 0))
+                        .wait()
                 {
                     tracing::warn!("cannot end {key} for `{id}`: {e}");
                 }
@@ -673,18 +729,23 @@ pub async fn run(
     let stop_on_loss = options.stop.clone();
     let remote = std::mem::take(&mut wiring.remote);
     let peers = Arc::new(
-        Peers::watch(session, &deployment.graph, remote, move || {
-            stop_on_loss.request()
-        })
+        Peers::watch(
+            session,
+            &deployment.graph,
+            remote,
+            wiring.senders.clone(),
+            move || stop_on_loss.request(),
+        )
         .await
         .map_err(RunError::Transport)?,
     );
     let mut handles = Vec::new();
     for planned in &share.programs {
         let endpoint = transport.program_endpoint.as_deref().unwrap_or_default();
-        handles.push(start_program(
-            deployment, planned, endpoint, session, &options,
-        )?);
+        handles.push(start_program(deployment, planned, endpoint, session, &options).await?);
+    }
+    for p in &prepared {
+        wiring.senders.add(&p.id, session.zid());
     }
     let announced = Announced::declare(session, deployment, &prepared, &peers, &options).await?;
     if let Err(not_ready) = wait_for_peers(&peers, &wiring.must_match, &share, &options).await {
@@ -847,6 +908,8 @@ struct Wiring<'a> {
     /// Remote consumers of each node here, which its token waits for at the end.
     remote_consumers: HashMap<String, Vec<String>>,
     counted: Vec<CountedEdge>,
+    /// The sessions each input accepts its producer's messages from.
+    senders: Arc<Senders>,
 }
 
 /// A node built and wired, not yet started.
@@ -876,6 +939,7 @@ impl<'a> Wiring<'a> {
             must_match: Vec::new(),
             remote_consumers: HashMap::new(),
             counted: Vec::new(),
+            senders: Arc::default(),
         }
     }
 
@@ -911,8 +975,9 @@ impl<'a> Wiring<'a> {
                     self.direct.entry(i.from.clone()).or_default().push(queue);
                     input
                 } else {
-                    let (input, queue, ended) =
-                        subscribe(session, i).await.map_err(RunError::Transport)?;
+                    let (input, queue, ended) = subscribe(session, i, self.senders.clone())
+                        .await
+                        .map_err(RunError::Transport)?;
                     if !self.here.contains(producer) {
                         self.remote_peer(producer).inputs.push(InputLink {
                             queue: Box::new(queue),
@@ -1033,7 +1098,7 @@ impl Announced {
         for Prepared { id, .. } in prepared {
             let token = session
                 .liveliness()
-                .declare_token(token_key(&deployment.graph, id))
+                .declare_token(token_key(&deployment.graph, id, &session.zid()))
                 .await
                 .map_err(|e| {
                     RunError::Transport(anyhow::anyhow!("cannot declare liveliness of `{id}`: {e}"))

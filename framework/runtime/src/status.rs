@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Duration;
 
-use crate::peers::{status_key, token_key};
+use crate::peers::{parse_token, status_key, tokens_of};
 use segflow::graph::{DEFAULT_MACHINE, Graph};
 
 /// The ids of the nodes of `graph` whose tokens answer within `timeout`, asked with
@@ -25,15 +25,14 @@ pub async fn alive_nodes(
     tokio::time::sleep(timeout / 2).await;
     let replies = session
         .liveliness()
-        .get(token_key(graph, "*"))
+        .get(tokens_of(graph, "*"))
         .timeout(timeout)
         .await
         .map_err(|e| anyhow::anyhow!("liveliness query failed: {e}"))?;
-    let prefix = token_key(graph, "");
     let mut alive = BTreeSet::new();
     while let Ok(reply) = replies.recv_async().await {
         if let Ok(sample) = reply.result()
-            && let Some(node) = sample.key_expr().as_str().strip_prefix(&prefix)
+            && let Some((node, _)) = parse_token(graph, sample.key_expr().as_str())
         {
             alive.insert(node.to_owned());
         }
