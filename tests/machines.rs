@@ -307,15 +307,31 @@ fn a_peer_that_never_comes_is_named_with_the_endpoints_tried() {
 }
 
 #[test]
-fn status_lists_every_node_alive_or_missing() {
+fn status_lists_every_node_alive_or_missing_and_each_edges_rate() {
     let dir = tempfile::tempdir().unwrap();
     let input = write_input(dir.path(), 20_000);
     graph(dir.path(), &input, ["a", "b", "b"], "recorded");
     let g = dir.path().join("graph.toml");
-    let producer = run_machine(&g, "a");
-    let consumer = run_machine(&g, "b");
+    // Runs of other tests may share the graph's name: this one's sockets are its own.
+    let sockets = dir.path().join("sockets");
+    let with_sockets = |mut c: Command| {
+        c.env(segflow_runtime::local::DIR_VARIABLE, &sockets);
+        c
+    };
+    let producer = ChildGuard::spawn(
+        with_sockets(segflow())
+            .args(["run"])
+            .arg(&g)
+            .args(["--machine", "a"]),
+    );
+    let consumer = ChildGuard::spawn(
+        with_sockets(segflow())
+            .args(["run"])
+            .arg(&g)
+            .args(["--machine", "b"]),
+    );
     std::thread::sleep(Duration::from_millis(1500));
-    let out = output(segflow().arg("status").arg(&g));
+    let out = output(with_sockets(segflow()).arg("status").arg(&g));
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stdout}{stderr}");
     assert!(stdout.contains("4 of 4 nodes alive"), "{stdout}");
@@ -323,9 +339,25 @@ fn status_lists_every_node_alive_or_missing() {
         stdout.contains("  lpf       signal.lowpass  alive    on b"),
         "{stdout}"
     );
+    // The source plays 125 samples/s in batches of 16: about 7.8 messages/s.
+    let edge = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with("src.out -> lpf.input"))
+        .unwrap_or_else(|| panic!("no line for src.out -> lpf.input: {stdout}"));
+    let rate: f64 = edge
+        .split_whitespace()
+        .nth(3)
+        .and_then(|r| r.parse().ok())
+        .unwrap_or_else(|| panic!("no rate in {edge}"));
+    assert!((80.0..170.0).contains(&rate), "{edge}");
+    assert!(
+        edge.contains("samples/s") && edge.contains("(on b)"),
+        "{edge}"
+    );
+    assert!(edge.contains(", 0 dropped"), "{edge}");
     drop((producer, consumer));
     std::thread::sleep(Duration::from_millis(300));
-    let out = output(segflow().arg("status").arg(&g));
+    let out = output(with_sockets(segflow()).arg("status").arg(&g));
     let (stdout, _) = text(&out);
     assert_eq!(out.status.code(), Some(1));
     assert!(

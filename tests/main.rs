@@ -14,3 +14,4 @@ mod runtime;
 mod signal;
 mod structure;
 mod support;
+mod topics;

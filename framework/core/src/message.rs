@@ -224,6 +224,16 @@ impl MessageKind {
             MessageKind::ClusterLabels => "cluster_labels",
         }
     }
+
+    /// What one counts on such an edge, in words: "samples", "change points".
+    pub fn unit(self) -> &'static str {
+        match self {
+            MessageKind::Samples => "samples",
+            MessageKind::ChangePoints => "change points",
+            MessageKind::Segments => "segments",
+            MessageKind::ClusterLabels => "cluster labels",
+        }
+    }
 }
 
 impl fmt::Display for MessageKind {

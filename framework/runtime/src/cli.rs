@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use crate::runtime::{self, LocalEdges, RunOptions, StopSignal};
-use crate::status;
+use crate::{status, topic};
 use segflow::diagnostic::LoadError;
 use segflow::graph::{self, Deployment, Graph, Override};
 use segflow::registry::{KindInfo, Registry};
@@ -105,21 +105,22 @@ pub enum Command {
         /// A kind, e.g. `signal.lowpass`.
         kind: Option<String>,
     },
-    /// List every node of a running graph, alive or missing, and its machine.
+    /// List every node of a running graph, alive or missing, and what each edge carries now
+    /// (its rate, queue and drops).
     Status {
         #[command(flatten)]
         graph: GraphArgs,
-        /// Connect with this machine's `[zenoh]` settings (without its listeners; with its
-        /// certificates when it has `tls`, and then required); by default connect to every
-        /// endpoint the graph's machines listen on or connect to.
-        #[arg(long)]
-        machine: Option<String>,
-        /// Extra endpoint to connect to, e.g. tcp/192.168.1.20:7447. Repeatable.
-        #[arg(long, value_name = "ENDPOINT")]
-        connect: Vec<String>,
-        /// Seconds to wait for answers.
+        #[command(flatten)]
+        reach: ReachArgs,
+        /// Seconds between the two looks the edges' rates are measured over.
         #[arg(long, value_name = "SECONDS", default_value_t = 1.0)]
-        timeout: f64,
+        interval: f64,
+    },
+    /// The outputs of a graph (`list`), and what flows on one while the graph runs (`echo`,
+    /// `hz`); read-only, from another terminal or machine.
+    Topic {
+        #[command(subcommand)]
+        action: TopicAction,
     },
     /// Draw a graph.
     Graph {
@@ -128,6 +129,70 @@ pub enum Command {
         /// Output format.
         #[arg(long, value_enum, default_value = "dot")]
         format: DrawFormat,
+    },
+}
+
+/// How a tool reaches a running graph: the Unix sockets of the graph's machines on this
+/// computer, and by default every endpoint the graph's machines listen on or connect to.
+#[derive(Debug, Clone, Args)]
+pub struct ReachArgs {
+    /// Connect with this machine's `[zenoh]` settings (without its listeners; with its
+    /// certificates when it has `tls`, needed then unless the graph runs on this computer)
+    /// instead of to every endpoint of the graph.
+    #[arg(long)]
+    pub machine: Option<String>,
+    /// Extra endpoint to connect to, e.g. tcp/192.168.1.20:7447. Repeatable.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Seconds to wait for answers.
+    #[arg(long, value_name = "SECONDS", default_value_t = 1.0)]
+    pub timeout: f64,
+}
+
+/// What `segflow topic` does.
+#[derive(Debug, Subcommand)]
+pub enum TopicAction {
+    /// Every output of the graph: what it carries, its Zenoh key, its consumers, and whether
+    /// its node is running.
+    List {
+        #[command(flatten)]
+        graph: GraphArgs,
+        #[command(flatten)]
+        reach: ReachArgs,
+    },
+    /// Print what arrives on one output: a line per sample or event, until its end-of-stream.
+    Echo {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// The output, as `node.port` or its Zenoh key.
+        edge: String,
+        #[command(flatten)]
+        reach: ReachArgs,
+        /// One JSON object per message instead.
+        #[arg(long)]
+        json: bool,
+        /// Stop after this many messages.
+        #[arg(long, value_name = "N")]
+        count: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long, value_name = "SECONDS")]
+        duration: Option<f64>,
+    },
+    /// Print the rate of one output every window: messages and samples (or events) per second
+    /// and the spread of the time between messages.
+    Hz {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// The output, as `node.port` or its Zenoh key.
+        edge: String,
+        #[command(flatten)]
+        reach: ReachArgs,
+        /// Seconds per line.
+        #[arg(long, value_name = "SECONDS", default_value_t = 1.0)]
+        window: f64,
+        /// Stop after this many seconds.
+        #[arg(long, value_name = "SECONDS")]
+        duration: Option<f64>,
     },
 }
 
@@ -168,9 +233,11 @@ pub struct GlobalArgs {
 
 /// Sets up `tracing` on stderr.
 pub fn init_logging(verbose: u8) {
+    // A Unix socket link that fails is a run of this computer that has just ended: Zenoh's
+    // retries would only repeat it.
     let default = match verbose {
-        0 => "warn",
-        1 => "info,zenoh=warn",
+        0 => "warn,zenoh_link_unixsock_stream=error",
+        1 => "info,zenoh=warn,zenoh_link_unixsock_stream=error",
         _ => "debug,zenoh=info",
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
@@ -229,10 +296,10 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
         }
         Command::Status {
             graph,
-            machine,
-            connect,
-            timeout,
-        } => show_status(&graph, registry, machine.as_deref(), connect, timeout),
+            reach,
+            interval,
+        } => show_status(&graph, registry, &reach, interval),
+        Command::Topic { action } => topic_command(action, registry),
         Command::Graph { graph, format } => {
             let checked = graph.load(registry)?;
             print!(
@@ -248,7 +315,7 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
 }
 
 /// A duration given in seconds on the command line.
-fn seconds(option: &str, value: f64) -> Result<std::time::Duration, CliError> {
+pub(crate) fn seconds(option: &str, value: f64) -> Result<std::time::Duration, CliError> {
     std::time::Duration::try_from_secs_f64(value)
         .map_err(|_| CliError::Usage(format!("{option} takes seconds >= 0, found {value}")))
 }
@@ -290,26 +357,28 @@ fn run_graph(
     Ok(())
 }
 
-/// `segflow status`: asks the graph's machines which of its nodes are running.
+/// `segflow status`: asks the graph's machines which of its nodes are running and what their
+/// edges carry.
 fn show_status(
     graph: &GraphArgs,
     registry: &Registry,
-    machine: Option<&str>,
-    connect: Vec<String>,
-    timeout: f64,
+    reach: &ReachArgs,
+    interval: f64,
 ) -> Result<(), CliError> {
     let checked = graph.load(registry)?;
-    let timeout = seconds("--timeout", timeout)?;
-    let settings = status_settings(&checked, machine, connect)?;
-    let alive = tokio_runtime()?.block_on(status::alive_nodes(
+    let interval = seconds("--interval", interval)?;
+    let timeout = seconds("--timeout", reach.timeout)?;
+    let settings = reach_settings(&checked, reach)?;
+    let seen = tokio_runtime()?.block_on(status::look(
         &checked.name,
-        machine.unwrap_or("status"),
+        reach.machine.as_deref().unwrap_or("status"),
         &settings,
         graph.zenoh_config.as_deref(),
         timeout,
+        interval,
     ))?;
-    print!("{}", status::describe(&checked, &alive));
-    if checked.nodes.iter().all(|n| alive.contains(&n.id)) {
+    print!("{}", status::describe(&checked, &seen));
+    if checked.nodes.iter().all(|n| seen.alive.contains(&n.id)) {
         Ok(())
     } else {
         Err(CliError::Other(anyhow::anyhow!(
@@ -319,47 +388,66 @@ fn show_status(
     }
 }
 
-/// The Zenoh settings `segflow status` connects with: `machine`'s without its listeners, or
-/// by default every specific endpoint the graph's machines listen on or connect to.
-fn status_settings(
-    checked: &Graph,
-    machine: Option<&str>,
-    connect: Vec<String>,
-) -> Result<toml::Table, CliError> {
-    let mut settings = match machine {
+/// The Zenoh settings a tool connects with: the sockets of the graph's machines running on this
+/// computer, and for the others `--machine`'s settings without its listeners, or by default
+/// every specific endpoint the graph's machines listen on or connect to. A machine reached by
+/// its socket is not also reached over the network: Zenoh keeps one link per peer, and two
+/// racing could leave none.
+pub(crate) fn reach_settings(checked: &Graph, reach: &ReachArgs) -> Result<toml::Table, CliError> {
+    let local = crate::local::running_endpoints(&checked.name);
+    let uses_tls = checked
+        .zenoh
+        .values()
+        .any(|t| t.get(graph::tls::KEY).is_some());
+    let mut settings = match &reach.machine {
         Some(m) => checked
             .zenoh
             .get(m)
             .and_then(toml::Value::as_table)
             .cloned()
             .ok_or_else(|| CliError::Usage(format!("the graph has no [zenoh.{m}] table")))?,
-        None if checked
-            .zenoh
-            .values()
-            .any(|t| t.get(graph::tls::KEY).is_some()) =>
-        {
+        None if uses_tls && local.is_empty() => {
             return Err(CliError::Usage(
-                "the graph's links take only peers with its certificates: pass --machine NAME \
-                 to connect with that machine's certificate"
+                "the graph's links take only peers with its certificates, and none of its \
+                 machines runs on this computer: pass --machine NAME to connect with that \
+                 machine's certificate"
                     .into(),
             ));
         }
         None => toml::Table::new(),
     };
     settings.remove("listen");
-    let mut endpoints = connect;
-    if machine.is_none() {
-        for table in checked.zenoh.values().filter_map(toml::Value::as_table) {
-            let e = graph::links::Endpoints::of(Some(table));
-            let specific = e
-                .listen
-                .into_iter()
-                .filter(|l| !l.contains("0.0.0.0") && !l.contains("[::]"));
-            endpoints.extend(specific.chain(e.connect));
+    let listens_of = |machine: &str| {
+        let table = checked.zenoh.get(machine).and_then(toml::Value::as_table);
+        graph::links::Endpoints::of(table).listen
+    };
+    let here: Vec<String> = local
+        .iter()
+        .flat_map(|(machine, _)| listens_of(machine))
+        .collect();
+    let mut network: Vec<String> = reach.connect.clone();
+    match &reach.machine {
+        Some(_) => network.extend(graph::links::Endpoints::of(Some(&settings)).connect),
+        None if !uses_tls => {
+            for table in checked.zenoh.values().filter_map(toml::Value::as_table) {
+                let e = graph::links::Endpoints::of(Some(table));
+                let specific = e
+                    .listen
+                    .into_iter()
+                    .filter(|l| !l.contains("0.0.0.0") && !l.contains("[::]"));
+                network.extend(specific.chain(e.connect));
+            }
         }
+        None => {}
     }
+    let mut endpoints: Vec<String> = network
+        .into_iter()
+        .filter(|e| !here.iter().any(|l| reaches(e, l)))
+        .collect();
+    endpoints.extend(local.into_iter().map(|(_, endpoint)| endpoint));
     endpoints.sort();
     endpoints.dedup();
+    settings.remove("connect");
     if !endpoints.is_empty() {
         settings.insert(
             "connect".into(),
@@ -367,6 +455,175 @@ fn status_settings(
         );
     }
     Ok(settings)
+}
+
+/// Whether connecting to `endpoint` reaches the listener `listen`: the same endpoint, or the
+/// same protocol and port of a wildcard listener.
+fn reaches(endpoint: &str, listen: &str) -> bool {
+    if endpoint == listen {
+        return true;
+    }
+    let wildcard = listen.contains("0.0.0.0") || listen.contains("[::]");
+    let scheme_port = |e: &str| {
+        let (scheme, rest) = e.split_once('/')?;
+        Some((scheme.to_owned(), rest.rsplit_once(':')?.1.to_owned()))
+    };
+    wildcard && scheme_port(endpoint).is_some() && scheme_port(endpoint) == scheme_port(listen)
+}
+
+/// `segflow topic list | echo | hz`.
+fn topic_command(action: TopicAction, registry: &Registry) -> Result<(), CliError> {
+    let (graph, reach) = match &action {
+        TopicAction::List { graph, reach }
+        | TopicAction::Echo { graph, reach, .. }
+        | TopicAction::Hz { graph, reach, .. } => (graph, reach),
+    };
+    let checked = graph.load(registry)?;
+    let deployment = graph::plan::plan(&checked);
+    let topics = topic::topics(&deployment);
+    let timeout = seconds("--timeout", reach.timeout)?;
+    let settings = reach_settings(&checked, reach)?;
+    let machine = reach.machine.as_deref().unwrap_or("topic");
+    let config =
+        crate::transport::session_config(machine, &settings, graph.zenoh_config.as_deref())?;
+    let limit = |option: &str, value: Option<f64>| value.map(|v| seconds(option, v)).transpose();
+    tokio_runtime()?.block_on(async {
+        let session = zenoh::open(config)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot open a Zenoh session: {e}"))?;
+        let result = match action {
+            TopicAction::List { .. } => {
+                tokio::time::sleep(timeout / 2).await;
+                let alive = alive_nodes(&session, &checked.name, timeout).await?;
+                println!("graph `{}`:", checked.name);
+                print!("{}", topic::describe(&topics, |n| alive.contains(n)));
+                Ok(())
+            }
+            TopicAction::Echo {
+                edge,
+                json,
+                count,
+                duration,
+                ..
+            } => {
+                let topic = topic::find(&topics, &edge).map_err(CliError::Usage)?;
+                let until = deadline(limit("--duration", duration)?);
+                let mut tap = topic::Tap::open(&session, &topic.key).await?;
+                say_if_idle(&session, &checked.name, topic, timeout).await?;
+                let mut seen = 0;
+                while count.is_none_or(|n| seen < n) {
+                    let Some(arrived) = next_or_stop(&mut tap, until).await else {
+                        break;
+                    };
+                    let msg = arrived.map_err(|e| CliError::Other(anyhow::anyhow!(e)))?;
+                    seen += 1;
+                    if json {
+                        println!("{}", topic::as_json(&msg));
+                    } else {
+                        print!("{}", topic::as_text(&msg));
+                    }
+                    if matches!(msg.body, segflow::message::Body::EndOfStream) {
+                        break;
+                    }
+                }
+                Ok(())
+            }
+            TopicAction::Hz {
+                edge,
+                window,
+                duration,
+                ..
+            } => {
+                let topic = topic::find(&topics, &edge).map_err(CliError::Usage)?;
+                let window = seconds("--window", window)?;
+                let until = deadline(limit("--duration", duration)?);
+                let mut tap = topic::Tap::open(&session, &topic.key).await?;
+                say_if_idle(&session, &checked.name, topic, timeout).await?;
+                let mut rate = topic::Rate::default();
+                let mut started = std::time::Instant::now();
+                let mut ended = false;
+                while !ended && std::time::Instant::now() < until {
+                    let line_due = (started + window).min(until);
+                    while let Some(arrived) = next_or_stop(&mut tap, line_due).await {
+                        let msg = arrived.map_err(|e| CliError::Other(anyhow::anyhow!(e)))?;
+                        rate.count(&msg, std::time::Instant::now());
+                        if matches!(msg.body, segflow::message::Body::EndOfStream) {
+                            ended = true;
+                            break;
+                        }
+                    }
+                    let now = std::time::Instant::now();
+                    println!(
+                        "{}",
+                        rate.report(now.duration_since(started), topic.kind.unit())
+                    );
+                    started = now;
+                }
+                Ok(())
+            }
+        };
+        let _ = session.close().await;
+        result
+    })
+}
+
+/// Tells on stderr when the producer of `topic` is not running, so that waiting for it is not
+/// mistaken for a quiet edge.
+async fn say_if_idle(
+    session: &zenoh::Session,
+    graph: &str,
+    topic: &topic::Topic,
+    timeout: std::time::Duration,
+) -> anyhow::Result<()> {
+    tokio::time::sleep(timeout / 2).await;
+    let node = topic.name.split('.').next().unwrap_or_default();
+    if !alive_nodes(session, graph, timeout).await?.contains(node) {
+        eprintln!(
+            "`{node}` of graph `{graph}` is not running (or not reachable from here); \
+             waiting for it"
+        );
+    }
+    Ok(())
+}
+
+/// When a tool given `--duration` stops (or, without one, a time that never comes).
+fn deadline(duration: Option<std::time::Duration>) -> std::time::Instant {
+    let far = std::time::Duration::from_secs(10 * 365 * 24 * 3600);
+    std::time::Instant::now() + duration.unwrap_or(far)
+}
+
+/// The next message of `tap`, or `None` at `until` or on Ctrl-C.
+async fn next_or_stop(
+    tap: &mut topic::Tap,
+    until: std::time::Instant,
+) -> Option<Result<segflow::message::Message, String>> {
+    tokio::select! {
+        arrived = tap.next(until) => arrived,
+        _ = tokio::signal::ctrl_c() => None,
+    }
+}
+
+/// The ids of the nodes of `graph` whose liveliness tokens answer within `timeout`.
+async fn alive_nodes(
+    session: &zenoh::Session,
+    graph: &str,
+    timeout: std::time::Duration,
+) -> anyhow::Result<std::collections::BTreeSet<String>> {
+    let replies = session
+        .liveliness()
+        .get(crate::peers::tokens_of(graph, "*"))
+        .timeout(timeout)
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness query failed: {e}"))?;
+    let mut alive = std::collections::BTreeSet::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result()
+            && let Some((node, _)) = crate::peers::parse_token(graph, sample.key_expr().as_str())
+        {
+            alive.insert(node.to_owned());
+        }
+    }
+    Ok(alive)
 }
 
 /// The first Ctrl-C, SIGTERM or SIGHUP (what `timeout`, systemd, `docker stop` and a closed
@@ -604,4 +861,19 @@ pub fn describe_plan(graph: &Graph, deployment: &Deployment) -> String {
         let _ = writeln!(out, "  {}  {} -> {}{cross}", e.key, e.from, e.to);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reaches;
+
+    #[test]
+    fn a_wildcard_listener_is_reached_by_any_address_on_its_port() {
+        assert!(reaches("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7447"));
+        assert!(reaches("tcp/192.168.1.20:7447", "tcp/0.0.0.0:7447"));
+        assert!(reaches("tcp/[fe80::1]:7447", "tcp/[::]:7447"));
+        assert!(!reaches("tcp/192.168.1.20:7448", "tcp/0.0.0.0:7447"));
+        assert!(!reaches("tls/192.168.1.20:7447", "tcp/0.0.0.0:7447"));
+        assert!(!reaches("tcp/192.168.1.20:7447", "tcp/192.168.1.21:7447"));
+    }
 }

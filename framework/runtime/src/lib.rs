@@ -7,9 +7,11 @@
 
 pub mod cli;
 pub mod external;
+pub mod local;
 pub mod peers;
 pub mod runtime;
 pub mod status;
+pub mod topic;
 pub mod transport;
 
 /// The core crate, so that a program built on the runtime needs one dependency.

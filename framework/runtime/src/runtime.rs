@@ -17,10 +17,12 @@ use zenoh::sample::{Sample, SourceInfo, SourceSn};
 pub use segflow::node::StopSignal;
 
 use crate::external::{self, Handoff};
+use crate::local::LocalSocket;
 use crate::lock;
 use crate::peers::{
     Inject, InputLink, Peers, Remote, Senders, status_key, supervisor_key, token_key,
 };
+use crate::status::{EdgeStatus, MachineStatus};
 use segflow::graph::links::Endpoints;
 use segflow::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, PlannedOutput};
 use segflow::graph::spec::{PeerLoss, QueuePolicy};
@@ -191,15 +193,13 @@ impl EdgeReport {
         }
     }
 
-    /// "1000 samples", "11 change points": what was delivered, in the edge's own unit.
-    fn carried(&self) -> String {
-        let (n, unit) = match self.kind {
-            MessageKind::Samples => (self.samples, "samples"),
-            MessageKind::ChangePoints => (self.events, "change points"),
-            MessageKind::Segments => (self.events, "segments"),
-            MessageKind::ClusterLabels => (self.events, "cluster labels"),
+    /// (1000, "samples"), (11, "change points"): what was delivered, in the edge's own unit.
+    fn carried(&self) -> (u64, &'static str) {
+        let n = match self.kind {
+            MessageKind::Samples => self.samples,
+            _ => self.events,
         };
-        format!("{n} {unit}")
+        (n, self.kind.unit())
     }
 }
 
@@ -255,8 +255,9 @@ impl fmt::Display for RunReport {
             };
             writeln!(
                 f,
-                "  {name:<width$}  {} in {} messages, {} dropped{refused}",
-                e.carried(),
+                "  {name:<width$}  {} {} in {} messages, {} dropped{refused}",
+                e.carried().0,
+                e.carried().1,
                 e.messages,
                 e.dropped
             )?;
@@ -303,6 +304,13 @@ struct Queue {
 }
 
 impl Queue {
+    fn depth(&self) -> QueueDepth {
+        QueueDepth {
+            queue: self.tx.downgrade(),
+            capacity: self.tx.capacity().unwrap_or(usize::MAX),
+        }
+    }
+
     fn new(input: &PlannedInput) -> (Queue, flume::Receiver<Delivery>) {
         let (tx, rx) = flume::bounded(input.queue_size);
         let oldest = (input.queue_policy == QueuePolicy::DropOldest).then(|| rx.clone());
@@ -718,7 +726,7 @@ pub async fn run(
 ) -> Result<RunReport, RunError> {
     let started = Instant::now();
     let share = Share::of(deployment, &options.machine)?;
-    let transport = Transport::open(&share, &options).await?;
+    let transport = Transport::open(&deployment.graph, &share, &options).await?;
     let session = &transport.session;
     let mut wiring = Wiring::new(deployment, &share);
     let inputs = wiring.inputs(session, options.local_edges).await?;
@@ -741,13 +749,18 @@ pub async fn run(
     );
     let mut handles = Vec::new();
     for planned in &share.programs {
-        let endpoint = transport.program_endpoint.as_deref().unwrap_or_default();
+        let endpoint = &transport.local_endpoint;
         handles.push(start_program(deployment, planned, endpoint, session, &options).await?);
     }
     for p in &prepared {
         wiring.senders.add(&p.id, session.zid());
     }
-    let announced = Announced::declare(session, deployment, &prepared, &peers, &options).await?;
+    let watched = Watched {
+        started,
+        edges: wiring.counted.clone(),
+        peers: peers.clone(),
+    };
+    let announced = Announced::declare(session, deployment, &prepared, watched, &options).await?;
     if let Err(not_ready) = wait_for_peers(&peers, &wiring.must_match, &share, &options).await {
         // A program that failed to start is the better explanation of a missing node.
         options.stop.request();
@@ -838,59 +851,117 @@ impl<'a> Share<'a> {
     }
 }
 
-/// The Zenoh session, and the socket external programs reach it through.
+/// The Zenoh session, and the Unix socket external programs and local tools reach it through.
 struct Transport {
     session: zenoh::Session,
-    program_endpoint: Option<String>,
-    /// Holds the socket; removed when the run ends.
-    socket_dir: Option<tempfile::TempDir>,
+    local_endpoint: String,
+    /// Holds the socket's name; its files are removed when the run ends.
+    _socket: Socket,
+}
+
+/// Where the session's Unix socket is: in the user's runtime folder, where `segflow status`
+/// and `segflow topic` find it, or, when that folder cannot be used, in a private temporary one.
+enum Socket {
+    Findable { _files: LocalSocket },
+    Hidden { _dir: tempfile::TempDir },
+}
+
+impl Socket {
+    fn open(graph: &str, machine: &str) -> Result<(Socket, String), RunError> {
+        match LocalSocket::reserve(graph, machine) {
+            Ok(socket) => {
+                let endpoint = socket.endpoint.clone();
+                Ok((Socket::Findable { _files: socket }, endpoint))
+            }
+            Err(e) => {
+                eprintln!(
+                    "warning: `segflow status` and `segflow topic` will reach this run only \
+                     through its network endpoints: {e}"
+                );
+                let dir = tempfile::tempdir().map_err(|e| {
+                    RunError::Transport(anyhow::anyhow!(
+                        "cannot make a directory for the runtime's socket: {e}"
+                    ))
+                })?;
+                let endpoint = format!(
+                    "unixsock-stream/{}",
+                    dir.path().join("zenoh.sock").display()
+                );
+                Ok((Socket::Hidden { _dir: dir }, endpoint))
+            }
+        }
+    }
 }
 
 impl Transport {
-    async fn open(share: &Share<'_>, options: &RunOptions) -> Result<Transport, RunError> {
+    async fn open(
+        graph: &str,
+        share: &Share<'_>,
+        options: &RunOptions,
+    ) -> Result<Transport, RunError> {
         let mut config = crate::transport::session_config(
             &options.machine,
             &share.zenoh,
             options.zenoh_config.as_deref(),
         )
         .map_err(RunError::Transport)?;
-        let socket_dir = if share.programs.is_empty() {
-            None
-        } else {
-            Some(tempfile::tempdir().map_err(|e| {
-                RunError::Transport(anyhow::anyhow!(
-                    "cannot make a directory for the external nodes' socket: {e}"
-                ))
-            })?)
-        };
-        let program_endpoint = socket_dir
-            .as_ref()
-            .map(|d| format!("unixsock-stream/{}", d.path().join("zenoh.sock").display()));
-        if let Some(endpoint) = &program_endpoint {
-            crate::transport::add_listener(&mut config, endpoint).map_err(RunError::Transport)?;
-        }
+        let (socket, local_endpoint) = Socket::open(graph, &options.machine)?;
+        crate::transport::add_listener(&mut config, &local_endpoint)
+            .map_err(RunError::Transport)?;
         let session = zenoh::open(config)
             .await
             .map_err(|e| RunError::Transport(anyhow::anyhow!("cannot open a session: {e}")))?;
         Ok(Transport {
             session,
-            program_endpoint,
-            socket_dir,
+            local_endpoint,
+            _socket: socket,
         })
     }
 
     async fn close(self) {
         let _ = self.session.close().await;
-        drop(self.socket_dir);
     }
 }
 
-/// One edge's counters, with its ends, for the report.
+/// One edge's counters, with its ends, for the report and the status answer.
+#[derive(Clone)]
 struct CountedEdge {
     from: String,
     to: String,
     kind: MessageKind,
     stats: Arc<EdgeStats>,
+    depth: QueueDepth,
+}
+
+impl CountedEdge {
+    fn status(&self) -> EdgeStatus {
+        let report = EdgeReport::of(self.clone());
+        let (items, unit) = report.carried();
+        EdgeStatus {
+            from: report.from,
+            to: report.to,
+            messages: report.messages,
+            items,
+            unit: unit.to_owned(),
+            dropped: report.dropped,
+            refused: report.refused,
+            queued: self.depth.queued(),
+            capacity: self.depth.capacity,
+        }
+    }
+}
+
+/// How full an input queue is, seen without keeping it open.
+#[derive(Clone)]
+struct QueueDepth {
+    queue: flume::WeakSender<Delivery>,
+    capacity: usize,
+}
+
+impl QueueDepth {
+    fn queued(&self) -> usize {
+        self.queue.upgrade().map_or(0, |q| q.len())
+    }
 }
 
 /// How this machine's nodes connect: to each other in memory, to the rest over Zenoh.
@@ -969,29 +1040,33 @@ impl<'a> Wiring<'a> {
             for i in &planned.inputs {
                 let producer = i.from.split('.').next().unwrap_or_default();
                 let consumer = format!("{}.{}", planned.id, i.port);
-                let queue = if local_edges == LocalEdges::Direct && self.here.contains(producer) {
-                    let (queue, rx) = Queue::new(i);
-                    let input = InputQueue::direct(rx, queue.stats.clone(), &i.from);
-                    self.direct.entry(i.from.clone()).or_default().push(queue);
-                    input
-                } else {
-                    let (input, queue, ended) = subscribe(session, i, self.senders.clone())
-                        .await
-                        .map_err(RunError::Transport)?;
-                    if !self.here.contains(producer) {
-                        self.remote_peer(producer).inputs.push(InputLink {
-                            queue: Box::new(queue),
-                            ended,
-                            consumer: consumer.clone(),
-                        });
-                    }
-                    input
-                };
+                let (queue, depth) =
+                    if local_edges == LocalEdges::Direct && self.here.contains(producer) {
+                        let (queue, rx) = Queue::new(i);
+                        let input = InputQueue::direct(rx, queue.stats.clone(), &i.from);
+                        let depth = queue.depth();
+                        self.direct.entry(i.from.clone()).or_default().push(queue);
+                        (input, depth)
+                    } else {
+                        let (input, queue, ended) = subscribe(session, i, self.senders.clone())
+                            .await
+                            .map_err(RunError::Transport)?;
+                        let depth = queue.depth();
+                        if !self.here.contains(producer) {
+                            self.remote_peer(producer).inputs.push(InputLink {
+                                queue: Box::new(queue),
+                                ended,
+                                consumer: consumer.clone(),
+                            });
+                        }
+                        (input, depth)
+                    };
                 self.counted.push(CountedEdge {
                     from: i.from.clone(),
                     to: consumer,
                     kind: i.kind,
                     stats: queue.stats.clone(),
+                    depth,
                 });
                 inputs.push(queue);
             }
@@ -1077,6 +1152,13 @@ impl<'a> Wiring<'a> {
     }
 }
 
+/// What the status queryable reports on.
+struct Watched {
+    started: Instant,
+    edges: Vec<CountedEdge>,
+    peers: Arc<Peers>,
+}
+
 /// This machine's nodes made visible: their liveliness tokens, and the status queryable.
 struct Announced {
     tokens: Vec<zenoh::liveliness::LivelinessToken>,
@@ -1091,7 +1173,7 @@ impl Announced {
         session: &zenoh::Session,
         deployment: &Deployment,
         prepared: &[Prepared],
-        peers: &Arc<Peers>,
+        watched: Watched,
         options: &RunOptions,
     ) -> Result<Announced, RunError> {
         let mut tokens = Vec::new();
@@ -1107,16 +1189,25 @@ impl Announced {
         }
         let running: Arc<Mutex<BTreeSet<String>>> =
             Arc::new(Mutex::new(prepared.iter().map(|p| p.id.clone()).collect()));
-        let (known, remote_alive) = (running.clone(), peers.clone());
-        let key = status_key(&deployment.graph, &options.machine.replace('*', "all"));
+        let known = running.clone();
+        let machine = options.machine.replace('*', "all");
+        let key = status_key(&deployment.graph, &machine);
+        // Each machine answers on its own key: answers on the query's (wildcard) key would be
+        // consolidated into one.
+        let answer_key = key.clone();
         let status = session
             .declare_queryable(key)
             .callback(move |query| {
-                let mut alive = remote_alive.alive();
+                let mut alive = watched.peers.alive();
                 alive.extend(lock(&known).iter().cloned());
-                let list: Vec<String> = alive.into_iter().collect();
-                if let Ok(json) = serde_json::to_string(&list)
-                    && let Err(e) = query.reply(query.key_expr().clone(), json).wait()
+                let answer = MachineStatus {
+                    machine: machine.clone(),
+                    uptime_s: watched.started.elapsed().as_secs_f64(),
+                    alive: alive.into_iter().collect(),
+                    edges: watched.edges.iter().map(CountedEdge::status).collect(),
+                };
+                if let Ok(json) = serde_json::to_string(&answer)
+                    && let Err(e) = query.reply(answer_key.clone(), json).wait()
                 {
                     tracing::debug!("status reply failed: {e}");
                 }
