@@ -16,6 +16,8 @@ use segflow::prelude::*;
 /// A stream's CSV file, read a batch of rows at a time.
 pub struct StreamCsv {
     path: PathBuf,
+    /// The file's size in bytes, against which reading progresses.
+    size: u64,
     reader: csv::Reader<segflow::files::BoundedLines<std::fs::File>>,
     channels: Vec<Channel>,
     record: csv::StringRecord,
@@ -46,8 +48,10 @@ impl StreamCsv {
             .skip(1)
             .map(Channel::from_column_header)
             .collect();
+        let size = std::fs::metadata(path).map_or(0, |m| m.len());
         Ok(StreamCsv {
             path: path.to_owned(),
+            size,
             reader,
             channels,
             record: csv::StringRecord::new(),
@@ -57,6 +61,14 @@ impl StreamCsv {
     /// The channels, from the header.
     pub fn channels(&self) -> &[Channel] {
         &self.channels
+    }
+
+    /// The share of the file read so far, from 0 to 1.
+    pub fn fraction_read(&self) -> f64 {
+        match self.size {
+            0 => 1.0,
+            size => (self.reader.position().byte() as f64 / size as f64).min(1.0),
+        }
     }
 
     /// Appends up to `max` rows to `timestamps_ns` and `values` (row-major; an empty cell is

@@ -64,6 +64,12 @@ pub trait Node: Send {
     fn summary(&self) -> Option<String> {
         None
     }
+
+    /// Sources only: how much of a finite input has been sent, from 0 to 1, for the progress
+    /// bar of a long offline run; `None` when unknown or endless (a device).
+    fn progress(&self) -> Option<f64> {
+        None
+    }
 }
 
 fn declared(ports: &[crate::registry::OutputPort]) -> Vec<DeclaredOutput> {

@@ -273,6 +273,8 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
                 stop: StopSignal::new(),
                 local_edges,
                 peer_timeout,
+                // A bar only where somebody watches: never into a log file.
+                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
             };
             run_graph(&graph, registry, options, json)
         }

@@ -9,6 +9,7 @@ pub mod cli;
 pub mod external;
 pub mod local;
 pub mod peers;
+mod progress;
 pub mod runtime;
 pub mod status;
 pub mod topic;

@@ -22,6 +22,7 @@ use crate::lock;
 use crate::peers::{
     Inject, InputLink, Peers, Remote, Senders, status_key, supervisor_key, token_key,
 };
+use crate::progress;
 use crate::status::{EdgeStatus, MachineStatus};
 use segflow::graph::links::Endpoints;
 use segflow::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, PlannedOutput};
@@ -63,6 +64,8 @@ pub struct RunOptions {
     /// How long to wait at start-up for the nodes on other machines this one exchanges data
     /// with.
     pub peer_timeout: Duration,
+    /// Draw a progress bar on stderr (the CLI sets it when stderr is a terminal).
+    pub progress: bool,
 }
 
 impl Default for RunOptions {
@@ -73,6 +76,7 @@ impl Default for RunOptions {
             stop: StopSignal::new(),
             local_edges: LocalEdges::default(),
             peer_timeout: Duration::from_secs(30),
+            progress: false,
         }
     }
 }
@@ -511,19 +515,22 @@ fn check_sent(out: &mut Outputs) -> Result<(), NodeError> {
     out.take_error().map_or(Ok(()), Err)
 }
 
+/// Runs one node to its end; a source (the one with a progress share) produces until it is
+/// finished or stopped.
 fn drive(
     node: &mut dyn Node,
     out: &mut Outputs,
     inputs: &mut [InputQueue],
     stop: &StopSignal,
-    is_source: bool,
+    share: Option<&progress::Share>,
 ) -> Result<(), NodeError> {
     node.start(out)?;
     check_sent(out)?;
-    if is_source {
+    if let Some(share) = share {
         while !stop.is_requested() {
             let flow = node.produce(out)?;
             check_sent(out)?;
+            share.set(node.progress());
             if flow == Flow::Finished {
                 break;
             }
@@ -772,12 +779,29 @@ pub async fn run(
         running,
         status,
     } = announced;
+    let shares: HashMap<String, Arc<progress::Share>> = prepared
+        .iter()
+        .filter(|p| p.is_source)
+        .map(|p| (p.id.clone(), Arc::default()))
+        .collect();
+    let bar = options.progress.then(|| {
+        let read: Vec<Arc<EdgeStats>> = wiring
+            .counted
+            .iter()
+            .filter(|e| shares.contains_key(e.from.split('.').next().unwrap_or_default()))
+            .map(|e| e.stats.clone())
+            .collect();
+        progress::Bar::start(shares.values().cloned().collect(), move || {
+            read.iter().map(|s| s.samples.load(Ordering::Relaxed)).sum()
+        })
+    });
     handles.extend(spawn_nodes(
         prepared,
         tokens,
         &mut wiring.remote_consumers,
         &peers,
         &running,
+        &shares,
         &options,
     ));
     let bounded_drain = tokio::spawn(end_remote_inputs_after_stop(
@@ -785,6 +809,7 @@ pub async fn run(
         options.stop.clone(),
     ));
     let outcomes = join(handles).await;
+    drop(bar);
     bounded_drain.abort();
     drop(status);
     transport.close().await;
@@ -1279,11 +1304,13 @@ fn spawn_nodes(
     remote_consumers: &mut HashMap<String, Vec<String>>,
     peers: &Arc<Peers>,
     running: &Arc<Mutex<BTreeSet<String>>>,
+    shares: &HashMap<String, Arc<progress::Share>>,
     options: &RunOptions,
 ) -> Vec<tokio::task::JoinHandle<NodeOutcome>> {
     let mut handles = Vec::new();
     for (mut p, token) in prepared.into_iter().zip(tokens) {
         let stop = options.stop.clone();
+        let share = shares.get(&p.id).cloned();
         let (peers, linger) = (peers.clone(), options.peer_timeout);
         let consumers = remote_consumers.remove(&p.id).unwrap_or_default();
         let running = running.clone();
@@ -1294,7 +1321,7 @@ fn spawn_nodes(
                     &mut p.out,
                     &mut p.inputs,
                     &stop,
-                    p.is_source,
+                    share.as_deref(),
                 )
             }))
             .unwrap_or_else(|e| Err(anyhow::anyhow!("panicked: {}", panic_message(e.as_ref()))));

@@ -139,6 +139,11 @@ impl Node for ReplayCsvNode {
         Ok(())
     }
 
+    fn progress(&self) -> Option<f64> {
+        // Rows read but held for their time are not sent yet; close enough for a bar.
+        Some(self.reader.as_ref().map_or(0.0, StreamCsv::fraction_read))
+    }
+
     fn summary(&self) -> Option<String> {
         Some(format!(
             "sent {} samples from {}",

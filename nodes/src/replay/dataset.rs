@@ -340,6 +340,20 @@ impl Node for ReplayDatasetNode {
         Ok(Flow::Continue)
     }
 
+    /// Whole trials played, plus the share of the one playing.
+    fn progress(&self) -> Option<f64> {
+        let trials = self.plan.trials.len();
+        if trials == 0 {
+            return Some(1.0);
+        }
+        let playing = self
+            .playing
+            .as_ref()
+            .map_or(Some(0.0), |p| p.node.progress())?;
+        let done = self.next_trial as f64 - f64::from(u8::from(self.playing.is_some()));
+        Some(((done + playing) / trials as f64).min(1.0))
+    }
+
     fn summary(&self) -> Option<String> {
         Some(format!(
             "sent {} samples of {} trials from {}",

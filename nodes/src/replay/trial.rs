@@ -248,6 +248,17 @@ impl Node for ReplayTrialNode {
         Ok(())
     }
 
+    /// The least advanced stream's share: the trial ends with it.
+    fn progress(&self) -> Option<f64> {
+        self.players
+            .iter()
+            .map(|p| match p.finished && p.queue.is_empty() {
+                true => Some(1.0),
+                false => p.node.progress(),
+            })
+            .try_fold(1.0f64, |least, p| p.map(|p| least.min(p)))
+    }
+
     fn summary(&self) -> Option<String> {
         let parts: Vec<String> = self
             .players

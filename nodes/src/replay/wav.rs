@@ -216,6 +216,14 @@ impl Node for ReplayWavNode {
         Ok(())
     }
 
+    fn progress(&self) -> Option<f64> {
+        let total = self.reader.as_ref()?.duration();
+        Some(match total {
+            0 => 1.0,
+            n => (self.frames as f64 / f64::from(n)).min(1.0),
+        })
+    }
+
     fn summary(&self) -> Option<String> {
         Some(format!(
             "sent {} frames ({:.3} s) from {}",
