@@ -126,16 +126,25 @@ fn non_finite(value: &toml::Value) -> Option<f64> {
 pub struct ParamSchema {
     /// One entry per field, in declaration order.
     pub params: Vec<ParamDoc>,
+    /// The parameter struct's JSON Schema, which the docs are read from and which
+    /// `segflow schema` puts in the schema of graph files.
+    pub json: Json,
+}
+
+/// The JSON Schema (draft 2020-12) of `T`, every subschema inlined so that it can be embedded
+/// in another schema as it is.
+pub fn json_schema_of<T: JsonSchema>() -> Json {
+    let generator = schemars::generate::SchemaSettings::draft2020_12()
+        .with(|s| s.inline_subschemas = true)
+        .into_generator();
+    generator.into_root_schema_for::<T>().to_value()
 }
 
 impl ParamSchema {
     /// Derives the documentation of a parameter struct from its JSON schema.
     pub fn of<T: JsonSchema>() -> Self {
-        let generator = schemars::generate::SchemaSettings::draft2020_12()
-            .with(|s| s.inline_subschemas = true)
-            .into_generator();
-        let schema = generator.into_root_schema_for::<T>();
-        let root = schema.as_value();
+        let json = json_schema_of::<T>();
+        let root = &json;
         let required: Vec<&str> = root
             .get("required")
             .and_then(Json::as_array)
@@ -151,7 +160,7 @@ impl ParamSchema {
                     .collect()
             })
             .unwrap_or_default();
-        ParamSchema { params }
+        ParamSchema { params, json }
     }
 
     /// The documentation of one parameter.

@@ -22,8 +22,13 @@ pub struct GraphArgs {
     /// Repeatable.
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
     pub set: Vec<String>,
+    /// Remove a parameter (or input) from a node's table, e.g. one its new kind does not take
+    /// after `--set NODE.kind=KIND`. Applied after the settings files and before every
+    /// `--set`. Repeatable.
+    #[arg(long = "unset", value_name = "NODE.PARAM")]
+    pub unset: Vec<String>,
     /// Overrides from a TOML file of `[NODE]` tables with `PARAM = VALUE` lines (`segflow
-    /// tune` writes one), applied before the `--set` ones. Repeatable.
+    /// tune` writes one), applied before the `--unset` and `--set` ones. Repeatable.
     #[arg(long = "set-file", value_name = "FILE")]
     pub set_file: Vec<PathBuf>,
     /// A Zenoh JSON5 configuration file replacing the hermetic defaults; the graph's
@@ -39,13 +44,8 @@ pub struct GraphArgs {
 impl GraphArgs {
     /// Loads and checks the graph with its overrides.
     pub fn load(&self, registry: &Registry) -> Result<Graph, CliError> {
-        let mut overrides = Vec::new();
-        for file in &self.set_file {
-            overrides.extend(Override::from_file(file).map_err(CliError::Usage)?);
-        }
-        for s in &self.set {
-            overrides.push(Override::parse(s).map_err(CliError::Usage)?);
-        }
+        let overrides =
+            Override::from_args(&self.set_file, &self.unset, &self.set).map_err(CliError::Usage)?;
         let links = match self.zenoh_config {
             Some(_) => graph::Links::Trust,
             None => graph::Links::Verify,
@@ -121,6 +121,9 @@ pub enum Command {
         #[arg(long, value_name = "SECONDS", default_value_t = 1.0)]
         timeout: f64,
     },
+    /// Print the JSON Schema (draft 2020-12) of graph files, for completion and checks in an
+    /// editor: `segflow schema > segflow.schema.json`.
+    Schema,
     /// Draw a graph.
     Graph {
         #[command(flatten)]
@@ -233,6 +236,10 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
             connect,
             timeout,
         } => show_status(&graph, registry, machine.as_deref(), connect, timeout),
+        Command::Schema => {
+            println!("{}", to_json(&graph::schema::graph_schema(registry))?);
+            Ok(())
+        }
         Command::Graph { graph, format } => {
             let checked = graph.load(registry)?;
             print!(

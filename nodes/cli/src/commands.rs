@@ -173,6 +173,10 @@ struct DatasetArgs {
     /// NODE.PARAM=VALUE for every run, e.g. `--set detector.segment_s=3`. Repeatable.
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
     sets: Vec<String>,
+    /// NODE.PARAM removed from the graph for every run (after the settings files, before the
+    /// `--set`s), e.g. after `--set NODE.kind=KIND`. Repeatable.
+    #[arg(long = "unset", value_name = "NODE.PARAM")]
+    unsets: Vec<String>,
     /// A settings file for every run (`[NODE]` tables, as `segflow tune` writes). Repeatable.
     #[arg(long = "set-file", value_name = "FILE")]
     set_files: Vec<PathBuf>,
@@ -192,6 +196,9 @@ impl DatasetArgs {
                 "--set {bad}: expected NODE.PARAM=VALUE"
             )));
         }
+        for unset in &self.unsets {
+            segflow::graph::Override::unset(unset).map_err(CliError::Usage)?;
+        }
         let jobs = self
             .jobs
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -200,6 +207,7 @@ impl DatasetArgs {
         }
         Ok(crate::eval::Setup {
             sets: self.sets.clone(),
+            unsets: self.unsets.clone(),
             set_files: self.set_files.clone(),
             jobs,
             tuned: None,

@@ -7,7 +7,7 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 use petgraph::graph::{DiGraph, NodeIndex};
 use serde::{Deserialize, Serialize};
 
-use super::spec::{GraphSpec, NodeSpec, ParsedGraph, QueuePolicy, SpanMap};
+use super::spec::{GraphSpec, KindSwap, NodeSpec, ParsedGraph, QueuePolicy, SpanMap};
 use crate::diagnostic::{Diagnostic, LoadError, Span};
 use crate::message::MessageKind;
 use crate::registry::{BuildContext, DeclaredOutput, InputPort, KindInfo, Registry};
@@ -229,6 +229,7 @@ impl Checker<'_> {
             wires: Vec::new(),
             suggested: Vec::new(),
         };
+        let mut leftovers = Vec::new();
         for (key, value) in &node.fields {
             let path = format!("nodes.{}.{key}", node.id);
             if let Some(port) = info.input(key) {
@@ -245,12 +246,54 @@ impl Checker<'_> {
                     );
                 }
                 fields.params.insert(key.clone(), value.clone());
+            } else if node.swapped.as_ref().is_some_and(|s| s.kept.contains(key)) {
+                leftovers.push(key.as_str());
             } else {
                 let suggestion = self.unknown_parameter(node, info, key, &path);
                 fields.suggested.extend(suggestion);
             }
         }
+        if let Some(swap) = &node.swapped
+            && !leftovers.is_empty()
+        {
+            self.leftovers(node, info, swap, &leftovers);
+        }
         fields
+    }
+
+    /// Reports the keys a kind swap left from the old kind, with the `--unset`s that remove
+    /// them: one message for one mistake, instead of one unknown parameter per key.
+    fn leftovers(&mut self, node: &NodeSpec, info: &KindInfo, swap: &KindSwap, keys: &[&str]) {
+        let id = &node.id;
+        let listed: Vec<String> = keys.iter().map(|k| format!("`{k}`")).collect();
+        let unsets: Vec<String> = keys.iter().map(|k| format!("--unset {id}.{k}")).collect();
+        let takes: Vec<&str> = info
+            .params
+            .names()
+            .chain(info.inputs.iter().map(|p| p.name))
+            .collect();
+        let (noun, verb) = match keys.len() {
+            1 => ("parameter", "is not a parameter"),
+            _ => ("parameters", "are not parameters"),
+        };
+        self.diags.push(
+            Diagnostic::new(
+                format!(
+                    "node `{id}`: {} leaves {noun} {} of {}, which {verb} of {}",
+                    swap.by,
+                    listed.join(", "),
+                    swap.from,
+                    info.kind
+                ),
+                self.spans.value(&format!("nodes.{id}.kind")),
+            )
+            .expected(if takes.is_empty() {
+                format!("no parameters: {} takes none", info.kind)
+            } else {
+                format!("only what {} takes: {}", info.kind, takes.join(", "))
+            })
+            .help(format!("add {}", unsets.join(" "))),
+        );
     }
 
     /// Reports `key` as no parameter or input of the kind; returns the name it suggests.

@@ -6,6 +6,7 @@ pub mod export;
 mod files;
 pub mod links;
 pub mod plan;
+pub mod schema;
 pub mod spec;
 pub mod tls;
 
@@ -16,7 +17,7 @@ use crate::registry::Registry;
 
 pub use check::{CheckedNode, Graph, Links, Wire};
 pub use plan::{DEFAULT_MACHINE, Deployment, PlannedNode};
-pub use spec::{GraphSpec, Includes, NodeSpec, Override, QueuePolicy};
+pub use spec::{Change, GraphSpec, Includes, KindSwap, NodeSpec, Override, QueuePolicy};
 
 /// Parses and checks graph text (`name` is used in messages).
 pub fn load_str(

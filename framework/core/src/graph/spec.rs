@@ -107,6 +107,22 @@ pub struct NodeSpec {
     pub machine: Option<String>,
     /// Every other key: parameters and input wirings.
     pub fields: toml::Table,
+    /// How an override changed the node's kind, if one did: the checker then names the keys
+    /// left over from the old kind and the `--unset`s that remove them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub swapped: Option<KindSwap>,
+}
+
+/// A node kind changed by an override (`--set det.kind=changepoint.fearnhead`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KindSwap {
+    /// The kind before the override.
+    pub from: String,
+    /// The override, as given with where it came from (`--set det.kind=...`).
+    pub by: String,
+    /// The node's keys from before the swap that no later override set: if the new kind does
+    /// not take them, they are leftovers of the old one.
+    pub kept: Vec<String>,
 }
 
 /// Spans of keys and values by dotted path (`nodes.lpf.cutoff_hz`, `nodes.sink.inputs[1]`).
@@ -174,19 +190,30 @@ fn join(prefix: &str, key: &str) -> String {
     }
 }
 
-/// A `--set NODE.PARAM=VALUE` argument.
+/// A `--set NODE.PARAM=VALUE` or `--unset NODE.PARAM` argument, or one line of a settings file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Override {
     /// Node id.
     pub node: String,
     /// Field name.
     pub field: String,
-    /// The value: TOML syntax, or a bare word taken as a string.
-    pub value: toml::Value,
+    /// What happens to the field.
+    pub change: Change,
     /// The argument as given.
     pub text: String,
-    /// Where it came from, for messages: `--set`, or `--set-file FILE`.
+    /// Where it came from, for messages: `--set`, `--unset`, or `--set-file FILE`.
     pub origin: String,
+}
+
+/// What an [`Override`] does to a node's field.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Change {
+    /// Sets it to this value (`--set`, a settings file): TOML syntax, or a bare word taken as
+    /// a string.
+    Set(toml::Value),
+    /// Removes it from the node's table (`--unset`), e.g. a parameter the node's new kind
+    /// does not take.
+    Unset,
 }
 
 impl Override {
@@ -195,23 +222,52 @@ impl Override {
         let (target, value) = arg
             .split_once('=')
             .ok_or_else(|| format!("--set expects NODE.PARAM=VALUE, found `{arg}` (no `=`)"))?;
-        let (node, field) = target.trim().split_once('.').ok_or_else(|| {
-            format!(
-                "--set expects NODE.PARAM=VALUE, found `{arg}` (no `.` between node and parameter)"
-            )
-        })?;
-        if node.is_empty() || field.is_empty() {
-            return Err(format!(
-                "--set expects NODE.PARAM=VALUE, found `{arg}` (empty node or parameter name)"
-            ));
-        }
+        let (node, field) = node_and_field("--set", "NODE.PARAM=VALUE", arg, target.trim())?;
         Ok(Override {
-            node: node.to_owned(),
-            field: field.to_owned(),
-            value: parse_value(value),
+            node,
+            field,
+            change: Change::Set(parse_value(value)),
             text: arg.to_owned(),
             origin: "--set".into(),
         })
+    }
+
+    /// Parses the `NODE.PARAM` of `--unset`.
+    pub fn unset(arg: &str) -> Result<Self, String> {
+        if arg.contains('=') {
+            return Err(format!(
+                "--unset expects NODE.PARAM, found `{arg}` (it takes no value; --set sets one)"
+            ));
+        }
+        let (node, field) = node_and_field("--unset", "NODE.PARAM", arg, arg.trim())?;
+        Ok(Override {
+            node,
+            field,
+            change: Change::Unset,
+            text: arg.trim().to_owned(),
+            origin: "--unset".into(),
+        })
+    }
+
+    /// Every override of one command, in the order they apply: the settings files (in
+    /// order), then the `--unset`s, then the `--set`s. So `--unset` removes what the graph or
+    /// a settings file holds, and `--set` has the last word.
+    pub fn from_args(
+        set_files: &[impl AsRef<Path>],
+        unsets: &[impl AsRef<str>],
+        sets: &[impl AsRef<str>],
+    ) -> Result<Vec<Self>, String> {
+        let mut overrides = Vec::new();
+        for file in set_files {
+            overrides.extend(Override::from_file(file.as_ref())?);
+        }
+        for arg in unsets {
+            overrides.push(Override::unset(arg.as_ref())?);
+        }
+        for arg in sets {
+            overrides.push(Override::parse(arg.as_ref())?);
+        }
+        Ok(overrides)
     }
 
     /// Reads a settings file: one `[NODE]` table per node, `PARAM = VALUE` in it (what
@@ -236,7 +292,7 @@ impl Override {
                     text: format!("{node}.{field}={value}"),
                     node: node.clone(),
                     field,
-                    value,
+                    change: Change::Set(value),
                     origin: format!("--set-file {name}"),
                 });
             }
@@ -244,9 +300,31 @@ impl Override {
         Ok(overrides)
     }
 
+    /// Where the value starts in [`Override::text`] (after `=`), or the field for `--unset`.
     fn value_offset(&self) -> usize {
-        self.text.find('=').map(|i| i + 1).unwrap_or(0)
+        match self.change {
+            Change::Set(_) => self.text.find('=').map(|i| i + 1).unwrap_or(0),
+            Change::Unset => self.node.len() + 1,
+        }
     }
+}
+
+/// `NODE.PARAM` split at its first `.`; `option` and `form` name the argument in errors.
+fn node_and_field(
+    option: &str,
+    form: &str,
+    arg: &str,
+    target: &str,
+) -> Result<(String, String), String> {
+    let (node, field) = target.split_once('.').ok_or_else(|| {
+        format!("{option} expects {form}, found `{arg}` (no `.` between node and parameter)")
+    })?;
+    if node.is_empty() || field.is_empty() {
+        return Err(format!(
+            "{option} expects {form}, found `{arg}` (empty node or parameter name)"
+        ));
+    }
+    Ok((node.to_owned(), field.to_owned()))
 }
 
 /// A value in TOML syntax; anything that is not valid TOML is taken as a string.
@@ -704,6 +782,7 @@ impl Reader {
             kind,
             machine,
             fields,
+            swapped: None,
         })
     }
 
@@ -717,6 +796,7 @@ impl Reader {
             range: o.value_offset()..o.text.len(),
         };
         let Some(node) = nodes.iter_mut().find(|n| n.id == o.node) else {
+            let ids = || nodes.iter().map(|n| n.id.as_str());
             self.diags.push(
                 Diagnostic::new(
                     format!(
@@ -728,29 +808,92 @@ impl Reader {
                         range: 0..o.node.len(),
                     }),
                 )
-                .expected(format!(
-                    "one of: {}",
-                    nodes
-                        .iter()
-                        .map(|n| n.id.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                ))
-                .did_you_mean(closest(&o.node, nodes.iter().map(|n| n.id.as_str()))),
+                .expected(format!("one of: {}", ids().collect::<Vec<_>>().join(", ")))
+                .did_you_mean(closest(&o.node, ids())),
             );
             return;
         };
-        match (o.field.as_str(), &o.value) {
-            ("kind", toml::Value::String(k)) => node.kind = k.clone(),
+        let value = match &o.change {
+            Change::Set(value) => value,
+            Change::Unset => {
+                if let Some(diagnostic) = unset(node, &o.field, span) {
+                    self.diags.push(diagnostic);
+                }
+                return;
+            }
+        };
+        match (o.field.as_str(), value) {
+            ("kind", toml::Value::String(k)) => {
+                swap_kind(node, k, format!("{} {}", o.origin, o.text))
+            }
             ("machine", toml::Value::String(m)) => node.machine = Some(m.clone()),
             _ => {
-                node.fields.insert(o.field.clone(), o.value.clone());
+                node.fields.insert(o.field.clone(), value.clone());
+                if let Some(swap) = &mut node.swapped {
+                    swap.kept.retain(|k| *k != o.field);
+                }
             }
         }
         let path = format!("nodes.{}.{}", o.node, o.field);
         self.spans.values.insert(path.clone(), span.clone());
         self.spans.keys.insert(path, span);
     }
+}
+
+/// Gives `node` the kind `kind`, remembering the kind it had before the first override that
+/// changed it (and forgetting it when the kind comes back).
+fn swap_kind(node: &mut NodeSpec, kind: &str, by: String) {
+    let (from, kept) = match node.swapped.take() {
+        Some(swap) => (swap.from, swap.kept),
+        None => (node.kind.clone(), node.fields.keys().cloned().collect()),
+    };
+    if from != kind {
+        node.swapped = Some(KindSwap { from, by, kept });
+    }
+    node.kind = kind.to_owned();
+}
+
+/// Removes `field` from `node` (`--unset`); a diagnostic at `span` when it cannot.
+fn unset(node: &mut NodeSpec, field: &str, span: Span) -> Option<Diagnostic> {
+    let id = &node.id;
+    if field == "kind" {
+        return Some(
+            Diagnostic::new(
+                format!("--unset cannot remove the `kind` of node `{id}`: every node has one"),
+                Some(span),
+            )
+            .expected(format!("a parameter or input of node `{id}`"))
+            .help(format!("change it with --set {id}.kind=KIND")),
+        );
+    }
+    let removed = match field {
+        "machine" => node.machine.take().is_some(),
+        _ => node.fields.remove(field).is_some(),
+    };
+    if removed {
+        return None;
+    }
+    let keys: Vec<&str> = node
+        .fields
+        .keys()
+        .map(String::as_str)
+        .chain(node.machine.as_ref().map(|_| "machine"))
+        .collect();
+    Some(
+        Diagnostic::new(
+            format!(
+                "--unset names `{field}` of node `{id}` ({}), which the node does not have",
+                node.kind
+            ),
+            Some(span),
+        )
+        .expected(if keys.is_empty() {
+            format!("nothing: node `{id}` sets no parameters or inputs")
+        } else {
+            format!("one of: {}", keys.join(", "))
+        })
+        .did_you_mean(closest(field, keys.iter().copied())),
+    )
 }
 
 /// Takes the table `key` out of `root`; anything else there is reported and read as empty.
@@ -815,14 +958,16 @@ mod tests {
     fn overrides_take_toml_or_bare_words() {
         let o = Override::parse("lpf.cutoff_hz=8.5").unwrap();
         assert_eq!((o.node.as_str(), o.field.as_str()), ("lpf", "cutoff_hz"));
-        assert_eq!(o.value, toml::Value::Float(8.5));
+        assert_eq!(o.change, Change::Set(toml::Value::Float(8.5)));
         assert_eq!(
-            Override::parse("ft.path=data/x.csv").unwrap().value,
-            toml::Value::String("data/x.csv".into())
+            Override::parse("ft.path=data/x.csv").unwrap().change,
+            Change::Set(toml::Value::String("data/x.csv".into()))
         );
         assert_eq!(
-            Override::parse("d.model=[\"ar1\", \"ar2\"]").unwrap().value,
-            toml::Value::Array(vec!["ar1".into(), "ar2".into()])
+            Override::parse("d.model=[\"ar1\", \"ar2\"]")
+                .unwrap()
+                .change,
+            Change::Set(toml::Value::Array(vec!["ar1".into(), "ar2".into()]))
         );
         assert!(Override::parse("nodot=1").is_err());
         assert!(Override::parse("a.b").is_err());

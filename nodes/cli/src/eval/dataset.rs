@@ -218,6 +218,7 @@ impl DatasetMethod {
         run_graph(
             &self.graph,
             &self.set_files,
+            &setup.unsets,
             &self.sets(setup, dataset, &files),
             dataset,
         )?;

@@ -34,7 +34,9 @@ use segflow_nodes::maths::evaluate::{
 pub struct Setup {
     /// `NODE.PARAM=VALUE` overrides for every run.
     pub sets: Vec<String>,
-    /// Settings files (`--set-file`) for every run, applied before `sets`.
+    /// `NODE.PARAM` fields removed in every run, after `set_files` and before `sets`.
+    pub unsets: Vec<String>,
+    /// Settings files (`--set-file`) for every run, applied before `unsets` and `sets`.
     pub set_files: Vec<PathBuf>,
     /// Runs at once.
     pub jobs: usize,
@@ -367,7 +369,7 @@ impl Method {
         {
             sets.push(format!("{node}.path={}", toml_string(&out(node))));
         }
-        run_graph(&self.graph, &self.set_files, &sets, dir)?;
+        run_graph(&self.graph, &self.set_files, &setup.unsets, &sets, dir)?;
         let change_points = match read_stage(&out("sink"))? {
             StageOutput::ChangePoints(c) => c,
             other => anyhow::bail!(
@@ -421,11 +423,13 @@ fn timing_errors(points: &[Point], detected: &[bool], change_points: &[f64]) -> 
         .collect()
 }
 
-/// `segflow run GRAPH` with the settings files, then the `--set`s in order, as a child of this
-/// same program (so with its kinds); fails with the graph's stderr, naming what it ran `on`.
+/// `segflow run GRAPH` with the settings files, the `--unset`s and the `--set`s, as a child of
+/// this same program (so with its kinds); fails with the graph's stderr, naming what it ran
+/// `on`.
 fn run_graph(
     graph: &Path,
     set_files: &[PathBuf],
+    unsets: &[String],
     sets: &[String],
     on: &Path,
 ) -> anyhow::Result<()> {
@@ -434,6 +438,9 @@ fn run_graph(
     cmd.arg("run").arg(graph);
     for file in set_files {
         cmd.arg("--set-file").arg(file);
+    }
+    for unset in unsets {
+        cmd.arg("--unset").arg(unset);
     }
     for set in sets {
         cmd.arg("--set").arg(set);
@@ -454,7 +461,7 @@ fn run_graph(
 }
 
 /// The overrides every run of `graph` takes: its tuned settings file, the shared settings
-/// files, then `--set`; and the settings files themselves.
+/// files, then `--unset`, then `--set`; and the settings files themselves.
 fn overrides(graph: &Path, setup: &Setup) -> anyhow::Result<(Vec<Override>, Vec<PathBuf>)> {
     let tuned = setup
         .tuned
@@ -462,13 +469,8 @@ fn overrides(graph: &Path, setup: &Setup) -> anyhow::Result<(Vec<Override>, Vec<
         .and_then(|dir| Some(dir.join(graph.file_name()?)))
         .filter(|f| f.is_file());
     let set_files: Vec<PathBuf> = tuned.into_iter().chain(setup.set_files.clone()).collect();
-    let mut overrides = Vec::new();
-    for file in &set_files {
-        overrides.extend(Override::from_file(file).map_err(anyhow::Error::msg)?);
-    }
-    for s in &setup.sets {
-        overrides.push(Override::parse(s).map_err(anyhow::Error::msg)?);
-    }
+    let overrides =
+        Override::from_args(&set_files, &setup.unsets, &setup.sets).map_err(anyhow::Error::msg)?;
     Ok((overrides, set_files))
 }
 
