@@ -394,3 +394,70 @@ fn set_file_applies_a_settings_file_before_set() {
             .contains("cannot read the settings file no/such/best.toml")
     );
 }
+
+#[test]
+fn unset_and_kind_swaps_on_the_command_line() {
+    for command in ["run", "check", "graph", "eval", "tune"] {
+        let out = output(segflow_cmd().args([command, "--help"]));
+        assert!(
+            text(&out).0.contains("--unset <NODE.PARAM>"),
+            "{command} --help"
+        );
+    }
+    let check = |args: &[&str]| {
+        output(
+            segflow_cmd()
+                .args(["check", "graphs/changepoint/bocpd.toml"])
+                .args(args),
+        )
+    };
+    let out = check(&["--unset", "detector.standardize"]);
+    assert!(out.status.success(), "{:?}", text(&out));
+    assert!(
+        !text(&out).0.contains("standardize"),
+        "removed from the plan: {}",
+        text(&out).0
+    );
+    let out = check(&["--unset", "detector.standardise"]);
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("--unset names `standardise` of node `detector`")
+            && stderr.contains("did you mean `standardize`?"),
+        "{stderr}"
+    );
+    let out = check(&["--unset", "detector"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out).1.contains("--unset expects NODE.PARAM"));
+
+    // BOCPD's graph, with two settings of its own, as Fearnhead's: refused with the --unsets
+    // that make it valid, which do.
+    let dir = tempfile::tempdir().unwrap();
+    let graph = dir.path().join("bocpd.toml");
+    let bocpd = std::fs::read_to_string(support::workspace().join("graphs/changepoint/bocpd.toml"))
+        .unwrap()
+        .replace(
+            "standardize = true",
+            "standardize = true\nrule = \"half_drop\"\nlag_s = 0.05",
+        );
+    std::fs::write(&graph, bocpd).unwrap();
+    let check = |args: &[&str]| output(segflow_cmd().arg("check").arg(&graph).args(args));
+    assert!(check(&[]).status.success());
+    let swap = ["--set", "detector.kind=changepoint.fearnhead"];
+    let out = check(&swap);
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("leaves parameters `lag_s`, `rule` of changepoint.bocpd"),
+        "{stderr}"
+    );
+    let help = stderr
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("= help: add "))
+        .unwrap_or_else(|| panic!("no help line in:\n{stderr}"));
+    assert_eq!(help, "--unset detector.lag_s --unset detector.rule");
+    let unsets: Vec<&str> = help.split_whitespace().collect();
+    let out = check(&[&swap[..], &unsets].concat());
+    assert!(out.status.success(), "{help}: {:?}", text(&out));
+    assert!(text(&out).0.contains("detector (changepoint.fearnhead)"));
+}

@@ -761,3 +761,34 @@ fn the_shipped_paper_000_graphs_run_on_both_demo_tasks() {
         );
     }
 }
+
+#[test]
+fn unset_reaches_every_run_so_a_kind_swap_evaluates() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    trial(&data.join("trial01"), &[1.0, 2.0], &points(&[1.0, 2.0]));
+    let graph = dir.path().join("g.toml");
+    let with_rule = GRAPH.replace("segment_s = 0.8", "segment_s = 0.8\nrule = \"half_drop\"");
+    std::fs::write(&graph, with_rule).unwrap();
+    let swap = ["--set", "detector.kind=changepoint.fearnhead"];
+    let (ok, _, stderr) = eval(&graph, &data, &swap);
+    assert!(!ok);
+    assert!(
+        stderr.contains("leaves parameter `rule` of changepoint.bocpd")
+            && stderr.contains("add --unset detector.rule"),
+        "{stderr}"
+    );
+    let (ok, stdout, stderr) = eval(
+        &graph,
+        &data,
+        &[&swap[..], &["--unset", "detector.rule", "--json"]].concat(),
+    );
+    assert!(ok, "{stdout}\n{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    // Two unmistakable steps, each found by the exact segmentation.
+    assert_eq!(
+        report["trials"][0]["detected"],
+        serde_json::json!([true, true]),
+        "{report}"
+    );
+}

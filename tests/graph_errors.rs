@@ -1,6 +1,8 @@
 //! Every mistake a user can make in a graph file is refused before anything runs, with the
 //! file, line and column, what was found and what was expected.
 
+use std::path::Path;
+
 use segflow::graph::{Override, load_str};
 use segflow::{
     BuildContext, InputPort, MessageKind, Node, NodeKind, OutputPort, ParamError, Registry,
@@ -778,5 +780,162 @@ fn an_include_outside_the_graph_folder_needs_the_users_word() {
         crate::support::text(&out)
             .1
             .contains("is outside the graph's folder")
+    );
+}
+
+/// The problems found after `--set-file`s, `--unset`s and `--set`s, applied as the command
+/// line applies them.
+fn problems_after(text: &str, set_files: &[&Path], unsets: &[&str], sets: &[&str]) -> Vec<String> {
+    let overrides = Override::from_args(set_files, unsets, sets).expect("well-formed arguments");
+    match load_str("g.toml", text, &overrides, &registry()) {
+        Ok(_) => Vec::new(),
+        Err(e) => e.messages(),
+    }
+}
+
+#[test]
+fn unset_removes_a_key_after_the_settings_files_and_before_set() {
+    // Removing a wiring leaves the input unwired: the key is gone from the checked node.
+    let found = problems_after(GOOD, &[], &["sink.input"], &[]);
+    assert_eq!(found.len(), 1, "{found:#?}");
+    assert!(
+        found[0].contains("node `sink` (sink.csv): input `input` is not wired"),
+        "{found:#?}"
+    );
+    // --set applies after --unset, whatever their order on the command line: the value is
+    // the one set, and a key only --set adds is not there yet to unset.
+    let overrides =
+        Override::from_args(&[] as &[&Path], &["lpf.cutoff_hz"], &["lpf.cutoff_hz=2"]).unwrap();
+    let g = load_str("g.toml", GOOD, &overrides, &registry()).expect("valid");
+    assert_eq!(
+        g.node("lpf").unwrap().params["cutoff_hz"],
+        toml::Value::Integer(2)
+    );
+    let found = problems_after(GOOD, &[], &["lpf.initial"], &["lpf.initial=zero"]);
+    assert!(
+        found[0].contains("--unset lpf.initial:1:5: --unset names `initial` of node `lpf`"),
+        "{found:#?}"
+    );
+    // A settings file applies first, so --unset removes what it added.
+    let dir = tempfile::tempdir().unwrap();
+    let best = dir.path().join("best.toml");
+    std::fs::write(&best, "[lpf]\ninitial = \"zero\"\n").unwrap();
+    let overrides = Override::from_args(&[&best], &["lpf.initial"], &[] as &[&str]).unwrap();
+    let g = load_str("g.toml", GOOD, &overrides, &registry()).expect("valid");
+    assert!(!g.node("lpf").unwrap().params.contains_key("initial"));
+    assert!(problems_after(GOOD, &[&best], &[], &[]).is_empty());
+}
+
+#[test]
+fn unset_mistakes_name_the_node_and_the_key_with_a_suggestion() {
+    let found = problems_after(GOOD, &[], &["lfp.cutoff_hz"], &[]);
+    assert_eq!(found.len(), 1, "{found:#?}");
+    assert!(
+        found[0].contains("--unset names node `lfp`, which the graph does not have")
+            && found[0].contains("expected one of: ft, lpf, sink")
+            && found[0].contains("did you mean `lpf`?"),
+        "{found:#?}"
+    );
+    let found = problems_after(GOOD, &[], &["lpf.cutof_hz"], &[]);
+    assert_eq!(found.len(), 1, "{found:#?}");
+    assert!(
+        found[0].starts_with(
+            "--unset lpf.cutof_hz:1:5: --unset names `cutof_hz` of node `lpf` (signal.lowpass), \
+             which the node does not have"
+        ) && found[0].contains("expected one of: cutoff_hz, input")
+            && found[0].contains("did you mean `cutoff_hz`?"),
+        "{found:#?}"
+    );
+    let found = problems_after(GOOD, &[], &["lpf.kind"], &[]);
+    assert!(
+        found[0].contains("--unset cannot remove the `kind` of node `lpf`")
+            && found[0].contains("--set lpf.kind=KIND"),
+        "{found:#?}"
+    );
+    let found = problems_after(GOOD, &[], &["lpf.machine"], &[]);
+    assert!(
+        found[0].contains("--unset names `machine` of node `lpf`"),
+        "{found:#?}"
+    );
+    for (bad, why) in [
+        ("lpf", "no `.` between node and parameter"),
+        ("lpf.cutoff_hz=3", "it takes no value"),
+        (".cutoff_hz", "empty node or parameter name"),
+    ] {
+        let err = Override::unset(bad).unwrap_err();
+        assert!(
+            err.contains("--unset expects NODE.PARAM") && err.contains(why),
+            "{err}"
+        );
+    }
+}
+
+/// A BOCPD detector with two keys Fearnhead's segmentation does not take (`rule`, `lag_s`).
+const BOCPD: &str = r#"[graph]
+name = "g"
+
+[nodes.ft]
+kind = "replay.csv"
+path = "ft.csv"
+
+[nodes.det]
+kind = "changepoint.bocpd"
+input = "ft.out"
+model = "normal_gamma"
+segment_s = 0.8
+rule = "half_drop"
+lag_s = 0.05
+
+[nodes.sink]
+kind = "sink.csv"
+path = "out.csv"
+input = "det.out"
+"#;
+
+#[test]
+fn a_kind_swap_names_the_leftovers_and_the_unsets_that_remove_them() {
+    let swap = "det.kind=changepoint.fearnhead";
+    let found = problems_after(BOCPD, &[], &[], &[swap]);
+    assert_eq!(found.len(), 1, "one message for the swap: {found:#?}");
+    assert!(
+        found[0].starts_with(&format!(
+            "--set {swap}:1:10: node `det`: --set {swap} leaves parameters `lag_s`, `rule` of \
+             changepoint.bocpd, which are not parameters of changepoint.fearnhead"
+        )) && found[0].contains("expected only what changepoint.fearnhead takes: model, weights")
+            && found[0].contains("; add --unset det.lag_s --unset det.rule"),
+        "{found:#?}"
+    );
+    // The suggested arguments make it valid.
+    assert!(problems_after(BOCPD, &[], &["det.lag_s", "det.rule"], &[swap]).is_empty());
+    // One left over is named alone.
+    let found = problems_after(BOCPD, &[], &["det.lag_s"], &[swap]);
+    assert!(
+        found[0].contains("leaves parameter `rule` of changepoint.bocpd, which is not a parameter")
+            && found[0].contains("; add --unset det.rule"),
+        "{found:#?}"
+    );
+    // A key the user sets after the swap is their own: a misspelling, not a leftover.
+    let found = problems_after(
+        BOCPD,
+        &[],
+        &["det.lag_s", "det.rule"],
+        &[swap, "det.prune_nat=3"],
+    );
+    assert_eq!(found.len(), 1, "{found:#?}");
+    assert!(
+        found[0].contains("node `det` (changepoint.fearnhead): unknown parameter `prune_nat`")
+            && found[0].contains("did you mean `prune_nats`?"),
+        "{found:#?}"
+    );
+    // A swap back to the file's kind is no swap; a swap in a settings file is named as such.
+    assert!(problems_after(BOCPD, &[], &[], &[swap, "det.kind=changepoint.bocpd"]).is_empty());
+    let dir = tempfile::tempdir().unwrap();
+    let best = dir.path().join("best.toml");
+    std::fs::write(&best, "[det]\nkind = \"changepoint.fearnhead\"\n").unwrap();
+    let found = problems_after(BOCPD, &[&best], &[], &[]);
+    assert!(
+        found[0].contains(&format!("node `det`: --set-file {}", best.display()))
+            && found[0].contains("; add --unset det.lag_s --unset det.rule"),
+        "{found:#?}"
     );
 }

@@ -11,6 +11,7 @@ mod graph_errors;
 mod machines;
 mod report;
 mod runtime;
+mod schema;
 mod signal;
 mod structure;
 mod support;
