@@ -236,10 +236,7 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
             connect,
             timeout,
         } => show_status(&graph, registry, machine.as_deref(), connect, timeout),
-        Command::Schema => {
-            println!("{}", to_json(&graph::schema::graph_schema(registry))?);
-            Ok(())
-        }
+        Command::Schema => print_whole(&to_json(&graph::schema::graph_schema(registry))?),
         Command::Graph { graph, format } => {
             let checked = graph.load(registry)?;
             print!(
@@ -258,6 +255,18 @@ pub fn execute(command: Command, registry: &Registry) -> Result<(), CliError> {
 fn seconds(option: &str, value: f64) -> Result<std::time::Duration, CliError> {
     std::time::Duration::try_from_secs_f64(value)
         .map_err(|_| CliError::Usage(format!("{option} takes seconds >= 0, found {value}")))
+}
+
+/// Writes `text` and a newline to stdout; a reader that stops early (`| head`) is no error.
+fn print_whole(text: &str) -> Result<(), CliError> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(CliError::Other(
+            anyhow::anyhow!("cannot write to stdout: {e}"),
+        )),
+        _ => Ok(()),
+    }
 }
 
 fn to_json(value: &impl serde::Serialize) -> Result<String, CliError> {
