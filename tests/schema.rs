@@ -115,7 +115,35 @@ fn the_schema_refuses_what_an_editor_should_underline() {
     let validator = validator(&schema());
     let demo = std::fs::read_to_string(support::workspace().join("graphs/demo.toml")).unwrap();
     assert!(complaints(&validator, &demo).is_empty());
-    let refused = |text: &str, at: &str, fragment: &str| {
+    let bad_graphs = [
+        (
+            demo.replace("cutoff_hz", "cutof_hz"),
+            "/nodes/lpf",
+            "cutof_hz",
+        ),
+        (
+            demo.replace("\"signal.lowpass\"", "\"signal.lowpas\""),
+            "/nodes/lpf/kind",
+            "signal.lowpas",
+        ),
+        (
+            demo.replace("cutoff_hz = 8.0", "cutoff_hz = \"fast\""),
+            "/nodes/lpf/cutoff_hz",
+            "fast",
+        ),
+        (
+            demo.replace("input = \"ft.out\"", "input = \"ft\""),
+            "/nodes/lpf/input",
+            "ft",
+        ),
+        (format!("{demo}\n[grahp]\nname = \"x\"\n"), "", "grahp"),
+        (
+            demo.replace("[nodes.lpf]", "[nodes.Low-Pass]"),
+            "/nodes",
+            "Low-Pass",
+        ),
+    ];
+    for (text, at, fragment) in &bad_graphs {
         let found = complaints(&validator, text);
         assert!(
             found
@@ -123,33 +151,7 @@ fn the_schema_refuses_what_an_editor_should_underline() {
                 .any(|c| c.starts_with(at) && c.contains(fragment)),
             "`{at}` … `{fragment}` not among {found:#?}"
         );
-    };
-    refused(
-        &demo.replace("cutoff_hz", "cutof_hz"),
-        "/nodes/lpf",
-        "cutof_hz",
-    );
-    refused(
-        &demo.replace("\"signal.lowpass\"", "\"signal.lowpas\""),
-        "/nodes/lpf/kind",
-        "signal.lowpas",
-    );
-    refused(
-        &demo.replace("cutoff_hz = 8.0", "cutoff_hz = \"fast\""),
-        "/nodes/lpf/cutoff_hz",
-        "fast",
-    );
-    refused(
-        &demo.replace("input = \"ft.out\"", "input = \"ft\""),
-        "/nodes/lpf/input",
-        "ft",
-    );
-    refused(&format!("{demo}\n[grahp]\nname = \"x\"\n"), "", "grahp");
-    refused(
-        &demo.replace("[nodes.lpf]", "[nodes.Low-Pass]"),
-        "/nodes",
-        "Low-Pass",
-    );
+    }
     // A table without a kind changes a node of an included file: not checked here.
     assert!(complaints(&validator, "[nodes.lpf]\ncutoff_hz = 1.0\n").is_empty());
 }

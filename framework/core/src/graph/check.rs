@@ -151,6 +151,15 @@ pub fn check_with(
     })
 }
 
+/// The keys a node of kind `info` takes besides `kind` and `machine`: its parameters, then its
+/// input ports.
+fn accepted_keys(info: &KindInfo) -> Vec<&str> {
+    info.params
+        .names()
+        .chain(info.inputs.iter().map(|p| p.name))
+        .collect()
+}
+
 /// A node whose own table is checked, its wirings not yet resolved.
 struct Draft<'r> {
     node: CheckedNode,
@@ -267,11 +276,7 @@ impl Checker<'_> {
         let id = &node.id;
         let listed: Vec<String> = keys.iter().map(|k| format!("`{k}`")).collect();
         let unsets: Vec<String> = keys.iter().map(|k| format!("--unset {id}.{k}")).collect();
-        let takes: Vec<&str> = info
-            .params
-            .names()
-            .chain(info.inputs.iter().map(|p| p.name))
-            .collect();
+        let takes = accepted_keys(info);
         let (noun, verb) = match keys.len() {
             1 => ("parameter", "is not a parameter"),
             _ => ("parameters", "are not parameters"),
@@ -304,11 +309,7 @@ impl Checker<'_> {
         key: &str,
         path: &str,
     ) -> Option<&'r str> {
-        let candidates: Vec<&str> = info
-            .params
-            .names()
-            .chain(info.inputs.iter().map(|p| p.name))
-            .collect();
+        let candidates = accepted_keys(info);
         let suggestion = closest(key, candidates.iter().copied());
         self.diags.push(
             Diagnostic::new(
