@@ -792,3 +792,58 @@ fn unset_reaches_every_run_so_a_kind_swap_evaluates() {
         "{report}"
     );
 }
+
+/// `eval` and `tune` read a graph's includes outside its folder only when told, as `run` does,
+/// and pass the permission on to every run.
+#[test]
+fn eval_and_tune_take_an_outside_include_only_when_allowed() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    step_dataset(&data, 2);
+    // The detector lives beside the graphs' folder, shared by the graphs in it.
+    let (head, detector) = GRAPH.split_at(GRAPH.find("[nodes.detector]").unwrap());
+    std::fs::write(dir.path().join("detector.toml"), detector).unwrap();
+    std::fs::create_dir(dir.path().join("graphs")).unwrap();
+    let graph = dir.path().join("graphs/g.toml");
+    let head = head.replace("[graph]\n", "[graph]\ninclude = [\"../detector.toml\"]\n");
+    std::fs::write(&graph, head).unwrap();
+    let (ok, stdout, stderr) = eval(&graph, &data, &[]);
+    assert!(!ok, "{stdout}");
+    assert!(
+        stderr.contains("is outside the graph's folder")
+            && stderr.contains("--allow-outside-includes"),
+        "{stderr}"
+    );
+    let (ok, stdout, stderr) = eval(&graph, &data, &["--allow-outside-includes", "--json"]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(
+        report["detection_rate"],
+        serde_json::json!([1.0, 1.0]),
+        "{report}"
+    );
+    let grid = dir.path().join("grid.toml");
+    std::fs::write(&grid, "[detector]\nsegment_s = [0.012, 0.8]\n").unwrap();
+    let out = dir.path().join("best.toml");
+    let tuned = |extra: &[&str]| {
+        let mut args: Vec<&std::ffi::OsStr> = vec![
+            graph.as_os_str(),
+            "--dataset".as_ref(),
+            data.as_os_str(),
+            "--grid".as_ref(),
+            grid.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ];
+        args.extend(extra.iter().map(std::ffi::OsStr::new));
+        tune(&args)
+    };
+    let (ok, _, stderr) = tuned(&[]);
+    assert!(
+        !ok && stderr.contains("is outside the graph's folder"),
+        "{stderr}"
+    );
+    let (ok, stdout, stderr) = tuned(&["--allow-outside-includes"]);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(out.is_file(), "{stdout}\n{stderr}");
+}

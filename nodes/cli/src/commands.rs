@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, FromArgMatches};
 use segflow::Registry;
+use segflow::graph::Includes;
 use segflow_runtime::cli::{CliError, Tool};
 
 use segflow_nodes::dataset::DatasetStats;
@@ -187,6 +188,10 @@ struct DatasetArgs {
     /// labels, tables and charts).
     #[arg(long, value_name = "FILE")]
     report: Option<PathBuf>,
+    /// Let the graphs include files outside their own folder (by default an include must be
+    /// in the graph file's folder or below it).
+    #[arg(long)]
+    allow_outside_includes: bool,
 }
 
 impl DatasetArgs {
@@ -211,6 +216,10 @@ impl DatasetArgs {
             set_files: self.set_files.clone(),
             jobs,
             tuned: None,
+            includes: match self.allow_outside_includes {
+                true => Includes::Anywhere,
+                false => Includes::WithinFolder,
+            },
             registry: registry.clone(),
         })
     }
@@ -263,7 +272,7 @@ fn run_eval(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), CliEr
     let dataset_graphs = args
         .graphs
         .iter()
-        .filter(|g| crate::eval::dataset::is_dataset_graph(g))
+        .filter(|g| crate::eval::dataset::is_dataset_graph(g, setup.includes))
         .count();
     if dataset_graphs > 0 {
         if dataset_graphs < args.graphs.len() {
@@ -370,7 +379,7 @@ fn run_tune(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), CliEr
     use crate::tune::{self, Options};
     let args = TuneArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
     let setup = args.dataset.setup(registry)?;
-    if crate::eval::dataset::is_dataset_graph(&args.graph) {
+    if crate::eval::dataset::is_dataset_graph(&args.graph, setup.includes) {
         return Err(CliError::Usage(format!(
             "{}: `tune` searches the settings of trial graphs (node `source` a replay.trial); \
              a dataset graph is scored by `segflow eval` with --set or --set-file",

@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use segflow::graph::{Links, Override};
+use segflow::graph::{Includes, Links, Override};
 
 use super::{
     Setup, StageCluster, StageOutput, StageSegment, dataset_stats_sets, read_stage, run_graph,
@@ -122,11 +122,12 @@ pub struct DatasetReport {
 
 /// Whether `graph`'s node `source` is a `replay.dataset` (read, not checked: the checks come
 /// with the evaluation that follows, and report their own mistakes).
-pub fn is_dataset_graph(graph: &Path) -> bool {
+pub fn is_dataset_graph(graph: &Path, includes: Includes) -> bool {
     let Ok(text) = segflow::files::read_text(graph) else {
         return false;
     };
-    segflow::graph::spec::parse(&graph.display().to_string(), &text, &[]).is_ok_and(|parsed| {
+    let name = graph.display().to_string();
+    segflow::graph::spec::parse_with(&name, &text, &[], includes).is_ok_and(|parsed| {
         parsed
             .spec
             .nodes
@@ -145,8 +146,14 @@ impl DatasetMethod {
             Override::parse(&format!("source.path={}", toml_string(dataset)))
                 .map_err(anyhow::Error::msg)?,
         );
-        let loaded = segflow::graph::load_file(graph, &with_source, &setup.registry, Links::Trust)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let loaded = segflow::graph::load_file_with(
+            graph,
+            &with_source,
+            &setup.registry,
+            Links::Trust,
+            setup.includes,
+        )
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
         let name = graph.display();
         let node = |id: &str| loaded.nodes.iter().find(|n| n.id == id);
         match node("sink") {
@@ -218,7 +225,7 @@ impl DatasetMethod {
         run_graph(
             &self.graph,
             &self.set_files,
-            &setup.unsets,
+            setup,
             &self.sets(setup, dataset, &files),
             dataset,
         )?;

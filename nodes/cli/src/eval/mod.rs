@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use anyhow::Context;
 use segflow::Registry;
-use segflow::graph::{Links, Override};
+use segflow::graph::{Includes, Links, Override};
 
 pub mod dataset;
 mod streams;
@@ -43,6 +43,8 @@ pub struct Setup {
     /// A folder of per-graph settings files (`segflow tune --out`): `DIR/<graph file name>`
     /// applies to that graph only, before `set_files`.
     pub tuned: Option<PathBuf>,
+    /// Where the graphs' includes may be.
+    pub includes: Includes,
     /// The kinds of the program that evaluates: every run is a child process of that same
     /// program, so a graph is checked against the kinds it will run with.
     pub registry: Registry,
@@ -303,15 +305,21 @@ impl Method {
     pub fn prepare(graph: &Path, dataset: &Path, setup: &Setup) -> anyhow::Result<Method> {
         let (mut overrides, set_files) = overrides(graph, setup)?;
         let trials = labelled_trials(dataset)?;
-        streams::check(graph, dataset, &overrides, &trials)?;
+        streams::check(graph, dataset, &overrides, &trials, setup.includes)?;
         // Checked as it will run: on a trial of the dataset (its streams name the ports).
         let first = &trials[0];
         overrides.push(
             Override::parse(&format!("source.path={}", toml_string(first)))
                 .map_err(anyhow::Error::msg)?,
         );
-        let loaded = segflow::graph::load_file(graph, &overrides, &setup.registry, Links::Trust)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let loaded = segflow::graph::load_file_with(
+            graph,
+            &overrides,
+            &setup.registry,
+            Links::Trust,
+            setup.includes,
+        )
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
         let name = graph.display();
         let node = |id: &str| loaded.nodes.iter().find(|n| n.id == id);
         match node("source") {
@@ -369,7 +377,7 @@ impl Method {
         {
             sets.push(format!("{node}.path={}", toml_string(&out(node))));
         }
-        run_graph(&self.graph, &self.set_files, &setup.unsets, &sets, dir)?;
+        run_graph(&self.graph, &self.set_files, setup, &sets, dir)?;
         let change_points = match read_stage(&out("sink"))? {
             StageOutput::ChangePoints(c) => c,
             other => anyhow::bail!(
@@ -423,23 +431,26 @@ fn timing_errors(points: &[Point], detected: &[bool], change_points: &[f64]) -> 
         .collect()
 }
 
-/// `segflow run GRAPH` with the settings files, the `--unset`s and the `--set`s, as a child of
-/// this same program (so with its kinds); fails with the graph's stderr, naming what it ran
-/// `on`.
+/// `segflow run GRAPH` with the settings files, the setup's `--unset`s and the `--set`s, as a
+/// child of this same program (so with its kinds); fails with the graph's stderr, naming what
+/// it ran `on`.
 fn run_graph(
     graph: &Path,
     set_files: &[PathBuf],
-    unsets: &[String],
+    setup: &Setup,
     sets: &[String],
     on: &Path,
 ) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("cannot find the segflow executable")?;
     let mut cmd = Command::new(exe);
     cmd.arg("run").arg(graph);
+    if setup.includes == Includes::Anywhere {
+        cmd.arg("--allow-outside-includes");
+    }
     for file in set_files {
         cmd.arg("--set-file").arg(file);
     }
-    for unset in unsets {
+    for unset in &setup.unsets {
         cmd.arg("--unset").arg(unset);
     }
     for set in sets {

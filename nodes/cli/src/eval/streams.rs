@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use segflow::graph::{NodeSpec, Override};
+use segflow::graph::{Includes, NodeSpec, Override};
 use segflow_nodes::dataset::Trial;
 
 use super::trial_name;
@@ -18,8 +18,9 @@ pub fn check(
     dataset: &Path,
     overrides: &[Override],
     trials: &[PathBuf],
+    includes: Includes,
 ) -> anyhow::Result<()> {
-    let Some((wanted, nodes)) = wanted_streams(graph, overrides) else {
+    let Some((wanted, nodes)) = wanted_streams(graph, overrides, includes) else {
         return Ok(());
     };
     let have = TrialStreams::load(trials)?;
@@ -41,10 +42,14 @@ pub fn check(
 }
 
 /// The `streams` of node `source` when it is a `replay.trial`, and every node of the graph.
-fn wanted_streams(graph: &Path, overrides: &[Override]) -> Option<(Vec<String>, Vec<NodeSpec>)> {
+fn wanted_streams(
+    graph: &Path,
+    overrides: &[Override],
+    includes: Includes,
+) -> Option<(Vec<String>, Vec<NodeSpec>)> {
     let text = segflow::files::read_text(graph).ok()?;
-    let parsed =
-        segflow::graph::spec::parse(&graph.display().to_string(), &text, overrides).ok()?;
+    let name = graph.display().to_string();
+    let parsed = segflow::graph::spec::parse_with(&name, &text, overrides, includes).ok()?;
     let source = parsed
         .spec
         .nodes
