@@ -461,3 +461,136 @@ fn unset_and_kind_swaps_on_the_command_line() {
     assert!(out.status.success(), "{help}: {:?}", text(&out));
     assert!(text(&out).0.contains("detector (changepoint.fearnhead)"));
 }
+
+/// What `cmd` writes to stderr when stderr is a terminal (a pseudo-terminal the test reads),
+/// with stdout captured apart.
+fn stderr_on_a_terminal(cmd: &mut Command) -> (std::process::ExitStatus, String) {
+    use std::io::Read as _;
+    use std::os::fd::FromRawFd as _;
+    let (mut master, mut slave) = (0, 0);
+    // SAFETY: openpty writes two descriptors into the integers it is given.
+    let made = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            std::ptr::null_mut(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(made, 0, "no pseudo-terminal");
+    // SAFETY: both descriptors were just opened and are owned here.
+    let (mut terminal, child_end) = unsafe {
+        (
+            std::fs::File::from_raw_fd(master),
+            std::fs::File::from_raw_fd(slave),
+        )
+    };
+    let child = cmd
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(child_end)
+        .spawn()
+        .expect("the command starts");
+    // The child holds the terminal's other end now; ours closes with `cmd`'s copy.
+    drop(std::mem::replace(cmd, Command::new("true")));
+    let reader = std::thread::spawn(move || {
+        let mut seen = Vec::new();
+        // Ends with EIO once the child has closed its end.
+        let _ = terminal.read_to_end(&mut seen);
+        String::from_utf8_lossy(&seen).into_owned()
+    });
+    let done = child
+        .wait_with_output()
+        .expect("the child can be waited for");
+    (done.status, reader.join().unwrap())
+}
+
+#[test]
+fn a_long_run_draws_progress_on_a_terminal_and_none_into_a_log_file() {
+    let dir = tempfile::tempdir().unwrap();
+    // 3 s of a trial at its own pace: the bar is redrawn every 200 ms.
+    let run = |c: &mut Command| {
+        c.args([
+            "run",
+            "graphs/sugawara/bocpd_ft.toml",
+            "--set",
+            "source.pace=recorded",
+            "--set",
+            "source.path=data/demo/peg_in_hole/trial01",
+            "--set",
+        ])
+        .arg(format!("sink.path={}", dir.path().join("cp.csv").display()));
+    };
+    let mut on_terminal = segflow_cmd();
+    run(&mut on_terminal);
+    let (status, seen) = stderr_on_a_terminal(&mut on_terminal);
+    assert!(status.success(), "{seen}");
+    assert!(seen.contains("samples read"), "{seen}");
+    // The bar moves: several different percentages are drawn before the summary.
+    let percents: std::collections::BTreeSet<&str> = seen
+        .split(|c: char| c.is_whitespace() || c == '\r')
+        .filter(|w| w.ends_with('%') && w.len() > 1)
+        .collect();
+    assert!(percents.len() >= 3, "{percents:?} in {seen}");
+    assert!(seen.contains("graph `bocpd-ft` finished in"), "{seen}");
+    // Into a file: the summary alone, without a carriage return or an escape sequence.
+    let mut into_file = segflow_cmd();
+    run(&mut into_file);
+    let logged = output(&mut into_file);
+    let (_, stderr) = text(&logged);
+    assert!(logged.status.success(), "{stderr}");
+    assert!(
+        stderr.starts_with("graph `bocpd-ft` finished in"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains(['\r', '\x1b']), "{stderr:?}");
+}
+
+#[test]
+fn stats_and_simulate_write_no_counters_into_a_log_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = output(
+        segflow_cmd()
+            .args([
+                "simulate",
+                "peg_in_hole",
+                "--trials",
+                "2",
+                "--seed",
+                "3",
+                "--out",
+            ])
+            .arg(dir.path()),
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("wrote 2 peg_in_hole trial(s)"), "{stdout}");
+    assert!(!stderr.contains(['\r', '\x1b']), "{stderr:?}");
+    let out = output(
+        segflow_cmd()
+            .arg("stats")
+            .arg(dir.path())
+            .args(["--streams", "ft"]),
+    );
+    let (_, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(!stderr.contains(['\r', '\x1b']), "{stderr:?}");
+    // On a terminal the counter is drawn, and cleared at the end.
+    let (status, seen) = stderr_on_a_terminal(
+        segflow_cmd()
+            .args([
+                "simulate",
+                "peg_in_hole",
+                "--trials",
+                "3",
+                "--seed",
+                "3",
+                "--overwrite",
+                "--out",
+            ])
+            .arg(dir.path()),
+    );
+    assert!(status.success(), "{seen}");
+    assert!(seen.contains("peg_in_hole trials"), "{seen:?}");
+}

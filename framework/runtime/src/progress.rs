@@ -42,34 +42,35 @@ pub(crate) struct Bar {
 }
 
 impl Bar {
-    /// Starts drawing on stderr: a bar when a source knows its share, a counter otherwise;
+    /// Starts drawing on stderr: a bar once a source knows its share, a counter until then;
     /// `samples_read` counts what the sources have sent.
     pub fn start(shares: Vec<Arc<Share>>, samples_read: impl Fn() -> u64 + Send + 'static) -> Bar {
         const STEPS: u64 = 1000;
-        let bar = indicatif::ProgressBar::new(STEPS);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:30} {percent:>3}% {msg} ({elapsed}, about {eta} left)",
-            )
-            .expect("a valid template"),
+        let style = |template: &str| {
+            indicatif::ProgressStyle::with_template(template).expect("a valid template")
+        };
+        let (bar_style, counter_style) = (
+            style("{bar:30} {percent:>3}% {msg} ({elapsed}, about {eta} left)"),
+            style("{spinner} {msg} ({elapsed})"),
         );
+        let bar = indicatif::ProgressBar::new(STEPS);
+        bar.set_style(counter_style.clone());
         let drawn = bar.clone();
         let task = tokio::spawn(async move {
-            let mut counting = false;
+            // Until a source says how far it is (after its first batch), a counter.
+            let mut as_bar = false;
             loop {
-                let read = samples_read();
                 match done(&shares) {
-                    Some(share) => drawn.set_position((share * STEPS as f64) as u64),
-                    None if !counting => {
-                        counting = true;
-                        drawn.set_style(
-                            indicatif::ProgressStyle::with_template("{spinner} {msg} ({elapsed})")
-                                .expect("a valid template"),
-                        );
+                    Some(share) => {
+                        if !as_bar {
+                            as_bar = true;
+                            drawn.set_style(bar_style.clone());
+                        }
+                        drawn.set_position((share * STEPS as f64) as u64);
                     }
                     None => drawn.tick(),
                 }
-                drawn.set_message(format!("{read} samples read"));
+                drawn.set_message(format!("{} samples read", samples_read()));
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
         });

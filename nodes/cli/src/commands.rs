@@ -43,12 +43,12 @@ fn run_stats(matches: &clap::ArgMatches, _: &Registry) -> Result<(), CliError> {
 
 /// Computes and writes a dataset's statistics file; says what it wrote.
 fn write_stats(dataset: &Path, streams: &[String], output: &Path) -> anyhow::Result<String> {
+    let bar = crate::progress::bar(0, "trials");
     let stats = DatasetStats::compute(dataset, streams, |done, total| {
-        eprint!("\rstatistics: trial {done}/{total}");
-        if done == total {
-            eprintln!();
-        }
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
     })?;
+    bar.finish_and_clear();
     let text = format!(
         "# Per-channel statistics written by `segflow stats`; signal.normalize reads them.\n{}",
         toml::to_string(&stats)?
@@ -128,7 +128,9 @@ fn run_simulate(matches: &clap::ArgMatches, _: &Registry) -> Result<(), CliError
     }
     std::fs::create_dir_all(&args.out)
         .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", args.out.display()))?;
+    let bar = crate::progress::bar(args.trials, &format!("{} trials", args.task));
     for trial in 0..args.trials {
+        bar.set_position(trial);
         let dir = args.out.join(format!("trial{:02}", trial + 1));
         if dir.exists() && !args.overwrite {
             return Err(anyhow::anyhow!(
@@ -137,7 +139,6 @@ fn run_simulate(matches: &clap::ArgMatches, _: &Registry) -> Result<(), CliError
             )
             .into());
         }
-        eprint!("\r{} trial {}/{}", args.task, trial + 1, args.trials);
         let sim = simulate::simulate(&args.task, &who, args.seed, trial)?;
         // Written beside, then moved in place: Ctrl-C never leaves half a trial.
         let partial = args.out.join(format!(".trial{:02}.partial", trial + 1));
@@ -147,7 +148,7 @@ fn run_simulate(matches: &clap::ArgMatches, _: &Registry) -> Result<(), CliError
         std::fs::rename(&partial, &dir)
             .map_err(|e| anyhow::anyhow!("cannot move {} into place: {e}", dir.display()))?;
     }
-    eprintln!();
+    bar.finish_and_clear();
     println!(
         "wrote {} {} trial(s) (demonstrator {}, seed {}) to {}",
         args.trials,

@@ -8,6 +8,7 @@
 pub mod certs;
 pub mod commands;
 pub mod eval;
+mod progress;
 pub mod report;
 pub mod tcpd;
 pub mod tune;

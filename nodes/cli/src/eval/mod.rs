@@ -7,7 +7,6 @@
 //! tables ([`table`], [`comparison`]) summarise the labelled points when a column each would
 //! not fit the output's width.
 
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::Mutex;
@@ -672,17 +671,7 @@ pub fn run_jobs<T: Send>(
         );
     }
     let started = std::time::Instant::now();
-    let bar = if std::io::stderr().is_terminal() {
-        indicatif::ProgressBar::new(count as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(&format!(
-            "{{bar:40}} {{pos}}/{{len}} {what} ({{elapsed}}, about {{eta}} left)"
-        ))
-        .expect("a valid template"),
-    );
+    let bar = crate::progress::bar(count as u64, what);
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<anyhow::Result<T>>>> =
