@@ -10,6 +10,7 @@ mod eval;
 mod graph_errors;
 mod machines;
 mod report;
+mod ros2;
 mod runtime;
 mod schema;
 mod signal;

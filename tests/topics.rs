@@ -101,33 +101,28 @@ fn echo_prints_the_samples_as_they_flow() {
     );
     let (stdout, stderr) = text(&echoed);
     assert!(echoed.status.success(), "{stderr}");
-    let messages: Vec<serde_json::Value> = stdout
+    let rows: Vec<serde_json::Value> = stdout
         .lines()
         .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
         .collect();
-    assert_eq!(messages.len(), 4, "{stdout}");
+    assert_eq!(rows.len(), 4 * 5, "4 messages of 5 samples: {stdout}");
     let mut previous: Option<f64> = None;
-    for m in &messages {
-        assert_eq!(m["stream"], "in", "named after the file");
-        let body = &m["body"];
-        assert_eq!(body["type"], "samples");
-        assert_eq!(body["channels"], serde_json::json!(["fx[N]", "n[1]"]));
-        let rows = body["values"].as_array().unwrap();
-        assert_eq!(rows.len(), 5, "batches of 5");
+    for row in &rows {
+        assert_eq!(row["type"], "sample");
+        assert_eq!(row["stream"], "in", "named after the file");
         // The values are the file's: row n has t = 0.008 n and fx = sin(0.05 n).
-        for (row, t) in rows.iter().zip(body["t"].as_array().unwrap()) {
-            let n = row[1].as_f64().unwrap();
-            assert!((t.as_f64().unwrap() - 0.008 * n).abs() < 1e-9, "{m}");
-            assert!(
-                (row[0].as_f64().unwrap() - (0.05 * n).sin()).abs() < 1e-12,
-                "{m}"
-            );
-            // Consecutive, in order: the tap loses nothing between the messages it shows.
-            if let Some(p) = previous {
-                assert_eq!(n, p + 1.0, "{stdout}");
-            }
-            previous = Some(n);
+        let n = row["values"]["n[1]"].as_f64().unwrap();
+        assert!(
+            (row["t"].as_f64().unwrap() - 0.008 * n).abs() < 1e-9,
+            "{row}"
+        );
+        let fx = row["values"]["fx[N]"].as_f64().unwrap();
+        assert!((fx - (0.05 * n).sin()).abs() < 1e-12, "{row}");
+        // Consecutive, in order: the tap loses nothing between the messages it shows.
+        if let Some(p) = previous {
+            assert_eq!(n, p + 1.0, "{stdout}");
         }
+        previous = Some(n);
     }
     // Read-only: the run's own output is whole.
     let out = run.wait();

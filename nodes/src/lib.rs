@@ -14,6 +14,7 @@ mod period;
 pub mod plan;
 pub mod protocol;
 pub mod replay;
+pub mod ros2;
 pub mod signal;
 pub mod sim;
 pub mod sinks;
@@ -52,6 +53,8 @@ pub fn registry() -> Registry {
         .register::<cluster::dbscan::DbscanNode>()
         .register::<cluster::omm::OmmNode>()
         .register::<plan::scurve::ScurveNode>()
+        .register::<ros2::subscribe::Ros2SubscribeNode>()
+        .register::<ros2::publish::Ros2PublishNode>()
         .register::<sinks::csv::SinkCsvNode>()
         .register::<sinks::jsonl::SinkJsonlNode>()
         .register::<sinks::console::SinkConsoleNode>();

@@ -6,6 +6,7 @@
 //! crates depend on this crate alone, so they build and test without Zenoh. The runtime that
 //! moves messages between nodes is `segflow-runtime`.
 
+pub mod bus;
 pub mod diagnostic;
 pub mod files;
 pub mod graph;

@@ -260,6 +260,60 @@ pub fn ns_to_seconds(t: i64) -> f64 {
     t as f64 * 1e-9
 }
 
+/// The JSON objects of one message, as `sink.jsonl` writes them and `segflow topic echo --json`
+/// prints them: one per sample, or one for an event (times in seconds; none for
+/// end-of-stream).
+pub fn to_json(msg: &Message) -> Vec<serde_json::Value> {
+    let head = |kind: &str| {
+        let mut m = serde_json::Map::new();
+        m.insert("type".into(), kind.into());
+        m.insert("stream".into(), msg.stream.clone().into());
+        m.insert("seq".into(), msg.seq.into());
+        m
+    };
+    let with = |mut m: serde_json::Map<String, serde_json::Value>, fields: serde_json::Value| {
+        if let serde_json::Value::Object(f) = fields {
+            m.extend(f);
+        }
+        serde_json::Value::Object(m)
+    };
+    match &msg.body {
+        Body::Samples(s) => s
+            .rows()
+            .map(|(t, row)| {
+                let values: serde_json::Map<String, serde_json::Value> = s
+                    .channels
+                    .iter()
+                    .zip(row)
+                    .map(|(c, v)| (c.column_header(), serde_json::json!(v)))
+                    .collect();
+                with(
+                    head("sample"),
+                    serde_json::json!({ "t": ns_to_seconds(t), "values": values }),
+                )
+            })
+            .collect(),
+        Body::ChangePoint(c) => vec![with(
+            head("change_point"),
+            serde_json::json!({ "t": ns_to_seconds(c.t_ns), "index": c.index, "score": c.score, "probability": c.probability }),
+        )],
+        Body::Segment(s) => vec![with(
+            head("segment"),
+            serde_json::json!({ "start": ns_to_seconds(s.start_ns), "end": ns_to_seconds(s.end_ns),
+                    "start_index": s.start_index, "end_index": s.end_index, "label": s.label }),
+        )],
+        Body::ClusterLabel(c) => vec![with(
+            head("cluster_label"),
+            serde_json::json!({ "start": ns_to_seconds(c.start_ns), "end": ns_to_seconds(c.end_ns), "cluster": c.cluster, "label": c.label }),
+        )],
+        Body::Gap(g) => vec![with(
+            head("gap"),
+            serde_json::json!({ "from": ns_to_seconds(g.from_ns), "to": ns_to_seconds(g.to_ns), "reason": g.reason }),
+        )],
+        Body::EndOfStream => Vec::new(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -104,6 +104,8 @@ pub struct BuildContext {
     pub graph: String,
     /// What each wired input carries, in input-number order.
     pub inputs: Vec<MessageKind>,
+    /// The transport, for nodes that bridge to other systems; `None` where nothing runs.
+    pub bus: Option<crate::bus::BusHandle>,
 }
 
 /// A node kind: its name, ports, parameters and constructor.

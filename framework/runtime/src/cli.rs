@@ -171,10 +171,10 @@ pub enum TopicAction {
         edge: String,
         #[command(flatten)]
         reach: ReachArgs,
-        /// One JSON object per message instead.
+        /// One JSON object per sample or event instead, as `sink.jsonl` writes them.
         #[arg(long)]
         json: bool,
-        /// Stop after this many messages.
+        /// Stop after this many messages (batches of samples, or events).
         #[arg(long, value_name = "N")]
         count: Option<u64>,
         /// Stop after this many seconds.
@@ -536,7 +536,9 @@ fn topic_command(action: TopicAction, registry: &Registry) -> Result<(), CliErro
                     let msg = arrived.map_err(|e| CliError::Other(anyhow::anyhow!(e)))?;
                     seen += 1;
                     if json {
-                        println!("{}", topic::as_json(&msg));
+                        for object in segflow::message::to_json(&msg) {
+                            println!("{object}");
+                        }
                     } else {
                         print!("{}", topic::as_text(&msg));
                     }

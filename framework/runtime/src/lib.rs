@@ -5,6 +5,7 @@
 //! status`, and the CLI plumbing (`run`, `check`, `nodes`, `graph`, `status`) any program with
 //! its own registry reuses.
 
+mod bus;
 pub mod cli;
 pub mod external;
 pub mod local;

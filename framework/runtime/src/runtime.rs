@@ -16,6 +16,7 @@ use zenoh::sample::{Sample, SourceInfo, SourceSn};
 
 pub use segflow::node::StopSignal;
 
+use crate::bus::ZenohBus;
 use crate::external::{self, Handoff};
 use crate::local::LocalSocket;
 use crate::lock;
@@ -24,6 +25,7 @@ use crate::peers::{
 };
 use crate::progress;
 use crate::status::{EdgeStatus, MachineStatus};
+use segflow::bus::BusHandle;
 use segflow::graph::links::Endpoints;
 use segflow::graph::plan::{Congestion, Deployment, PlannedInput, PlannedNode, PlannedOutput};
 use segflow::graph::spec::{PeerLoss, QueuePolicy};
@@ -1121,6 +1123,9 @@ impl<'a> Wiring<'a> {
                 node_id: planned.id.clone(),
                 graph: self.deployment.graph.clone(),
                 inputs: planned.inputs.iter().map(|i| i.kind).collect(),
+                bus: Some(BusHandle(Arc::new(ZenohBus {
+                    session: session.clone(),
+                }))),
             };
             let node = info
                 .build(planned.params.clone(), &ctx)

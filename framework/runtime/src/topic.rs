@@ -5,8 +5,6 @@
 use std::fmt::Write as _;
 use std::time::{Duration, Instant};
 
-use serde_json::json;
-
 use segflow::graph::plan::Deployment;
 use segflow::message::{Body, Message, MessageKind, ns_to_seconds};
 use segflow::wire::Decoder;
@@ -159,36 +157,6 @@ pub fn as_text(msg: &Message) -> String {
     out
 }
 
-/// One message as one JSON object (times in seconds).
-pub fn as_json(msg: &Message) -> serde_json::Value {
-    let body = match &msg.body {
-        Body::Samples(s) => json!({
-            "type": "samples",
-            "channels": s.channels.iter().map(|c| c.column_header()).collect::<Vec<_>>(),
-            "t": s.timestamps_ns.iter().map(|t| ns_to_seconds(*t)).collect::<Vec<_>>(),
-            "values": s.rows().map(|(_, row)| row.to_vec()).collect::<Vec<_>>(),
-        }),
-        Body::ChangePoint(c) => json!({
-            "type": "change_point", "t": ns_to_seconds(c.t_ns), "index": c.index,
-            "score": c.score, "probability": c.probability,
-        }),
-        Body::Segment(s) => json!({
-            "type": "segment", "start": ns_to_seconds(s.start_ns), "end": ns_to_seconds(s.end_ns),
-            "start_index": s.start_index, "end_index": s.end_index, "label": s.label,
-        }),
-        Body::ClusterLabel(l) => json!({
-            "type": "cluster_label", "start": ns_to_seconds(l.start_ns),
-            "end": ns_to_seconds(l.end_ns), "cluster": l.cluster, "label": l.label,
-        }),
-        Body::Gap(g) => json!({
-            "type": "gap", "from": ns_to_seconds(g.from_ns), "to": ns_to_seconds(g.to_ns),
-            "reason": g.reason,
-        }),
-        Body::EndOfStream => json!({ "type": "end_of_stream" }),
-    };
-    json!({ "stream": msg.stream, "seq": msg.seq, "body": body })
-}
-
 /// What `topic hz` counts over one window.
 #[derive(Debug, Default)]
 pub struct Rate {
@@ -316,9 +284,6 @@ mod tests {
             as_text(&samples(2)),
             "ft  t=0.000000  fx[N]=0\nft  t=0.001000  fx[N]=1\n"
         );
-        let j = as_json(&samples(2));
-        assert_eq!(j["body"]["channels"][0], "fx[N]");
-        assert_eq!(j["body"]["values"][1][0], 1.0);
     }
 
     #[test]

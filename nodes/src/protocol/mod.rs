@@ -5,3 +5,4 @@ pub mod cyberglove;
 pub mod fsr;
 pub mod leptrino;
 pub mod natnet;
+pub mod ros2;

@@ -217,6 +217,7 @@ mod tests {
             node_id: "sink".into(),
             graph: "g".into(),
             inputs: vec![MessageKind::Samples],
+            bus: None,
         };
         let params = Params { path: path.clone() };
         let mut sink = SinkCsvNode::build(params, &ctx).unwrap();

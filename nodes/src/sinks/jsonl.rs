@@ -2,9 +2,8 @@
 
 use std::path::PathBuf;
 
-use segflow::message::{Body, ns_to_seconds};
+use segflow::message::to_json;
 use segflow::prelude::*;
-use serde_json::{Map, Value, json};
 
 use super::OutputFile;
 
@@ -43,58 +42,6 @@ impl NodeKind for SinkJsonlNode {
             file: None,
             lines: 0,
         })
-    }
-}
-
-/// The JSON objects for one message: one per sample, or one for an event.
-pub fn to_json(msg: &Message) -> Vec<Value> {
-    let head = |kind: &str| {
-        let mut m = Map::new();
-        m.insert("type".into(), kind.into());
-        m.insert("stream".into(), msg.stream.clone().into());
-        m.insert("seq".into(), msg.seq.into());
-        m
-    };
-    let with = |mut m: Map<String, Value>, fields: Value| {
-        if let Value::Object(f) = fields {
-            m.extend(f);
-        }
-        Value::Object(m)
-    };
-    match &msg.body {
-        Body::Samples(s) => s
-            .rows()
-            .map(|(t, row)| {
-                let values: Map<String, Value> = s
-                    .channels
-                    .iter()
-                    .zip(row)
-                    .map(|(c, v)| (c.column_header(), json!(v)))
-                    .collect();
-                with(
-                    head("sample"),
-                    json!({ "t": ns_to_seconds(t), "values": values }),
-                )
-            })
-            .collect(),
-        Body::ChangePoint(c) => vec![with(
-            head("change_point"),
-            json!({ "t": ns_to_seconds(c.t_ns), "index": c.index, "score": c.score, "probability": c.probability }),
-        )],
-        Body::Segment(s) => vec![with(
-            head("segment"),
-            json!({ "start": ns_to_seconds(s.start_ns), "end": ns_to_seconds(s.end_ns),
-                    "start_index": s.start_index, "end_index": s.end_index, "label": s.label }),
-        )],
-        Body::ClusterLabel(c) => vec![with(
-            head("cluster_label"),
-            json!({ "start": ns_to_seconds(c.start_ns), "end": ns_to_seconds(c.end_ns), "cluster": c.cluster, "label": c.label }),
-        )],
-        Body::Gap(g) => vec![with(
-            head("gap"),
-            json!({ "from": ns_to_seconds(g.from_ns), "to": ns_to_seconds(g.to_ns), "reason": g.reason }),
-        )],
-        Body::EndOfStream => Vec::new(),
     }
 }
 

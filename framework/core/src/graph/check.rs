@@ -576,6 +576,7 @@ impl Checker<'_> {
             node_id: node.id.clone(),
             graph: self.spec.name.clone(),
             inputs: node.inputs.iter().map(|w| w.kind).collect(),
+            bus: None,
         };
         if let Err(e) = draft.info.build(node.params.clone(), &ctx) {
             let span = e
