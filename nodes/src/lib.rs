@@ -33,6 +33,7 @@ pub fn registry() -> Registry {
         .register::<replay::wav::ReplayWavNode>()
         .register::<replay::trial::ReplayTrialNode>()
         .register::<replay::dataset::ReplayDatasetNode>()
+        .register::<replay::mcap::ReplayMcapNode>()
         .register::<sim::peg_in_hole::PegInHoleNode>()
         .register::<sim::bottle_lid::BottleLidNode>()
         .register::<sim::bimanual_bottle::BimanualBottleNode>()
@@ -54,6 +55,7 @@ pub fn registry() -> Registry {
         .register::<plan::scurve::ScurveNode>()
         .register::<sinks::csv::SinkCsvNode>()
         .register::<sinks::jsonl::SinkJsonlNode>()
+        .register::<sinks::mcap::SinkMcapNode>()
         .register::<sinks::console::SinkConsoleNode>();
     r
 }

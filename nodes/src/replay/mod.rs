@@ -2,6 +2,7 @@
 
 pub mod csv;
 pub mod dataset;
+pub mod mcap;
 pub mod trial;
 pub mod wav;
 

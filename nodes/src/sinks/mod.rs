@@ -3,6 +3,8 @@
 pub mod console;
 pub mod csv;
 pub mod jsonl;
+pub mod mcap;
+
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -11,22 +13,13 @@ use std::time::{Duration, Instant};
 
 use segflow::prelude::*;
 
-/// A buffered output file, written as `PATH.partial` and renamed to `PATH` when the sink
-/// finishes: a run that dies or fails leaves the previous `PATH` as it was, and what it wrote
-/// in `PATH.partial`, flushed at least once a second (a killed run loses at most a second). A
-/// write that fails (a full disk) cuts the file back to its last flushed line, so no line is
-/// torn, and the error says how many lines are whole.
-pub struct OutputFile {
+/// A file written as `PATH.partial` and renamed to `PATH` when its sink finishes: a run that
+/// dies or fails leaves the previous `PATH` as it was, and what it wrote in `PATH.partial`.
+/// Every file sink writes through one ([`OutputFile`] for text lines, `sink.mcap`, `sink.wav`).
+#[derive(Debug)]
+pub struct PartialFile {
     path: PathBuf,
     partial: PathBuf,
-    /// `None` once committed, kept aside or failed.
-    writer: Option<BufWriter<File>>,
-    last_flush: Instant,
-    /// Lines and bytes handed to the writer, and those in the file at the last flush.
-    lines: u64,
-    bytes: u64,
-    flushed_lines: u64,
-    flushed_bytes: u64,
     place: Place,
 }
 
@@ -38,9 +31,9 @@ enum Place {
     KeptAside,
 }
 
-impl OutputFile {
-    /// Creates `PATH.partial` (and the parent folders).
-    pub fn create(path: &Path) -> Result<Self, NodeError> {
+impl PartialFile {
+    /// Creates `PATH.partial` (and the parent folders) and hands back its file to write.
+    pub fn create(path: &Path) -> Result<(Self, File), NodeError> {
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent)
                 .map_err(|e| anyhow::anyhow!("cannot create folder {}: {e}", parent.display()))?;
@@ -48,22 +41,27 @@ impl OutputFile {
         let partial = partial_path(path);
         let file = File::create(&partial)
             .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", partial.display()))?;
-        Ok(OutputFile {
+        let target = PartialFile {
             path: path.to_owned(),
             partial,
-            writer: Some(BufWriter::with_capacity(1 << 16, file)),
-            last_flush: Instant::now(),
-            lines: 0,
-            bytes: 0,
-            flushed_lines: 0,
-            flushed_bytes: 0,
             place: Place::Partial,
-        })
+        };
+        Ok((target, file))
     }
 
-    /// Flushes, syncs and renames the file into place.
-    pub fn commit(&mut self) -> Result<(), NodeError> {
-        self.sync()?;
+    /// The file being written, `PATH.partial`.
+    pub fn partial(&self) -> &Path {
+        &self.partial
+    }
+
+    /// The file it becomes, `PATH`.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Syncs `file` (written completely) and renames it into place.
+    pub fn commit(&mut self, file: &File) -> Result<(), NodeError> {
+        self.sync(file)?;
         std::fs::rename(&self.partial, &self.path).map_err(|e| {
             anyhow::anyhow!(
                 "cannot move {} to {}: {e}",
@@ -75,12 +73,17 @@ impl OutputFile {
         Ok(())
     }
 
-    /// Flushes and syncs the file but leaves it as `PATH.partial`: the run failed, and `PATH`
-    /// keeps what an earlier run wrote.
-    pub fn keep_aside(&mut self) -> Result<(), NodeError> {
-        self.sync()?;
+    /// Syncs `file` but leaves it as `PATH.partial`: the run failed, and `PATH` keeps what an
+    /// earlier run wrote.
+    pub fn keep_aside(&mut self, file: &File) -> Result<(), NodeError> {
+        self.sync(file)?;
         self.place = Place::KeptAside;
         Ok(())
+    }
+
+    fn sync(&self, file: &File) -> Result<(), NodeError> {
+        file.sync_all()
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", self.partial.display()))
     }
 
     /// Where the output is, for a summary.
@@ -95,11 +98,64 @@ impl OutputFile {
             ),
         }
     }
+}
+
+/// A buffered text file written through a [`PartialFile`], flushed at least once a second (a
+/// killed run loses at most a second). A write that fails (a full disk) cuts the file back to
+/// its last flushed line, so no line is torn, and the error says how many lines are whole.
+pub struct OutputFile {
+    target: PartialFile,
+    /// `None` once committed, kept aside or failed.
+    writer: Option<BufWriter<File>>,
+    last_flush: Instant,
+    /// Lines and bytes handed to the writer, and those in the file at the last flush.
+    lines: u64,
+    bytes: u64,
+    flushed_lines: u64,
+    flushed_bytes: u64,
+}
+
+impl OutputFile {
+    /// Creates `PATH.partial` (and the parent folders).
+    pub fn create(path: &Path) -> Result<Self, NodeError> {
+        let (target, file) = PartialFile::create(path)?;
+        Ok(OutputFile {
+            target,
+            writer: Some(BufWriter::with_capacity(1 << 16, file)),
+            last_flush: Instant::now(),
+            lines: 0,
+            bytes: 0,
+            flushed_lines: 0,
+            flushed_bytes: 0,
+        })
+    }
+
+    /// Flushes, syncs and renames the file into place.
+    pub fn commit(&mut self) -> Result<(), NodeError> {
+        match self.close()? {
+            Some(file) => self.target.commit(&file),
+            None => Ok(()),
+        }
+    }
+
+    /// Flushes and syncs the file but leaves it as `PATH.partial`: the run failed, and `PATH`
+    /// keeps what an earlier run wrote.
+    pub fn keep_aside(&mut self) -> Result<(), NodeError> {
+        match self.close()? {
+            Some(file) => self.target.keep_aside(&file),
+            None => Ok(()),
+        }
+    }
+
+    /// Where the output is, for a summary.
+    pub fn place(&self) -> String {
+        self.target.place()
+    }
 
     /// Writes one line (a newline is added).
     pub fn line(&mut self, text: &str) -> Result<(), NodeError> {
         let Some(writer) = self.writer.as_mut() else {
-            anyhow::bail!("{} is closed", self.partial.display());
+            anyhow::bail!("{} is closed", self.target.partial.display());
         };
         let written = writer
             .write_all(text.as_bytes())
@@ -128,14 +184,10 @@ impl OutputFile {
         Ok(())
     }
 
-    fn sync(&mut self) -> Result<(), NodeError> {
+    /// Flushes and hands back the file, once; `None` when it was closed already.
+    fn close(&mut self) -> Result<Option<File>, NodeError> {
         self.flush()?;
-        let Some(writer) = self.writer.take() else {
-            return Ok(());
-        };
-        let (file, _) = writer.into_parts();
-        file.sync_all()
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", self.partial.display()))
+        Ok(self.writer.take().map(|w| w.into_parts().0))
     }
 
     /// After a failed write: the file back to its last flushed line (what the writer still
@@ -148,9 +200,9 @@ impl OutputFile {
         }
         anyhow::anyhow!(
             "writing {}: {e}; it holds the first {} lines, each whole ({} is as it was)",
-            self.partial.display(),
+            self.target.partial.display(),
             self.flushed_lines,
-            self.path.display()
+            self.target.path.display()
         )
     }
 }
