@@ -1,6 +1,7 @@
 //! The `segflow` command: the runtime's commands (`run`, `check`, `nodes`, `graph`, `status`)
 //! over a registry of node kinds, plus the commands that work on datasets (`stats`,
-//! `simulate`, `eval`, `tune`) and their reports, and `certs` for mutual TLS between machines.
+//! `simulate`, `eval`, `tune`) and their reports, `record` and `recover` for MCAP recordings,
+//! and `certs` for mutual TLS between machines.
 //!
 //! A program that adds its own kinds gets the whole command with [`main`]: its `eval` and
 //! `tune` check and run graphs with that program's kinds, as child processes of itself.
@@ -8,6 +9,7 @@
 pub mod certs;
 pub mod commands;
 pub mod eval;
+pub mod record;
 pub mod report;
 pub mod tcpd;
 pub mod tune;
@@ -25,6 +27,8 @@ pub fn main(registry: Registry) -> ExitCode {
             commands::simulate(),
             commands::eval(),
             commands::tune(),
+            record::record(),
+            record::recover(),
             certs::certs(),
         ],
     )

@@ -1,0 +1,275 @@
+//! `segflow record GRAPH --out run.mcap`: runs a graph with one `sink.mcap` node added that
+//! records the chosen edges (default every output port), so the graph file stays as it is; and
+//! `segflow recover`, which makes a complete file of a recording whose recorder was killed.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use clap::{Args, FromArgMatches};
+use segflow::Registry;
+use segflow::graph::{self, NodeSpec, Override, check::Graph};
+use segflow_runtime::cli::{CliError, GraphArgs, Tool, tokio_runtime, watch_stop_signals};
+use segflow_runtime::runtime::{self, LocalEdges, RunOptions, StopSignal};
+
+/// Runs a graph and records its edges into one MCAP file.
+#[derive(Debug, Args)]
+struct RecordArgs {
+    #[command(flatten)]
+    graph: GraphArgs,
+    /// The MCAP file to write (written as OUT.partial, renamed when the run ends).
+    #[arg(long)]
+    out: PathBuf,
+    /// The edges to record, as the producers' NODE.PORT, comma-separated (`--edges
+    /// ft.out,detector.out`); default every output port of the graph, consumed or not.
+    #[arg(long, value_delimiter = ',', value_name = "NODE.PORT,...")]
+    edges: Vec<String>,
+    /// Run only the nodes placed on this machine (the recorder runs there too); `*` runs the
+    /// whole graph in this process.
+    #[arg(long, default_value = graph::DEFAULT_MACHINE)]
+    machine: String,
+    /// How edges between nodes of this process travel (`direct` or `zenoh`).
+    #[arg(long, value_enum, default_value = "direct")]
+    local_edges: LocalEdges,
+    /// Seconds to wait at start-up for the nodes on other machines.
+    #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
+    wait_timeout: f64,
+    /// Print the end-of-run summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `segflow record GRAPH --out run.mcap [--edges node.port,...]`.
+pub fn record() -> Tool {
+    let command = RecordArgs::augment_args(clap::Command::new("record").about(
+        "Run a graph and record its edges (default all) into one MCAP file, without editing the graph",
+    ));
+    Tool {
+        command,
+        run: run_record,
+    }
+}
+
+/// The overrides of `--set-file` and `--set`, in the order they apply.
+fn overrides(args: &GraphArgs) -> Result<Vec<Override>, CliError> {
+    let mut overrides = Vec::new();
+    for file in &args.set_file {
+        overrides.extend(Override::from_file(file).map_err(CliError::Usage)?);
+    }
+    for s in &args.set {
+        overrides.push(Override::parse(s).map_err(CliError::Usage)?);
+    }
+    Ok(overrides)
+}
+
+/// The producers' `node.port` to record: `wanted`, checked against `graph`, or every output.
+fn chosen_edges(graph: &Graph, wanted: &[String]) -> Result<Vec<String>, CliError> {
+    let all: Vec<String> = graph
+        .nodes
+        .iter()
+        .flat_map(|n| n.outputs.iter().map(move |o| format!("{}.{}", n.id, o.port)))
+        .collect();
+    if wanted.is_empty() {
+        return Ok(all);
+    }
+    let mut chosen = Vec::new();
+    for edge in wanted {
+        let edge = edge.trim();
+        if chosen.iter().any(|c| c == edge) {
+            return Err(CliError::Usage(format!(
+                "--edges names `{edge}` twice"
+            )));
+        }
+        if !all.iter().any(|a| a == edge) {
+            let problem = match edge.split_once('.') {
+                None => "is not NODE.PORT".to_owned(),
+                Some((node, port)) => match graph.node(node) {
+                    None => format!("names node `{node}`, which the graph does not have"),
+                    Some(n) => format!(
+                        "names output `{port}` of node `{node}`, which has {}",
+                        match n.outputs.len() {
+                            0 => "no outputs (a sink)".to_owned(),
+                            _ => format!(
+                                "only {}",
+                                n.outputs
+                                    .iter()
+                                    .map(|o| format!("`{}`", o.port))
+                                    .collect::<Vec<_>>()
+                                    .join(", ")
+                            ),
+                        }
+                    ),
+                },
+            };
+            let hint = segflow::suggest::closest(edge, all.iter().map(String::as_str))
+                .map(|c| format!("; did you mean `{c}`?"))
+                .unwrap_or_default();
+            return Err(CliError::Usage(format!(
+                "--edges: `{edge}` {problem}{hint} (the graph's edges: {})",
+                all.join(", ")
+            )));
+        }
+        chosen.push(edge.to_owned());
+    }
+    Ok(chosen)
+}
+
+/// The graph file, the graph as checked (after includes and settings) and the settings, as
+/// metadata records of the recording.
+fn metadata(
+    args: &GraphArgs,
+    text: &str,
+    checked: &Graph,
+    overrides: &[Override],
+) -> Result<BTreeMap<String, BTreeMap<String, String>>, CliError> {
+    let checked = serde_json::to_string(checked).map_err(anyhow::Error::from)?;
+    let graph = BTreeMap::from([
+        ("file".to_owned(), args.graph.display().to_string()),
+        ("text".to_owned(), text.to_owned()),
+        ("checked".to_owned(), checked),
+    ]);
+    // The last one of a parameter is the one that applied.
+    let settings = overrides
+        .iter()
+        .map(|o| (format!("{}.{}", o.node, o.field), o.value.to_string()))
+        .collect();
+    Ok(BTreeMap::from([
+        ("segflow.graph".to_owned(), graph),
+        ("segflow.settings".to_owned(), settings),
+    ]))
+}
+
+fn run_record(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), CliError> {
+    let args = RecordArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
+    let original = args.graph.load(registry)?;
+    let edges = chosen_edges(&original, &args.edges)?;
+    let overrides = overrides(&args.graph)?;
+    let text = segflow::files::read_text(&args.graph.graph).map_err(|e| {
+        CliError::Usage(format!(
+            "cannot read graph file {}: {e}",
+            args.graph.graph.display()
+        ))
+    })?;
+    let includes = match args.graph.allow_outside_includes {
+        true => graph::Includes::Anywhere,
+        false => graph::Includes::WithinFolder,
+    };
+    let links = match args.graph.zenoh_config {
+        Some(_) => graph::Links::Trust,
+        None => graph::Links::Verify,
+    };
+    let name = args.graph.graph.display().to_string();
+    let mut parsed =
+        graph::spec::parse_with(&name, &text, &overrides, includes).map_err(CliError::Graph)?;
+    let id = (1..)
+        .map(|i| match i {
+            1 => "record".to_owned(),
+            i => format!("record_{i}"),
+        })
+        .find(|id| parsed.spec.nodes.iter().all(|n| &n.id != id))
+        .expect("some id is free");
+    let wire = |edge: &String| {
+        // A recorder loses nothing: the producer waits for it rather than drop.
+        toml::Value::Table(toml::Table::from_iter([
+            ("from".to_owned(), toml::Value::from(edge.clone())),
+            ("queue_size".to_owned(), toml::Value::from(1024)),
+            ("queue_policy".to_owned(), toml::Value::from("block")),
+        ]))
+    };
+    let metadata = metadata(&args.graph, &text, &original, &overrides)?;
+    let fields = toml::Table::from_iter([
+        ("path".to_owned(), toml::Value::from(args.out.display().to_string())),
+        (
+            "inputs".to_owned(),
+            toml::Value::Array(edges.iter().map(wire).collect()),
+        ),
+        (
+            "topics".to_owned(),
+            toml::Value::Array(edges.iter().cloned().map(toml::Value::from).collect()),
+        ),
+        (
+            "metadata".to_owned(),
+            toml::Value::try_from(metadata).map_err(anyhow::Error::from)?,
+        ),
+    ]);
+    let machine = match args.machine.as_str() {
+        graph::DEFAULT_MACHINE | runtime::ALL_MACHINES => None,
+        m => Some(m.to_owned()),
+    };
+    parsed.spec.nodes.push(NodeSpec {
+        id: id.clone(),
+        kind: "sink.mcap".into(),
+        machine,
+        fields,
+    });
+    let recording = graph::check::check_with(parsed, registry, links).map_err(CliError::Graph)?;
+    let deployment = graph::plan::plan(&recording);
+    let options = RunOptions {
+        machine: args.machine,
+        zenoh_config: args.graph.zenoh_config.clone(),
+        stop: StopSignal::new(),
+        local_edges: args.local_edges,
+        peer_timeout: std::time::Duration::try_from_secs_f64(args.wait_timeout).map_err(|_| {
+            CliError::Usage(format!(
+                "--wait-timeout takes seconds >= 0, found {}",
+                args.wait_timeout
+            ))
+        })?,
+    };
+    let report = tokio_runtime()?.block_on(async {
+        watch_stop_signals(options.stop.clone());
+        runtime::run(&deployment, registry, options).await
+    })?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?
+        );
+    } else {
+        eprint!("{report}");
+    }
+    Ok(())
+}
+
+/// Makes a complete MCAP file of a recording whose recorder was killed.
+#[derive(Debug, Args)]
+struct RecoverArgs {
+    /// The cut recording (e.g. `run.mcap.partial` after a SIGKILL).
+    input: PathBuf,
+    /// The complete file to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `segflow recover IN --out OUT`: everything up to the last whole chunk of a cut recording,
+/// as a complete file that `replay.mcap` and every MCAP reader open.
+pub fn recover() -> Tool {
+    let command = RecoverArgs::augment_args(clap::Command::new("recover").about(
+        "Copy what a cut MCAP recording holds (up to its last whole chunk) into a complete file",
+    ));
+    Tool {
+        command,
+        run: run_recover,
+    }
+}
+
+fn run_recover(matches: &clap::ArgMatches, _: &Registry) -> Result<(), CliError> {
+    let args = RecoverArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
+    if args.out == args.input {
+        return Err(CliError::Usage(
+            "--out must be another file than the one recovered".into(),
+        ));
+    }
+    let done = segflow_nodes::sinks::mcap::recover(&args.input, &args.out)?;
+    let stopped = done
+        .stopped
+        .map(|why| format!(" (the rest is unreadable: {why})"))
+        .unwrap_or_default();
+    println!(
+        "recovered {} messages and {} metadata records from {} into {}{stopped}",
+        done.messages,
+        done.metadata,
+        args.input.display(),
+        args.out.display()
+    );
+    Ok(())
+}
