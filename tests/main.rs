@@ -9,6 +9,7 @@ mod emulators;
 mod eval;
 mod graph_errors;
 mod machines;
+mod recording;
 mod report;
 mod runtime;
 mod signal;

@@ -126,65 +126,82 @@ pub fn demo_rows() -> usize {
 
 /// The folder of a `python3` that has the packages of `examples/python/requirements.txt`
 /// (eclipse-zenoh), to put first on `PATH`: `None` when the system's `python3` has them, else
-/// a virtual environment under `target/` made on first use (one process at a time, behind a
-/// lock file), so that the tests run on a machine where nobody installed anything by hand.
+/// the virtual environment of [`python_venv_with`].
 pub fn python_bin() -> Option<PathBuf> {
     static BIN: std::sync::OnceLock<Option<PathBuf>> = std::sync::OnceLock::new();
     BIN.get_or_init(|| {
-        let has_zenoh = |python: &Path| {
-            Command::new(python)
-                .args(["-c", "import zenoh"])
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .status()
-                .is_ok_and(|s| s.success())
-        };
-        if has_zenoh(Path::new("python3")) {
+        if python_imports(Path::new("python3"), "zenoh") {
             return None;
         }
-        let venv = workspace().join("target/test-python");
-        let bin = venv.join("bin");
-        std::fs::create_dir_all(workspace().join("target")).expect("target/ can be made");
-        let lock = std::fs::File::create(workspace().join("target/test-python.lock"))
-            .expect("the lock file can be made");
-        // SAFETY: flock on a file descriptor this function owns for the whole block.
-        unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&lock), libc::LOCK_EX) };
-        if !has_zenoh(&bin.join("python3")) {
-            eprintln!(
-                "python3 lacks eclipse-zenoh: making {} from examples/python/requirements.txt",
-                venv.display()
-            );
-            let made = Command::new("python3")
-                .args(["-m", "venv"])
-                .arg(&venv)
-                .status()
-                .is_ok_and(|s| s.success());
-            assert!(
-                made,
-                "python3 -m venv {} failed: is python3 (with venv) installed?",
-                venv.display()
-            );
-            let installed = Command::new(bin.join("python3"))
-                .args([
-                    "-m",
-                    "pip",
-                    "install",
-                    "--quiet",
-                    "--disable-pip-version-check",
-                    "-r",
-                ])
-                .arg(workspace().join("examples/python/requirements.txt"))
-                .status()
-                .is_ok_and(|s| s.success());
-            assert!(
-                installed,
-                "pip could not install examples/python/requirements.txt into {}",
-                venv.display()
-            );
-        }
-        Some(bin)
+        Some(python_venv_with(
+            "zenoh",
+            &workspace().join("examples/python/requirements.txt"),
+        ))
     })
     .clone()
+}
+
+/// Whether `python` can import `module`.
+fn python_imports(python: &Path, module: &str) -> bool {
+    Command::new(python)
+        .args(["-c", &format!("import {module}")])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// The `bin` folder of the tests' virtual environment under `target/test-python`, made on
+/// first use and given the pinned packages of `requirements` unless it can import `module`
+/// already (one process at a time, behind a lock file), so that the tests run on a machine
+/// where nobody installed anything by hand.
+pub fn python_venv_with(module: &str, requirements: &Path) -> PathBuf {
+    let venv = workspace().join("target/test-python");
+    let bin = venv.join("bin");
+    std::fs::create_dir_all(workspace().join("target")).expect("target/ can be made");
+    let lock = std::fs::File::create(workspace().join("target/test-python.lock"))
+        .expect("the lock file can be made");
+    // SAFETY: flock on a file descriptor this function owns for the whole block.
+    unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&lock), libc::LOCK_EX) };
+    if python_imports(&bin.join("python3"), module) {
+        return bin;
+    }
+    eprintln!(
+        "{} lacks {module}: installing {}",
+        venv.display(),
+        requirements.display()
+    );
+    if !bin.join("python3").exists() {
+        let made = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv)
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(
+            made,
+            "python3 -m venv {} failed: is python3 (with venv) installed?",
+            venv.display()
+        );
+    }
+    let installed = Command::new(bin.join("python3"))
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            "-r",
+        ])
+        .arg(requirements)
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        installed,
+        "pip could not install {} into {}",
+        requirements.display(),
+        venv.display()
+    );
+    bin
 }
 
 /// `cmd` with [`python_bin`] first on its `PATH`, so that the `python3` it runs has

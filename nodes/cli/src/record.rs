@@ -66,7 +66,11 @@ fn chosen_edges(graph: &Graph, wanted: &[String]) -> Result<Vec<String>, CliErro
     let all: Vec<String> = graph
         .nodes
         .iter()
-        .flat_map(|n| n.outputs.iter().map(move |o| format!("{}.{}", n.id, o.port)))
+        .flat_map(|n| {
+            n.outputs
+                .iter()
+                .map(move |o| format!("{}.{}", n.id, o.port))
+        })
         .collect();
     if wanted.is_empty() {
         return Ok(all);
@@ -75,9 +79,7 @@ fn chosen_edges(graph: &Graph, wanted: &[String]) -> Result<Vec<String>, CliErro
     for edge in wanted {
         let edge = edge.trim();
         if chosen.iter().any(|c| c == edge) {
-            return Err(CliError::Usage(format!(
-                "--edges names `{edge}` twice"
-            )));
+            return Err(CliError::Usage(format!("--edges names `{edge}` twice")));
         }
         if !all.iter().any(|a| a == edge) {
             let problem = match edge.split_once('.') {
@@ -177,7 +179,10 @@ fn run_record(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), Cli
     };
     let metadata = metadata(&args.graph, &text, &original, &overrides)?;
     let fields = toml::Table::from_iter([
-        ("path".to_owned(), toml::Value::from(args.out.display().to_string())),
+        (
+            "path".to_owned(),
+            toml::Value::from(args.out.display().to_string()),
+        ),
         (
             "inputs".to_owned(),
             toml::Value::Array(edges.iter().map(wire).collect()),
@@ -253,7 +258,8 @@ pub fn recover() -> Tool {
 }
 
 fn run_recover(matches: &clap::ArgMatches, _: &Registry) -> Result<(), CliError> {
-    let args = RecoverArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
+    let args =
+        RecoverArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
     if args.out == args.input {
         return Err(CliError::Usage(
             "--out must be another file than the one recovered".into(),

@@ -36,8 +36,11 @@ pub struct Params {
 pub fn recorded_edges(path: &Path) -> anyhow::Result<Vec<DeclaredOutput>> {
     let mut file = segflow::files::open_regular(path)
         .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", path.display()))?;
-    let summary = read_summary(&mut file).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let Some(summary) = summary else {
+    let mut magic = [0; 8];
+    let starts = file.read_exact(&mut magic).is_ok() && magic == mcap::MAGIC;
+    anyhow::ensure!(starts, "{} is not an MCAP file", path.display());
+    // A file whose writer was killed has no footer: its end is not one.
+    let Some(summary) = read_summary(&mut file).ok().flatten() else {
         anyhow::bail!(
             "{} has no summary: its recording was cut short (the recorder was killed); `segflow recover {} --out FIXED.mcap` rewrites what it holds as a complete file",
             path.display(),
@@ -149,8 +152,8 @@ impl Decoder {
         })?;
         let channels: Arc<[Channel]> = match body {
             BodyKind::Samples => {
-                let list: Vec<Channel> = serde_json::from_str(meta(META_CHANNELS)?)
-                    .map_err(|e| {
+                let list: Vec<Channel> =
+                    serde_json::from_str(meta(META_CHANNELS)?).map_err(|e| {
                         anyhow::anyhow!("channel `{}`: `{META_CHANNELS}`: {e}", channel.topic)
                     })?;
                 list.into()
@@ -344,8 +347,8 @@ impl NodeKind for ReplayMcapNode {
         if params.path.as_os_str().is_empty() {
             return Err(ParamError::field("path", "must name an MCAP file"));
         }
-        let ports =
-            recorded_edges(&params.path).map_err(|e| ParamError::field("path", format!("{e:#}")))?;
+        let ports = recorded_edges(&params.path)
+            .map_err(|e| ParamError::field("path", format!("{e:#}")))?;
         Ok(ReplayMcapNode {
             params,
             ports,
@@ -436,38 +439,45 @@ impl ReplayMcapNode {
             }
             kind => {
                 let parsed = match kind {
-                    BodyKind::ChangePoint => serde_json::from_slice::<ChangePointJson>(&first.data).map(|c| {
-                        Body::ChangePoint(ChangePoint {
-                            t_ns: c.t_ns,
-                            index: c.index,
-                            score: c.score.0,
-                            probability: c.probability.0,
+                    BodyKind::ChangePoint => serde_json::from_slice::<ChangePointJson>(&first.data)
+                        .map(|c| {
+                            Body::ChangePoint(ChangePoint {
+                                t_ns: c.t_ns,
+                                index: c.index,
+                                score: c.score.0,
+                                probability: c.probability.0,
+                            })
+                        }),
+                    BodyKind::Segment => {
+                        serde_json::from_slice::<SegmentJson>(&first.data).map(|s| {
+                            Body::Segment(Segment {
+                                start_ns: s.start_ns,
+                                end_ns: s.end_ns,
+                                start_index: s.start_index,
+                                end_index: s.end_index,
+                                label: s.label,
+                            })
                         })
-                    }),
-                    BodyKind::Segment => serde_json::from_slice::<SegmentJson>(&first.data).map(|s| {
-                        Body::Segment(Segment {
-                            start_ns: s.start_ns,
-                            end_ns: s.end_ns,
-                            start_index: s.start_index,
-                            end_index: s.end_index,
-                            label: s.label,
+                    }
+                    BodyKind::ClusterLabel => {
+                        serde_json::from_slice::<ClusterLabelJson>(&first.data).map(|c| {
+                            Body::ClusterLabel(ClusterLabel {
+                                start_ns: c.start_ns,
+                                end_ns: c.end_ns,
+                                cluster: c.cluster,
+                                label: c.label,
+                            })
                         })
-                    }),
-                    BodyKind::ClusterLabel => serde_json::from_slice::<ClusterLabelJson>(&first.data).map(|c| {
-                        Body::ClusterLabel(ClusterLabel {
-                            start_ns: c.start_ns,
-                            end_ns: c.end_ns,
-                            cluster: c.cluster,
-                            label: c.label,
+                    }
+                    BodyKind::Gap | BodyKind::Samples => {
+                        serde_json::from_slice::<GapJson>(&first.data).map(|g| {
+                            Body::Gap(Gap {
+                                from_ns: g.from_ns,
+                                to_ns: g.to_ns,
+                                reason: g.reason,
+                            })
                         })
-                    }),
-                    BodyKind::Gap | BodyKind::Samples => serde_json::from_slice::<GapJson>(&first.data).map(|g| {
-                        Body::Gap(Gap {
-                            from_ns: g.from_ns,
-                            to_ns: g.to_ns,
-                            reason: g.reason,
-                        })
-                    }),
+                    }
                 };
                 parsed.map_err(|e| at(&first, &e))?
             }

@@ -47,6 +47,15 @@ pub struct Params {
     /// (`segflow.settings`) here.
     #[serde(default)]
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Uncompressed size a chunk is closed at, in KiB, 1 to 65536; default 1024. Chunks are
+    /// also closed once a second, so a killed run loses at most the last second or chunk.
+    #[serde(default = "default_chunk_kib")]
+    #[schemars(range(min = 1, max = 65536))]
+    pub chunk_kib: u64,
+}
+
+fn default_chunk_kib() -> u64 {
+    1024
 }
 
 /// The metadata record that lists every recorded edge: topic → message kind.
@@ -156,6 +165,7 @@ pub struct SinkMcapNode {
     topics: Vec<String>,
     kinds: Vec<MessageKind>,
     metadata: BTreeMap<String, BTreeMap<String, String>>,
+    chunk_bytes: u64,
     recording: Option<Recording>,
     /// Where the file ended up, once closed.
     closed: Option<PartialFile>,
@@ -179,7 +189,10 @@ impl NodeKind for SinkMcapNode {
 
     fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
         if params.path.as_os_str().is_empty() {
-            return Err(ParamError::field("path", "must name the MCAP file to write"));
+            return Err(ParamError::field(
+                "path",
+                "must name the MCAP file to write",
+            ));
         }
         let topics = match params.topics {
             Some(topics) => {
@@ -225,6 +238,7 @@ impl NodeKind for SinkMcapNode {
             topics,
             kinds: ctx.inputs.clone(),
             metadata: params.metadata,
+            chunk_bytes: params.chunk_kib << 10,
             recording: None,
             closed: None,
             written: Vec::new(),
@@ -499,7 +513,9 @@ impl SinkMcapNode {
         recording
             .writer
             .write_to_known_channel(header, data)
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", recording.target.partial().display()))?;
+            .map_err(|e| {
+                anyhow::anyhow!("writing {}: {e}", recording.target.partial().display())
+            })?;
         self.messages += 1;
         Ok(())
     }
@@ -537,6 +553,7 @@ impl Node for SinkMcapNode {
         let partial = target.partial().display().to_string();
         let in_file = |e: mcap::McapError| anyhow::anyhow!("writing {partial}: {e}");
         let mut writer = write_options()
+            .chunk_size(Some(self.chunk_bytes))
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(in_file)?;
         let edges = self
@@ -545,7 +562,8 @@ impl Node for SinkMcapNode {
             .zip(&self.kinds)
             .map(|(t, k)| (t.clone(), k.name().to_owned()))
             .collect();
-        let records = std::iter::once((EDGES_RECORD.to_owned(), edges)).chain(self.metadata.clone());
+        let records =
+            std::iter::once((EDGES_RECORD.to_owned(), edges)).chain(self.metadata.clone());
         for (name, metadata) in records {
             writer
                 .write_metadata(&mcap::records::Metadata { name, metadata })
@@ -778,6 +796,7 @@ mod tests {
             path: path.to_owned(),
             topics: topics.map(|t| t.iter().map(|s| s.to_string()).collect()),
             metadata: BTreeMap::new(),
+            chunk_kib: default_chunk_kib(),
         }
     }
 
@@ -802,7 +821,15 @@ mod tests {
 
     #[test]
     fn numbers_are_json_and_read_back_to_the_same_bits() {
-        for v in [0.1, -0.0, 1e-300, 1e300, 1.0 / 3.0, f64::MIN_POSITIVE, 123456789.0] {
+        for v in [
+            0.1,
+            -0.0,
+            1e-300,
+            1e300,
+            1.0 / 3.0,
+            f64::MIN_POSITIVE,
+            123456789.0,
+        ] {
             let mut text = String::new();
             push_number(&mut text, v);
             let back: f64 = serde_json::from_str(&text).unwrap();

@@ -5,7 +5,6 @@ pub mod csv;
 pub mod jsonl;
 pub mod mcap;
 
-
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
