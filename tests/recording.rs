@@ -547,3 +547,89 @@ fn the_python_mcap_package_reads_the_channels_counts_values_and_metadata() {
     );
     assert_eq!(metadata["segflow.graph"]["file"], "graphs/demo.toml");
 }
+
+/// Plays `wav` into a CSV file; that file's text.
+fn wav_as_csv(dir: &Path, wav: &Path, name: &str) -> String {
+    let csv = dir.join(format!("{name}.csv"));
+    let graph = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &graph,
+        format!(
+            "[nodes.audio]\nkind = \"replay.wav\"\npath = \"{}\"\nstart_s = 0.0\n\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}\"\ninput = \"audio.out\"\n",
+            wav.display(),
+            csv.display()
+        ),
+    )
+    .unwrap();
+    segflow_ok(&["run", arg(&graph)]);
+    read(&csv)
+}
+
+#[test]
+fn sink_wav_writes_an_audio_stream_that_replay_wav_reads_back_unchanged() {
+    let dir = tempfile::tempdir().unwrap();
+    let original = support::workspace().join("data/demo/bimanual_bottle/trial01/audio.wav");
+    let copy = dir.path().join("copy.wav");
+    let graph = dir.path().join("copy.toml");
+    std::fs::write(
+        &graph,
+        format!(
+            "[nodes.audio]\nkind = \"replay.wav\"\npath = \"{}\"\nbatch = 333\n\n[nodes.sink]\nkind = \"sink.wav\"\npath = \"{}\"\ninput = \"audio.out\"\n",
+            original.display(),
+            copy.display()
+        ),
+    )
+    .unwrap();
+    let (_, stderr) = segflow_ok(&["run", arg(&graph)]);
+    let spec = hound::WavReader::open(&original).unwrap().spec();
+    assert!(
+        stderr.contains(&format!(
+            "channels at {} Hz, the first at t = 0 s, to {}",
+            spec.sample_rate,
+            copy.display()
+        )),
+        "{stderr}"
+    );
+    assert_eq!(
+        hound::WavReader::open(&copy).unwrap().spec().sample_rate,
+        spec.sample_rate
+    );
+    assert_eq!(
+        wav_as_csv(dir.path(), &copy, "copy"),
+        wav_as_csv(dir.path(), &original, "original")
+    );
+}
+
+#[test]
+fn sink_wav_refuses_a_stream_that_is_not_uniform() {
+    let dir = tempfile::tempdir().unwrap();
+    let uneven = dir.path().join("uneven.csv");
+    let mut rows = String::from("t,x\n");
+    for i in 0..50 {
+        // One sample missing at 0.030 s.
+        if i != 30 {
+            rows.push_str(&format!("{},{}\n", i as f64 / 1000.0, i));
+        }
+    }
+    std::fs::write(&uneven, rows).unwrap();
+    let wav = dir.path().join("x.wav");
+    let graph = dir.path().join("uneven.toml");
+    std::fs::write(
+        &graph,
+        format!(
+            "[nodes.source]\nkind = \"replay.csv\"\npath = \"{}\"\n\n[nodes.sink]\nkind = \"sink.wav\"\npath = \"{}\"\ninput = \"source.out\"\n",
+            uneven.display(),
+            wav.display()
+        ),
+    )
+    .unwrap();
+    let out = output(segflow_cmd().args(["run", arg(&graph)]));
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("the stream is not uniform: sample 30 at t = 0.031 s")
+            && stderr.contains("put stream.align before sink.wav"),
+        "{stderr}"
+    );
+    assert!(!wav.exists());
+}

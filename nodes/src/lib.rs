@@ -56,6 +56,7 @@ pub fn registry() -> Registry {
         .register::<sinks::csv::SinkCsvNode>()
         .register::<sinks::jsonl::SinkJsonlNode>()
         .register::<sinks::mcap::SinkMcapNode>()
+        .register::<sinks::wav::SinkWavNode>()
         .register::<sinks::console::SinkConsoleNode>();
     r
 }

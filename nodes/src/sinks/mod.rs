@@ -4,6 +4,7 @@ pub mod console;
 pub mod csv;
 pub mod jsonl;
 pub mod mcap;
+pub mod wav;
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
