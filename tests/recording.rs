@@ -633,3 +633,63 @@ fn sink_wav_refuses_a_stream_that_is_not_uniform() {
     );
     assert!(!wav.exists());
 }
+
+#[test]
+fn sink_csv_marks_gaps_in_a_side_file_and_its_table_still_reads_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |gaps: &str| {
+        let csv = dir.path().join(format!("ft-{gaps}.csv"));
+        let graph = dir.path().join(format!("gaps-{gaps}.toml"));
+        std::fs::write(
+            &graph,
+            format!(
+                "[nodes.source]\nkind = \"replay.dataset\"\npath = \"{}\"\nstreams = [\"ft\"]\ntrials = [\"trial01\", \"trial02\"]\n\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}\"\ninput = \"source.ft\"\ngaps = \"{gaps}\"\n",
+                support::workspace().join("data/demo/peg_in_hole").display(),
+                csv.display()
+            ),
+        )
+        .unwrap();
+        let (_, stderr) = segflow_ok(&["run", arg(&graph)]);
+        (csv, stderr)
+    };
+    let (counted, stderr) = run("count");
+    assert!(stderr.contains("(1 gaps not representable)"), "{stderr}");
+    let (marked, stderr) = run("file");
+    let side = dir.path().join("ft-file.csv.gaps.csv");
+    assert!(
+        stderr.contains(&format!("and 1 gaps to {}", side.display())),
+        "{stderr}"
+    );
+    // The table is the same either way, and replay.csv (the reader eval and report share)
+    // reads it.
+    assert_eq!(read(&marked), read(&counted));
+    let back = dir.path().join("back.csv");
+    let graph = dir.path().join("back.toml");
+    std::fs::write(
+        &graph,
+        format!(
+            "[nodes.source]\nkind = \"replay.csv\"\npath = \"{}\"\n\n[nodes.sink]\nkind = \"sink.csv\"\npath = \"{}\"\ninput = \"source.out\"\n",
+            marked.display(),
+            back.display()
+        ),
+    )
+    .unwrap();
+    segflow_ok(&["run", arg(&graph)]);
+    assert_eq!(read(&back), read(&marked));
+    // One gap between the two trials: it starts at the last sample of the first trial.
+    let gaps = read(&side);
+    let lines: Vec<&str> = gaps.lines().collect();
+    assert_eq!(lines.len(), 2, "{gaps}");
+    assert_eq!(lines[0], "from,to,reason");
+    let table = read(&marked);
+    let first_trial_rows = read(&support::workspace().join("data/demo/peg_in_hole/trial01/ft.csv"))
+        .lines()
+        .count()
+        - 1;
+    let last_of_first = table.lines().nth(first_trial_rows).unwrap();
+    let first_of_second = table.lines().nth(first_trial_rows + 1).unwrap();
+    let fields: Vec<&str> = lines[1].splitn(3, ',').collect();
+    assert_eq!(fields[0], last_of_first.split(',').next().unwrap());
+    assert_eq!(fields[1], first_of_second.split(',').next().unwrap());
+    assert!(!fields[2].is_empty());
+}

@@ -16,6 +16,39 @@ pub struct Params {
     /// cluster labels `start,end,cluster,label`. Times are in seconds.
     #[schemars(extend("x-segflow-file" = "writes"))]
     pub path: PathBuf,
+    /// What to do with gap events, which no row of the table can hold: `count` (default: a
+    /// warning each, counted in the summary) or `file` (one row `from,to,reason` each, times
+    /// in seconds, in the side file `PATH.gaps.csv`; the table itself is the same either way).
+    #[serde(default)]
+    pub gaps: Gaps,
+}
+
+/// Where `sink.csv` puts gap events.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Gaps {
+    /// Nowhere: each is logged as a warning and counted in the summary.
+    #[default]
+    Count,
+    /// A row `from,to,reason` each in `PATH.gaps.csv`.
+    File,
+}
+
+/// The side file of `path` that holds its gaps.
+pub fn gaps_path(path: &std::path::Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".gaps.csv");
+    PathBuf::from(name)
 }
 
 /// Which table the file holds; fixed by the first message.
@@ -30,7 +63,10 @@ enum Table {
 /// The `sink.csv` node.
 pub struct SinkCsvNode {
     path: PathBuf,
+    gaps_mode: Gaps,
     file: Option<OutputFile>,
+    /// The side file of the gaps, with `gaps = "file"`.
+    gaps_file: Option<OutputFile>,
     table: Option<Table>,
     rows: u64,
     gaps: u64,
@@ -61,7 +97,9 @@ impl NodeKind for SinkCsvNode {
         };
         Ok(SinkCsvNode {
             path: params.path,
+            gaps_mode: params.gaps,
             file: None,
+            gaps_file: None,
             table,
             rows: 0,
             gaps: 0,
@@ -97,6 +135,11 @@ impl Node for SinkCsvNode {
             file.line(&header(table))?;
         }
         self.file = Some(file);
+        if self.gaps_mode == Gaps::File {
+            let mut gaps = OutputFile::create(&gaps_path(&self.path))?;
+            gaps.line("from,to,reason")?;
+            self.gaps_file = Some(gaps);
+        }
         Ok(())
     }
 
@@ -113,12 +156,21 @@ impl Node for SinkCsvNode {
             Body::ClusterLabel(_) => Table::ClusterLabels,
             Body::Gap(g) => {
                 self.gaps += 1;
-                tracing::warn!(
-                    "{}: gap in stream `{}` ({}); a CSV cannot mark it",
-                    self.path.display(),
-                    msg.stream,
-                    g.reason
-                );
+                match self.gaps_file.as_mut() {
+                    Some(file) => file.line(&format!(
+                        "{},{},{}",
+                        seconds(g.from_ns),
+                        seconds(g.to_ns),
+                        field(&g.reason)
+                    ))?,
+                    None => tracing::warn!(
+                        "{}: gap in stream `{}` ({}); a CSV cannot mark it (gaps = \"file\" writes it to {})",
+                        self.path.display(),
+                        msg.stream,
+                        g.reason,
+                        gaps_path(&self.path).display()
+                    ),
+                }
                 return Ok(());
             }
             Body::EndOfStream => return Ok(()),
@@ -181,18 +233,24 @@ impl Node for SinkCsvNode {
     }
 
     fn finish(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
-        self.file.as_mut().map_or(Ok(()), OutputFile::commit)
+        for file in [&mut self.gaps_file, &mut self.file].into_iter().flatten() {
+            file.commit()?;
+        }
+        Ok(())
     }
 
     fn abandon(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
-        self.file.as_mut().map_or(Ok(()), OutputFile::keep_aside)
+        for file in [&mut self.gaps_file, &mut self.file].into_iter().flatten() {
+            file.keep_aside()?;
+        }
+        Ok(())
     }
 
     fn summary(&self) -> Option<String> {
-        let gaps = if self.gaps > 0 {
-            format!(" ({} gaps not representable)", self.gaps)
-        } else {
-            String::new()
+        let gaps = match (&self.gaps_file, self.gaps) {
+            (Some(file), n) => format!(" and {n} gaps to {}", file.place()),
+            (None, 0) => String::new(),
+            (None, n) => format!(" ({n} gaps not representable)"),
         };
         Some(format!(
             "wrote {} rows to {}{gaps}",
@@ -218,7 +276,10 @@ mod tests {
             graph: "g".into(),
             inputs: vec![MessageKind::Samples],
         };
-        let params = Params { path: path.clone() };
+        let params = Params {
+            path: path.clone(),
+            gaps: Gaps::Count,
+        };
         let mut sink = SinkCsvNode::build(params, &ctx).unwrap();
         let mut out = Outputs::collecting(SinkCsvNode::OUTPUTS);
         let channels: std::sync::Arc<[Channel]> = vec![
