@@ -396,6 +396,18 @@ fn a_truncated_recording_is_recovered_up_to_the_cut() {
     let fixed = dir.path().join("fixed.mcap");
     let (stdout, _) = segflow_ok(&["recover", arg(&cut), "--out", arg(&fixed)]);
     assert!(stdout.contains("the rest is unreadable"), "{stdout}");
+    // A reader that does not seek gets the same messages from the cut file itself.
+    let counted = output(
+        Command::new(python_with_mcap())
+            .arg(support::workspace().join("tests/fixtures/recording/count_messages.py"))
+            .arg(&cut),
+    );
+    let (count, stderr) = text(&counted);
+    assert!(counted.status.success(), "{stderr}");
+    assert!(
+        stdout.starts_with(&format!("recovered {} messages", count.trim())),
+        "{stdout} / python: {count} {stderr}"
+    );
     // What it recovered reads back and is a prefix of the recorded stream.
     let full_rows = dir.path().join("full-rows.csv");
     replay_to_csv(dir.path(), &rec, "ft.out", &full_rows);
