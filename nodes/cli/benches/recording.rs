@@ -156,8 +156,10 @@ fn sink_csv(dir: &Path, messages: &[(usize, Message)]) -> u64 {
 
 /// Every message of an MCAP file as (channel id, header, payload), to hand to a raw writer.
 type Raw = Vec<(u16, mcap::records::MessageHeader, Vec<u8>)>;
+/// Each channel's topic, metadata and schema, in channel id order.
+type Channels = Vec<(String, BTreeMap<String, String>, Vec<u8>)>;
 
-fn payloads(path: &Path) -> (Vec<(String, BTreeMap<String, String>, Vec<u8>)>, Raw) {
+fn payloads(path: &Path) -> (Channels, Raw) {
     let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
     let mut channels = BTreeMap::new();
     let mut raw = Vec::new();
@@ -184,7 +186,7 @@ fn payloads(path: &Path) -> (Vec<(String, BTreeMap<String, String>, Vec<u8>)>, R
     (channels.into_values().collect(), raw)
 }
 
-fn raw_mcap(path: &Path, channels: &[(String, BTreeMap<String, String>, Vec<u8>)], raw: &Raw) {
+fn raw_mcap(path: &Path, channels: &Channels, raw: &Raw) {
     let file = std::io::BufWriter::with_capacity(1 << 16, std::fs::File::create(path).unwrap());
     let mut writer = segflow_nodes::sinks::mcap::write_options()
         .create(file)

@@ -300,93 +300,102 @@ fn value_doc(what: &str) -> Value {
 
 /// The JSON Schema of one channel's messages.
 fn schema(body: BodyKind, stream: &str, channels: Option<&[Channel]>) -> Value {
-    let time = |what: &str| json!({ "type": "number", "description": format!("{what}, seconds") });
-    let ns = |what: &str| json!({ "type": "integer", "description": format!("{what}, exact ns") });
-    let (title, properties): (String, Vec<(String, Value)>) = match body {
-        BodyKind::Samples => {
-            let mut p = vec![(
+    let typed = |ty: &str, doc: &str| json!({ "type": ty, "description": doc });
+    let time = |doc: &str| typed("number", &format!("{doc}, seconds"));
+    // A span's two times, in seconds and exactly in ns: `start`, `end`, `start_ns`, `end_ns`.
+    let span = |(from, to): (&str, &str), (first, last): (&str, &str)| {
+        vec![
+            (from.to_owned(), time(first)),
+            (to.to_owned(), time(last)),
+            (
+                format!("{from}_ns"),
+                typed("integer", &format!("{first}, exact ns")),
+            ),
+            (
+                format!("{to}_ns"),
+                typed("integer", &format!("{last}, exact ns")),
+            ),
+        ]
+    };
+    let (title, mut properties): (&str, Vec<(String, Value)>) = match body {
+        BodyKind::Samples => (
+            "samples",
+            vec![(
                 "t".to_owned(),
                 time("time of the sample on the stream's clock (also the log time)"),
-            )];
-            for c in channels.unwrap_or_default() {
-                let what = if c.unit.is_empty() {
-                    c.name.clone()
-                } else {
-                    format!("{} in {}", c.name, c.unit)
-                };
-                p.push((c.name.clone(), value_doc(&what)));
-            }
-            (format!("samples of stream `{stream}`"), p)
-        }
+            )],
+        ),
         BodyKind::ChangePoint => (
-            format!("change points of stream `{stream}`"),
+            "change points",
             vec![
-                ("t".into(), time("time of the change")),
-                ("t_ns".into(), ns("time of the change")),
+                ("t".to_owned(), time("time of the change")),
                 (
-                    "index".into(),
-                    json!({"type": "integer", "description": "index of the first sample of the new segment"}),
+                    "t_ns".to_owned(),
+                    typed("integer", "time of the change, exact ns"),
                 ),
-                ("score".into(), value_doc("detector score")),
-                ("probability".into(), value_doc("posterior probability")),
             ],
         ),
         BodyKind::Segment => (
-            format!("segments of stream `{stream}`"),
-            vec![
-                ("start".into(), time("time of the first sample")),
-                ("end".into(), time("time of the last sample")),
-                ("start_ns".into(), ns("time of the first sample")),
-                ("end_ns".into(), ns("time of the last sample")),
-                (
-                    "start_index".into(),
-                    json!({"type": "integer", "description": "index of the first sample"}),
-                ),
-                (
-                    "end_index".into(),
-                    json!({"type": "integer", "description": "index one past the last sample"}),
-                ),
-                (
-                    "label".into(),
-                    json!({"type": "string", "description": "model or label"}),
-                ),
-            ],
+            "segments",
+            span(
+                ("start", "end"),
+                ("time of the first sample", "time of the last sample"),
+            ),
         ),
         BodyKind::ClusterLabel => (
-            format!("cluster labels of stream `{stream}`"),
-            vec![
-                ("start".into(), time("time of the segment's first sample")),
-                ("end".into(), time("time of the segment's last sample")),
-                ("start_ns".into(), ns("time of the segment's first sample")),
-                ("end_ns".into(), ns("time of the segment's last sample")),
+            "cluster labels",
+            span(
+                ("start", "end"),
                 (
-                    "cluster".into(),
-                    json!({"type": "integer", "description": "cluster number, -1 for noise"}),
+                    "time of the segment's first sample",
+                    "time of the segment's last sample",
                 ),
-                (
-                    "label".into(),
-                    json!({"type": "string", "description": "the cluster's name"}),
-                ),
-            ],
+            ),
         ),
         BodyKind::Gap => (
-            format!("gaps in stream `{stream}`"),
-            vec![
-                ("from".into(), time("last time before the hole")),
-                ("to".into(), time("first time after the hole")),
-                ("from_ns".into(), ns("last time before the hole")),
-                ("to_ns".into(), ns("first time after the hole")),
-                (
-                    "reason".into(),
-                    json!({"type": "string", "description": "why"}),
-                ),
-            ],
+            "gaps",
+            span(
+                ("from", "to"),
+                ("last time before the hole", "first time after the hole"),
+            ),
         ),
     };
+    let fields: Vec<(&str, Value)> = match body {
+        BodyKind::Samples => Vec::new(),
+        BodyKind::ChangePoint => vec![
+            (
+                "index",
+                typed("integer", "index of the first sample of the new segment"),
+            ),
+            ("score", value_doc("detector score")),
+            ("probability", value_doc("posterior probability")),
+        ],
+        BodyKind::Segment => vec![
+            ("start_index", typed("integer", "index of the first sample")),
+            (
+                "end_index",
+                typed("integer", "index one past the last sample"),
+            ),
+            ("label", typed("string", "model or label")),
+        ],
+        BodyKind::ClusterLabel => vec![
+            ("cluster", typed("integer", "cluster number, -1 for noise")),
+            ("label", typed("string", "the cluster's name")),
+        ],
+        BodyKind::Gap => vec![("reason", typed("string", "why"))],
+    };
+    properties.extend(fields.into_iter().map(|(k, v)| (k.to_owned(), v)));
+    for c in channels.unwrap_or_default() {
+        let what = match c.unit.is_empty() {
+            true => c.name.clone(),
+            false => format!("{} in {}", c.name, c.unit),
+        };
+        properties.push((c.name.clone(), value_doc(&what)));
+    }
     let required: Vec<&String> = properties.iter().map(|(k, _)| k).collect();
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
+        "title": format!("{title} of stream `{stream}`"),
         "type": "object",
         "properties": properties.iter().cloned().collect::<serde_json::Map<_, _>>(),
         "required": required,

@@ -110,7 +110,9 @@ fn rate_of(times: &[i64]) -> Option<u32> {
         return None;
     }
     let rate = ((times.len() - 1) as f64 * 1e9 / span as f64).round();
-    (rate >= 1.0 && rate <= f64::from(u32::MAX)).then_some(rate as u32)
+    (1.0..=f64::from(u32::MAX))
+        .contains(&rate)
+        .then_some(rate as u32)
 }
 
 impl SinkWavNode {
