@@ -16,7 +16,8 @@ use serde::de::{self, DeserializeSeed, Deserializer, MapAccess, Visitor};
 
 use super::{Pace, Pacer};
 use crate::sinks::mcap::{
-    BodyKind, EDGES_RECORD, META_BODY, META_CHANNELS, META_EDGE, META_STREAM, message_kind,
+    BodyKind, EDGES_RECORD, META_BODY, META_CHANNELS, META_EDGE, META_STREAM, check_magic,
+    message_kind,
 };
 
 /// Parameters of `replay.mcap`.
@@ -36,9 +37,7 @@ pub struct Params {
 pub fn recorded_edges(path: &Path) -> anyhow::Result<Vec<DeclaredOutput>> {
     let mut file = segflow::files::open_regular(path)
         .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", path.display()))?;
-    let mut magic = [0; 8];
-    let starts = file.read_exact(&mut magic).is_ok() && magic == mcap::MAGIC;
-    anyhow::ensure!(starts, "{} is not an MCAP file", path.display());
+    check_magic(&mut file, path)?;
     // A file whose writer was killed has no footer: its end is not one.
     let Some(summary) = read_summary(&mut file).ok().flatten() else {
         anyhow::bail!(
@@ -545,5 +544,115 @@ impl Node for ReplayMcapNode {
             self.ports.len(),
             self.params.path.display()
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sinks::mcap::{META_KIND, write_options};
+    use std::collections::BTreeMap;
+
+    /// A file with `segflow.edges` naming `x.out`, one channel with `metadata`, and one
+    /// message `data`.
+    fn file_with(dir: &Path, metadata: BTreeMap<String, String>, data: &str) -> PathBuf {
+        let path = dir.join("hand.mcap");
+        let file = std::io::BufWriter::new(File::create(&path).unwrap());
+        let mut w = write_options().create(file).unwrap();
+        w.write_metadata(&mcap::records::Metadata {
+            name: EDGES_RECORD.into(),
+            metadata: BTreeMap::from([("x.out".into(), "samples".into())]),
+        })
+        .unwrap();
+        let channel = w.add_channel(0, "x.out", "json", &metadata).unwrap();
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: 0,
+            log_time: 8_000_000,
+            publish_time: 0,
+        };
+        w.write_to_known_channel(&header, data.as_bytes()).unwrap();
+        w.finish().unwrap();
+        path
+    }
+
+    fn samples_channel() -> BTreeMap<String, String> {
+        BTreeMap::from([
+            (META_EDGE.into(), "x.out".into()),
+            (META_KIND.into(), "samples".into()),
+            (META_BODY.into(), "samples".into()),
+            (META_STREAM.into(), "x".into()),
+            (META_CHANNELS.into(), r#"[{"name":"a","unit":"N"}]"#.into()),
+        ])
+    }
+
+    /// Plays the file; the first error.
+    fn play(path: &Path) -> Result<Vec<Message>, String> {
+        let params = Params {
+            path: path.to_owned(),
+            pace: Pace::Fast,
+        };
+        let ctx = BuildContext {
+            node_id: "rec".into(),
+            graph: "g".into(),
+            inputs: Vec::new(),
+        };
+        let mut node = ReplayMcapNode::build(params.clone(), &ctx).map_err(|e| e.message)?;
+        let ports = ReplayMcapNode::outputs_for(&params).unwrap();
+        let mut out = Outputs::collecting_declared(&ports);
+        node.start(&mut out).map_err(|e| e.to_string())?;
+        while node.produce(&mut out).map_err(|e| e.to_string())? == Flow::Continue {}
+        Ok(out.take(0))
+    }
+
+    #[test]
+    fn a_sample_comes_back_with_its_channels_time_and_value() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = file_with(dir.path(), samples_channel(), r#"{"t":0.008,"a":"-inf"}"#);
+        let sent = play(&path).unwrap();
+        let Body::Samples(s) = &sent[0].body else {
+            panic!("{sent:?}")
+        };
+        assert_eq!(s.channels[..], [Channel::new("a", "N")]);
+        assert_eq!(s.timestamps_ns, [8_000_000]);
+        assert_eq!(s.values, [f64::NEG_INFINITY]);
+        assert_eq!(sent[0].stream, "x");
+    }
+
+    #[test]
+    fn bad_messages_and_channels_are_refused_with_the_topic_and_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let cases = [
+            (
+                samples_channel(),
+                r#"{"t":0.008,"a":"lots"}"#,
+                "topic `x.out`, message logged at 8000000 ns: invalid value: string \"lots\"",
+            ),
+            (
+                samples_channel(),
+                r#"{"t":0.008,"b":1.0}"#,
+                "unknown channel `b`",
+            ),
+            (
+                samples_channel(),
+                r#"{"t":0.008}"#,
+                "no value for channel `a`",
+            ),
+            (
+                samples_channel(),
+                "not json",
+                "topic `x.out`, message logged at 8000000 ns",
+            ),
+            (
+                BTreeMap::new(),
+                "{}",
+                "channel `x.out` has no `segflow.edge` metadata: not written by sink.mcap",
+            ),
+        ];
+        for (metadata, data, says) in cases {
+            let path = file_with(dir.path(), metadata, data);
+            let err = play(&path).unwrap_err();
+            assert!(err.contains(says), "{data}: {err}");
+        }
     }
 }

@@ -670,6 +670,16 @@ impl Node for SinkMcapNode {
     }
 }
 
+/// Refuses a file that does not start as an MCAP file does; leaves it at its start.
+pub fn check_magic(file: &mut File, path: &Path) -> anyhow::Result<()> {
+    use std::io::{Seek, SeekFrom};
+    let mut magic = [0; 8];
+    let starts = file.read_exact(&mut magic).is_ok() && magic == mcap::MAGIC;
+    anyhow::ensure!(starts, "{} is not an MCAP file", path.display());
+    file.seek(SeekFrom::Start(0))?;
+    Ok(())
+}
+
 /// What [`recover`] saved.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Recovered {
@@ -689,6 +699,7 @@ pub fn recover(input: &Path, output: &Path) -> anyhow::Result<Recovered> {
     use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let mut file = segflow::files::open_regular(input)
         .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", input.display()))?;
+    check_magic(&mut file, input)?;
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_skip_end_magic(true)
@@ -894,5 +905,18 @@ mod tests {
                 .contains("a sample at t = -1.5 s; MCAP log times cannot be negative"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn recover_refuses_a_file_that_is_not_mcap_and_writes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let (input, output) = (dir.path().join("x.csv"), dir.path().join("x.mcap"));
+        std::fs::write(&input, "t,x\n0,1\n").unwrap();
+        let err = recover(&input, &output).unwrap_err();
+        assert!(
+            err.to_string().ends_with("x.csv is not an MCAP file"),
+            "{err}"
+        );
+        assert!(!output.exists() && !super::super::partial_path(&output).exists());
     }
 }
