@@ -863,8 +863,8 @@ mod tests {
         assert_eq!(text, "null \"inf\" \"-inf\" ");
     }
 
-    #[test]
-    fn a_channel_named_t_or_twice_is_refused_with_its_name() {
+    /// The error of a started sink given one sample on `channels` at `t_ns`.
+    fn refusal(channels: &[Channel], t_ns: i64) -> String {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("r.mcap");
         let ctx = context(&[MessageKind::Samples]);
@@ -873,36 +873,28 @@ mod tests {
         sink.start(&mut out).unwrap();
         let samples = Samples {
             recv_time_ns: 0,
-            channels: vec![Channel::new("t", "s")].into(),
-            timestamps_ns: vec![0],
-            values: vec![1.0],
+            channels: channels.to_vec().into(),
+            timestamps_ns: vec![t_ns],
+            values: vec![1.0; channels.len()],
         };
-        let err = sink
-            .process(0, Message::new("s", Body::Samples(samples)), &mut out)
-            .unwrap_err();
-        assert!(err.to_string().contains("a channel named `t`"), "{err}");
+        sink.process(0, Message::new("s", Body::Samples(samples)), &mut out)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn a_channel_named_t_or_twice_is_refused_with_its_name() {
+        let err = refusal(&[Channel::new("t", "s")], 0);
+        assert!(err.contains("a channel named `t`"), "{err}");
+        let err = refusal(&[Channel::new("x", "N"), Channel::new("x", "m")], 0);
+        assert!(err.contains("a second channel named `x`"), "{err}");
     }
 
     #[test]
     fn a_negative_sample_time_is_refused() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("r.mcap");
-        let ctx = context(&[MessageKind::Samples]);
-        let mut sink = SinkMcapNode::build(params(&path, Some(&["s.out"])), &ctx).unwrap();
-        let mut out = Outputs::collecting(SinkMcapNode::OUTPUTS);
-        sink.start(&mut out).unwrap();
-        let samples = Samples {
-            recv_time_ns: 0,
-            channels: vec![Channel::new("x", "")].into(),
-            timestamps_ns: vec![-1_500_000_000],
-            values: vec![1.0],
-        };
-        let err = sink
-            .process(0, Message::new("s", Body::Samples(samples)), &mut out)
-            .unwrap_err();
+        let err = refusal(&[Channel::new("x", "")], -1_500_000_000);
         assert!(
-            err.to_string()
-                .contains("a sample at t = -1.5 s; MCAP log times cannot be negative"),
+            err.contains("a sample at t = -1.5 s; MCAP log times cannot be negative"),
             "{err}"
         );
     }
