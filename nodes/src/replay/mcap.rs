@@ -25,7 +25,8 @@ use crate::sinks::mcap::{
 #[serde(deny_unknown_fields)]
 pub struct Params {
     /// The MCAP file, as `sink.mcap` or `segflow record` wrote it. One output port per
-    /// recorded topic (`segflow nodes` cannot list them: `segflow check` shows them).
+    /// recorded topic, named as the topic (`ft.out`, wired as `rec.ft.out`); a wiring to another
+    /// is refused with the list.
     #[schemars(extend("x-segflow-file" = "reads"))]
     pub path: PathBuf,
     /// `fast` or `recorded`; default `fast`.
