@@ -34,6 +34,7 @@ pub fn registry() -> Registry {
         .register::<replay::wav::ReplayWavNode>()
         .register::<replay::trial::ReplayTrialNode>()
         .register::<replay::dataset::ReplayDatasetNode>()
+        .register::<replay::mcap::ReplayMcapNode>()
         .register::<sim::peg_in_hole::PegInHoleNode>()
         .register::<sim::bottle_lid::BottleLidNode>()
         .register::<sim::bimanual_bottle::BimanualBottleNode>()
@@ -57,6 +58,8 @@ pub fn registry() -> Registry {
         .register::<ros2::publish::Ros2PublishNode>()
         .register::<sinks::csv::SinkCsvNode>()
         .register::<sinks::jsonl::SinkJsonlNode>()
+        .register::<sinks::mcap::SinkMcapNode>()
+        .register::<sinks::wav::SinkWavNode>()
         .register::<sinks::console::SinkConsoleNode>();
     r
 }
