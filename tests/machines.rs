@@ -615,20 +615,24 @@ input = "lpf.out"
 /// `src` on machine `lab` (listening on `tls/127.0.0.1:port`) → `sink` on `analysis`
 /// (connecting to it), both with `tls = { dir = DIR/certs }`; returns the graph file.
 fn tls_graph(dir: &Path, input: &Path, port: u16) -> PathBuf {
-    let certs = dir.join("certs");
+    let certs = dir.join("certs").display().to_string();
+    let zenoh = format!(
+        "[zenoh.lab]\nlisten = [\"tls/127.0.0.1:{port}\"]\ntls = {{ dir = {certs:?} }}\n\
+         [zenoh.analysis]\nconnect = [\"tls/127.0.0.1:{port}\"]\ntls = {{ dir = {certs:?} }}\n"
+    );
+    lab_to_analysis(dir, "tls", &zenoh, input, &dir.join("out.csv"))
+}
+
+/// Graph `name`: `src` (`input` at its own pace, on machine `lab`) → `sink` (`out`, on
+/// `analysis`), with the `[zenoh.*]` tables `zenoh`; returns the graph file.
+fn lab_to_analysis(dir: &Path, name: &str, zenoh: &str, input: &Path, out: &Path) -> PathBuf {
     let path = dir.join("graph.toml");
     std::fs::write(
         &path,
         format!(
             r#"[graph]
-name = "tls"
-[zenoh.lab]
-listen = ["tls/127.0.0.1:{port}"]
-tls = {{ dir = "{certs}" }}
-[zenoh.analysis]
-connect = ["tls/127.0.0.1:{port}"]
-tls = {{ dir = "{certs}" }}
-[nodes.src]
+name = "{name}"
+{zenoh}[nodes.src]
 kind = "replay.csv"
 machine = "lab"
 path = "{input}"
@@ -640,9 +644,8 @@ machine = "analysis"
 path = "{out}"
 input = "src.out"
 "#,
-            certs = certs.display(),
             input = input.display(),
-            out = dir.join("out.csv").display(),
+            out = out.display(),
         ),
     )
     .unwrap();
@@ -917,34 +920,17 @@ fn a_forged_publisher_on_a_graph_key_changes_nothing_and_is_reported() {
     // 5 s of recording at its own pace, for the forger to put its messages meanwhile.
     let input = write_input(dir.path(), 625);
     let (lab, analysis) = (support::free_port(), support::free_port());
-    let g = dir.path().join("graph.toml");
-    std::fs::write(
-        &g,
-        format!(
-            r#"[graph]
-name = "forge"
-[zenoh.lab]
-listen = ["tcp/127.0.0.1:{lab}"]
-[zenoh.analysis]
-listen = ["tcp/127.0.0.1:{analysis}"]
-connect = ["tcp/127.0.0.1:{lab}"]
-[nodes.src]
-kind = "replay.csv"
-machine = "lab"
-path = "{input}"
-batch = 5
-pace = "recorded"
-[nodes.sink]
-kind = "sink.csv"
-machine = "analysis"
-path = "{out}"
-input = "src.out"
-"#,
-            input = input.display(),
-            out = dir.path().join("raw.csv").display(),
-        ),
-    )
-    .unwrap();
+    let zenoh = format!(
+        "[zenoh.lab]\nlisten = [\"tcp/127.0.0.1:{lab}\"]\n[zenoh.analysis]\n\
+         listen = [\"tcp/127.0.0.1:{analysis}\"]\nconnect = [\"tcp/127.0.0.1:{lab}\"]\n"
+    );
+    let g = lab_to_analysis(
+        dir.path(),
+        "forge",
+        &zenoh,
+        &input,
+        &dir.path().join("raw.csv"),
+    );
     let forger = Forger::start(&format!("tcp/127.0.0.1:{analysis}"));
     let consumer = run_machine(&g, "analysis");
     let producer = run_machine(&g, "lab");

@@ -488,6 +488,7 @@ fn nodes_can_be_driven_without_a_runtime() {
         node_id: "lpf".into(),
         graph: "g".into(),
         inputs: vec![MessageKind::Samples],
+        sources: Vec::new(),
         bus: None,
     };
     let mut node = info.build(table, &ctx).unwrap();

@@ -104,6 +104,7 @@ pub fn started_node(
         node_id: "n".into(),
         graph: "g".into(),
         inputs: inputs.to_vec(),
+        sources: Vec::new(),
         bus: None,
     };
     let table = toml::from_str(params).map_err(|e| e.to_string())?;

@@ -81,6 +81,7 @@ mod tests {
             node_id: "half".into(),
             graph: "test".into(),
             inputs: vec![MessageKind::Samples],
+            sources: Vec::new(),
             bus: None,
         }
     }

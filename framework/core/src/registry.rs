@@ -104,6 +104,9 @@ pub struct BuildContext {
     pub graph: String,
     /// What each wired input carries, in input-number order.
     pub inputs: Vec<MessageKind>,
+    /// The producer of each wired input, `node.port`, in input-number order (a recording
+    /// names its channels after them).
+    pub sources: Vec<String>,
     /// The transport, for nodes that bridge to other systems; `None` where nothing runs.
     pub bus: Option<crate::bus::BusHandle>,
 }

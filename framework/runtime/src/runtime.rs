@@ -1123,6 +1123,7 @@ impl<'a> Wiring<'a> {
                 node_id: planned.id.clone(),
                 graph: self.deployment.graph.clone(),
                 inputs: planned.inputs.iter().map(|i| i.kind).collect(),
+                sources: planned.inputs.iter().map(|i| i.from.clone()).collect(),
                 bus: Some(BusHandle(Arc::new(ZenohBus {
                     session: session.clone(),
                 }))),

@@ -46,6 +46,7 @@ pub fn node(kind: &str, params: &str) -> (Box<dyn Node>, Outputs) {
         node_id: kind.into(),
         graph: "bench".into(),
         inputs: vec![MessageKind::Samples],
+        sources: Vec::new(),
         bus: None,
     };
     let mut node = info

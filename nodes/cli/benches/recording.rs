@@ -91,6 +91,8 @@ fn ctx(inputs: usize) -> BuildContext {
         node_id: "bench".into(),
         graph: "bench".into(),
         inputs: vec![MessageKind::Samples; inputs],
+        sources: Vec::new(),
+        bus: None,
     }
 }
 

@@ -260,6 +260,7 @@ mod tests {
             node_id: "det".into(),
             graph: "g".into(),
             inputs: vec![MessageKind::Samples],
+            sources: Vec::new(),
             bus: None,
         };
         let node = info.build(toml::from_str(params).unwrap(), &ctx).unwrap();

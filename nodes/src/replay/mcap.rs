@@ -597,6 +597,8 @@ mod tests {
             node_id: "rec".into(),
             graph: "g".into(),
             inputs: Vec::new(),
+            sources: Vec::new(),
+            bus: None,
         };
         let mut node = ReplayMcapNode::build(params.clone(), &ctx).map_err(|e| e.message)?;
         let ports = ReplayMcapNode::outputs_for(&params).unwrap();

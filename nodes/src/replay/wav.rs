@@ -245,6 +245,7 @@ mod tests {
             node_id: "wav".into(),
             graph: "g".into(),
             inputs: Vec::new(),
+            sources: Vec::new(),
             bus: None,
         };
         let mut node = ReplayWavNode::build(params, &ctx).map_err(|e| e.message)?;

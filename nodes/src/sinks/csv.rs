@@ -275,6 +275,7 @@ mod tests {
             node_id: "sink".into(),
             graph: "g".into(),
             inputs: vec![MessageKind::Samples],
+            sources: Vec::new(),
             bus: None,
         };
         let params = Params {

@@ -37,9 +37,8 @@ pub struct Params {
     /// plays it back, one output port per topic.
     #[schemars(extend("x-segflow-file" = "writes"))]
     pub path: PathBuf,
-    /// The topic of each input, in wiring order (letters, digits, `_`, `-` and `.`); the
-    /// convention is the producer's `node.port`, which `segflow record` fills in. Default
-    /// `input0`, `input1`, … (a node does not know which producer feeds it).
+    /// The topic of each input, in wiring order (letters, digits, `_`, `-` and `.`); default
+    /// the producer's `node.port` (`input0`, `input1`, … where the producers are unknown).
     #[serde(default)]
     pub topics: Option<Vec<String>>,
     /// Metadata records to store at the start of the file: record name → (key → text).
@@ -208,6 +207,7 @@ impl NodeKind for SinkMcapNode {
                 }
                 topics
             }
+            None if ctx.sources.len() == ctx.inputs.len() => ctx.sources.clone(),
             None => (0..ctx.inputs.len()).map(|i| format!("input{i}")).collect(),
         };
         for (i, topic) in topics.iter().enumerate() {
@@ -808,6 +808,8 @@ mod tests {
             node_id: "rec".into(),
             graph: "g".into(),
             inputs: inputs.to_vec(),
+            sources: Vec::new(),
+            bus: None,
         }
     }
 
@@ -837,6 +839,16 @@ mod tests {
         assert!(err(&["ft.out", "a b"]).1.contains("is not one"));
         let node = SinkMcapNode::build(params(path, None), &ctx).unwrap();
         assert_eq!(node.topics, ["input0", "input1"]);
+        let wired = BuildContext {
+            sources: vec!["ft.out".into(), "det.out".into()],
+            ..ctx
+        };
+        let node = SinkMcapNode::build(params(path, None), &wired).unwrap();
+        assert_eq!(
+            node.topics,
+            ["ft.out", "det.out"],
+            "named after their producers"
+        );
     }
 
     #[test]

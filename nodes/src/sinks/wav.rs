@@ -342,6 +342,8 @@ mod tests {
             node_id: "wav".into(),
             graph: "g".into(),
             inputs: vec![MessageKind::Samples],
+            sources: Vec::new(),
+            bus: None,
         };
         let params = Params {
             path: path.to_owned(),

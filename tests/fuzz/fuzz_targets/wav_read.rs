@@ -25,6 +25,7 @@ fuzz_target!(|data: &[u8]| {
         node_id: "wav".into(),
         graph: "fuzz".into(),
         inputs: Vec::new(),
+        sources: Vec::new(),
         bus: None,
     };
     let mut node = ReplayWavNode::build(params, &ctx).expect("valid parameters");

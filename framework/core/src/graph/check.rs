@@ -576,6 +576,11 @@ impl Checker<'_> {
             node_id: node.id.clone(),
             graph: self.spec.name.clone(),
             inputs: node.inputs.iter().map(|w| w.kind).collect(),
+            sources: node
+                .inputs
+                .iter()
+                .map(|w| format!("{}.{}", w.from_node, w.from_port))
+                .collect(),
             bus: None,
         };
         if let Err(e) = draft.info.build(node.params.clone(), &ctx) {
