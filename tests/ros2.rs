@@ -283,3 +283,74 @@ fn mistakes_are_refused_with_what_would_work() {
     );
     assert!(e.contains("rmw_zenoh") && e.contains("bridge"), "{e}");
 }
+
+#[test]
+fn change_points_reach_ros_as_the_json_sink_jsonl_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    // A step from 0 to 5 at 2 s, at 125 Hz, with a ripple.
+    let mut csv = String::from("t,x[1]\n");
+    for i in 0..500 {
+        let t = i as f64 / 125.0;
+        let level = if t < 2.0 { 0.0 } else { 5.0 };
+        csv += &format!("{t},{}\n", level + 0.1 * (i as f64 * 0.7).sin());
+    }
+    std::fs::write(dir.path().join("x.csv"), csv).unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", support::free_port());
+    let (listener, heard) = peer(&["listen", &endpoint, "0/cp/**", "std_msgs/msg/String", "1"]);
+    let jsonl = dir.path().join("cp.jsonl");
+    let g = dir.path().join("graph.toml");
+    std::fs::write(
+        &g,
+        format!(
+            r#"[graph]
+name = "cp-to-ros"
+[zenoh.default]
+connect = ["{endpoint}"]
+[nodes.src]
+kind = "replay.csv"
+path = "{}"
+[nodes.detector]
+kind = "changepoint.bocpd"
+input = "src.out"
+model = "normal_gamma"
+standardize = true
+segment_s = 0.8
+[nodes.ros]
+kind = "ros2.publish"
+topic = "/cp"
+type = "std_msgs/msg/String"
+wait_for_subscriber_s = 10
+input = "detector.out"
+[nodes.file]
+kind = "sink.jsonl"
+path = "{}"
+inputs = ["detector.out"]
+"#,
+            dir.path().join("x.csv").display(),
+            jsonl.display()
+        ),
+    )
+    .unwrap();
+    let run = output(segflow().arg("run").arg(&g));
+    assert!(run.status.success(), "{:?}", text(&run));
+    let got: Vec<serde_json::Value> = heard
+        .map(|l| serde_json::from_str(&l.unwrap()).unwrap())
+        .collect();
+    let done = listener.wait();
+    assert!(done.status.success(), "{:?}", text(&done));
+    assert_eq!(got.len(), 1, "{got:?}");
+    let written = std::fs::read_to_string(&jsonl).unwrap();
+    let first = written.lines().next().expect("a change point");
+    let sent: serde_json::Value =
+        serde_json::from_str(got[0]["msg"]["data"].as_str().unwrap()).unwrap();
+    assert_eq!(
+        sent,
+        serde_json::from_str::<serde_json::Value>(first).unwrap()
+    );
+    assert_eq!(sent["type"], "change_point");
+    assert!((sent["t"].as_f64().unwrap() - 2.0).abs() < 0.1, "{sent}");
+    assert_eq!(
+        got[0]["key"],
+        "0/cp/std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+    );
+}
