@@ -912,3 +912,175 @@ fn audio_device_captures_what_the_sound_card_delivers() {
     assert!(!result.status.success());
     assert!(stderr.contains("alsa:segflow_no_such_mic"), "{stderr}");
 }
+
+// ---------------------------------------------------------------------------------------------
+// The shipped live graphs, against the emulated devices
+
+/// `graphs/live/ft_mocap.toml` as a lab runs it, with only its device settings and output
+/// paths changed on the command line: an emulated Leptrino sensor and an emulated Motive
+/// server feed paper 000's chain, and the change points and the recording are written.
+#[test]
+fn the_live_ft_and_mocap_graph_runs_against_the_emulated_devices() {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Script {
+        samples: 500,
+        period: Duration::from_millis(4),
+        ..Script::default()
+    };
+    let sensor = Emulator::start(dir.path(), LeptrinoSensor::default(), script);
+    let frames = Script {
+        samples: 200,
+        period: Duration::from_millis(8),
+        ..Script::default()
+    };
+    let motive =
+        emulators::Motive::start(natnet::Version::new(3, 0, 0, 0), false, frames, frame_v3);
+    let (csv, mcap) = (dir.path().join("cp.csv"), dir.path().join("run.mcap"));
+    let sets = [
+        format!("ft.port={}", toml_path(&sensor.link)),
+        "ft.samples=500".into(),
+        "mocap.server=\"127.0.0.1\"".into(),
+        format!("mocap.command_port={}", motive.address.port()),
+        "mocap.interface=\"127.0.0.1\"".into(),
+        "mocap.samples=199".into(),
+        format!("sink.path={}", toml_path(&csv)),
+        format!("record.path={}", toml_path(&mcap)),
+    ];
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_segflow"));
+    cmd.current_dir(support::workspace())
+        .args(["run", "graphs/live/ft_mocap.toml"]);
+    for set in &sets {
+        cmd.arg("--set").arg(set);
+    }
+    let done = support::ChildGuard::spawn(&mut cmd).wait();
+    let (stdout, stderr) = support::text(&done);
+    assert!(done.status.success(), "{stdout}\n{stderr}");
+    let carried = |edge: &str| {
+        stderr
+            .lines()
+            .find(|l| l.trim_start().starts_with(edge))
+            .map(|l| {
+                l[l.find(edge).unwrap() + edge.len()..]
+                    .trim_start()
+                    .to_owned()
+            })
+            .unwrap_or_else(|| panic!("no line for {edge}: {stderr}"))
+    };
+    // Every sample reached the detector and the recording; nothing was dropped.
+    assert!(
+        carried("ft.out -> record.inputs").starts_with("500 samples"),
+        "{stderr}"
+    );
+    assert!(
+        carried("mocap.out -> record.inputs").starts_with("199 samples"),
+        "{stderr}"
+    );
+    assert!(
+        carried("ft.out -> ft_normalize.input").starts_with("500 samples"),
+        "{stderr}"
+    );
+    assert!(
+        carried("ft.out -> ft_normalize.input").ends_with(", 0 dropped"),
+        "{stderr}"
+    );
+    let events = carried("detector.out -> sink.input");
+    assert!(stderr.contains("record: wrote"), "{stderr}");
+    let points = std::fs::read_to_string(&csv).unwrap();
+    assert!(points.starts_with("t,index\n"), "{points}");
+    let written = points.lines().count() - 1;
+    assert!(
+        events.starts_with(&format!("{written} change points")),
+        "{events} vs {points}"
+    );
+    assert!(std::fs::metadata(&mcap).unwrap().len() > 1000);
+    assert_eq!(sensor.sent(), 500);
+}
+
+/// An FSR board of both hands: ten sensors.
+struct TwoHandBoard;
+
+impl Device for TwoHandBoard {
+    fn request(&mut self, _bytes: &[u8]) -> Vec<u8> {
+        Vec::new()
+    }
+
+    fn sample(&mut self, k: usize) -> Option<Vec<u8>> {
+        // The left hand presses for the first half, then the right.
+        let counts: Vec<u32> = (0..10)
+            .map(|i| match (i < 5, k < 100) {
+                (true, true) | (false, false) => 600 + i as u32,
+                _ => 2,
+            })
+            .collect();
+        Some(fsr::format_line(k as u32, k as u64 * 10_000, &counts).into_bytes())
+    }
+
+    fn reset(&mut self) {}
+}
+
+/// `graphs/live/tactile_audio.toml` with its device settings changed on the command line: an
+/// emulated FSR board, two emulated CyberGloves and a contact microphone played from a file
+/// (the sound card needs the `audio-device` build) feed paper 001's two stages; the segments,
+/// change points and the recording are written.
+#[test]
+fn the_live_tactile_and_audio_graph_runs_against_the_emulated_devices() {
+    let dir = tempfile::tempdir().unwrap();
+    let place = |name: &str| {
+        let d = dir.path().join(name);
+        std::fs::create_dir(&d).unwrap();
+        d
+    };
+    let script = |samples| Script {
+        samples,
+        period: Duration::from_millis(10),
+        ..Script::default()
+    };
+    let board = Emulator::start(&place("fsr"), TwoHandBoard, script(200));
+    let left = Emulator::start(&place("left"), Glove::default(), script(150));
+    let right = Emulator::start(&place("right"), Glove::default(), script(150));
+    let wav = dir.path().join("mic.wav");
+    write_tone(&wav, 8000, 16_000);
+    let out = |name: &str| dir.path().join(name);
+    let sets = [
+        format!("fsr.port={}", toml_path(&board.link)),
+        "fsr.samples=200".into(),
+        format!("left_glove.port={}", toml_path(&left.link)),
+        "left_glove.samples=150".into(),
+        format!("right_glove.port={}", toml_path(&right.link)),
+        "right_glove.samples=150".into(),
+        format!("mic.file={}", toml_path(&wav)),
+        // Stamped as a live microphone is, so that it lines up with the live sensors.
+        "mic.clock=host".into(),
+        format!("sink.path={}", toml_path(&out("cp.csv"))),
+        format!("segments.path={}", toml_path(&out("segments.csv"))),
+        format!("record.path={}", toml_path(&out("run.mcap"))),
+    ];
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_segflow"));
+    cmd.current_dir(support::workspace()).args([
+        "run",
+        "graphs/live/tactile_audio.toml",
+        "--unset",
+        "mic.device",
+    ]);
+    for set in &sets {
+        cmd.arg("--set").arg(set);
+    }
+    let done = support::ChildGuard::spawn(&mut cmd).wait();
+    let (stdout, stderr) = support::text(&done);
+    assert!(done.status.success(), "{stdout}\n{stderr}");
+    assert!(stderr.contains("record: wrote"), "{stderr}");
+    assert!(stderr.contains(" on 6 topics to "), "{stderr}");
+    // The two hands pressed one after the other: the first stage finds both contacts, and
+    // the second segments the audio inside them.
+    let segments = std::fs::read_to_string(out("segments.csv")).unwrap();
+    assert!(
+        segments.contains(",Lr/") && segments.contains(",lR/"),
+        "{segments}"
+    );
+    assert!(
+        std::fs::read_to_string(out("cp.csv"))
+            .unwrap()
+            .starts_with("t,index\n")
+    );
+    assert_eq!((board.sent(), left.sent(), right.sent()), (200, 150, 150));
+}

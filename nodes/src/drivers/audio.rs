@@ -30,6 +30,11 @@ pub struct Params {
     /// File: `recorded` (default, like a live device) or `fast`.
     #[serde(default = "default_pace")]
     pub pace: Pace,
+    /// File: its timestamps from its own clock (`file`, default: from 0, or its trial's start)
+    /// or from the host's clock when it starts (`host`, as a live microphone's are, so that
+    /// it lines up with live sensors).
+    #[serde(default)]
+    pub clock: FileClock,
     /// Frames per message, 1 to 1000000; default 1024.
     #[serde(default = "default_batch")]
     #[schemars(range(min = 1, max = 1000000))]
@@ -62,6 +67,27 @@ fn default_stream() -> String {
 }
 
 /// Where the audio comes from.
+/// Where a played file's timestamps start.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum FileClock {
+    /// The file's own clock.
+    #[default]
+    File,
+    /// The host's clock at the start.
+    Host,
+}
+
 enum Source {
     File(Box<ReplayWavNode>),
     #[cfg(feature = "audio-device")]
@@ -69,7 +95,7 @@ enum Source {
 }
 
 /// The `driver.audio` node.
-pub struct AudioNode(Source);
+pub struct AudioNode(Source, FileClock);
 
 impl NodeKind for AudioNode {
     type Params = Params;
@@ -100,9 +126,10 @@ impl NodeKind for AudioNode {
                     pace: params.pace,
                     batch: params.batch,
                 };
-                Ok(AudioNode(Source::File(Box::new(ReplayWavNode::build(
-                    replay, ctx,
-                )?))))
+                Ok(AudioNode(
+                    Source::File(Box::new(ReplayWavNode::build(replay, ctx)?)),
+                    params.clock,
+                ))
             }
             (Some(device), None) => device_source(device, &params, ctx),
         }
@@ -143,15 +170,21 @@ fn device_source(
         stream: params.stream.clone(),
         node: ctx.node_id.clone(),
     };
-    Ok(AudioNode(Source::Device(Box::new(capture::Capture::new(
-        settings,
-    )))))
+    Ok(AudioNode(
+        Source::Device(Box::new(capture::Capture::new(settings))),
+        FileClock::File,
+    ))
 }
 
 impl Node for AudioNode {
     fn start(&mut self, out: &mut Outputs) -> Result<(), NodeError> {
         match &mut self.0 {
-            Source::File(f) => f.start(out),
+            Source::File(f) => {
+                if self.1 == FileClock::Host {
+                    f.start_at(segflow::message::ns_to_seconds(segflow::message::now_ns()));
+                }
+                f.start(out)
+            }
             #[cfg(feature = "audio-device")]
             Source::Device(d) => d.start(),
         }

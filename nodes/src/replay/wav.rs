@@ -56,7 +56,7 @@ pub struct ReplayWavNode {
 const OUT: usize = 0;
 
 /// The latest (and earliest) start time, in seconds, a recording may have.
-const MAX_START_S: f64 = 1e9;
+const MAX_START_S: f64 = 4e9;
 
 impl NodeKind for ReplayWavNode {
     type Params = Params;
@@ -96,6 +96,12 @@ impl NodeKind for ReplayWavNode {
 }
 
 impl ReplayWavNode {
+    /// Stamps the file from `start_s` on (seconds), whatever its parameters say: a file
+    /// played as if live is stamped on the host's clock.
+    pub fn start_at(&mut self, start_s: f64) {
+        self.params.start_s = Some(start_s);
+    }
+
     /// The start time: the parameter, else the trial's `trial.toml`, else 0.
     fn start_s(&self) -> anyhow::Result<f64> {
         if let Some(start) = self.params.start_s {
@@ -179,7 +185,8 @@ impl Node for ReplayWavNode {
             .collect::<Vec<_>>()
             .into();
         let start_s = self.start_s()?;
-        // Nanoseconds on an i64 reach ±292 years; a start beyond ±1e9 s is a mistake.
+        // Nanoseconds on an i64 reach ±292 years; host-clock times (seconds since 1970) are
+        // below 4e9 until 2096, and a start beyond that is a mistake.
         if start_s.abs() > MAX_START_S {
             anyhow::bail!(
                 "{}: a start time of {start_s:e} s is out of range; expected a time within ±{MAX_START_S:e} s (start_s, or the trial's trial.toml)",
