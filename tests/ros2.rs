@@ -33,6 +33,19 @@ fn peer(
     (child, lines)
 }
 
+/// What a listening peer decoded, one JSON object per message; it must have exited cleanly.
+fn messages_heard(
+    listener: ChildGuard,
+    lines: std::io::Lines<std::io::BufReader<std::process::ChildStdout>>,
+) -> Vec<serde_json::Value> {
+    let got = lines
+        .map(|l| serde_json::from_str(&l.unwrap()).unwrap())
+        .collect();
+    let done = listener.wait();
+    assert!(done.status.success(), "{:?}", text(&done));
+    got
+}
+
 fn segflow() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
     c.current_dir(support::workspace()).env_remove("RUST_LOG");
@@ -206,11 +219,7 @@ input = "src.out"
         )),
         "{stderr}"
     );
-    let got: Vec<serde_json::Value> = heard
-        .map(|l| serde_json::from_str(&l.unwrap()).unwrap())
-        .collect();
-    let done = listener.wait();
-    assert!(done.status.success(), "{:?}", text(&done));
+    let got = messages_heard(listener, heard);
     assert_eq!(got.len(), 10, "{got:?}");
     for (i, m) in got.iter().enumerate() {
         assert_eq!(
@@ -333,11 +342,7 @@ inputs = ["detector.out"]
     .unwrap();
     let run = output(segflow().arg("run").arg(&g));
     assert!(run.status.success(), "{:?}", text(&run));
-    let got: Vec<serde_json::Value> = heard
-        .map(|l| serde_json::from_str(&l.unwrap()).unwrap())
-        .collect();
-    let done = listener.wait();
-    assert!(done.status.success(), "{:?}", text(&done));
+    let got = messages_heard(listener, heard);
     assert_eq!(got.len(), 1, "{got:?}");
     let written = std::fs::read_to_string(&jsonl).unwrap();
     let first = written.lines().next().expect("a change point");

@@ -512,7 +512,7 @@ fn topic_command(action: TopicAction, registry: &Registry) -> Result<(), CliErro
         let result = match action {
             TopicAction::List { .. } => {
                 tokio::time::sleep(timeout / 2).await;
-                let alive = alive_nodes(&session, &checked.name, timeout).await?;
+                let alive = status::alive_nodes(&session, &checked.name, timeout).await?;
                 println!("graph `{}`:", checked.name);
                 print!("{}", topic::describe(&topics, |n| alive.contains(n)));
                 Ok(())
@@ -597,7 +597,10 @@ async fn say_if_idle(
 ) -> anyhow::Result<()> {
     tokio::time::sleep(timeout / 2).await;
     let node = topic.name.split('.').next().unwrap_or_default();
-    if !alive_nodes(session, graph, timeout).await?.contains(node) {
+    if !status::alive_nodes(session, graph, timeout)
+        .await?
+        .contains(node)
+    {
         eprintln!(
             "`{node}` of graph `{graph}` is not running (or not reachable from here); \
              waiting for it"
@@ -621,29 +624,6 @@ async fn next_or_stop(
         arrived = tap.next(until) => arrived,
         _ = tokio::signal::ctrl_c() => None,
     }
-}
-
-/// The ids of the nodes of `graph` whose liveliness tokens answer within `timeout`.
-async fn alive_nodes(
-    session: &zenoh::Session,
-    graph: &str,
-    timeout: std::time::Duration,
-) -> anyhow::Result<std::collections::BTreeSet<String>> {
-    let replies = session
-        .liveliness()
-        .get(crate::peers::tokens_of(graph, "*"))
-        .timeout(timeout)
-        .await
-        .map_err(|e| anyhow::anyhow!("liveliness query failed: {e}"))?;
-    let mut alive = std::collections::BTreeSet::new();
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result()
-            && let Some((node, _)) = crate::peers::parse_token(graph, sample.key_expr().as_str())
-        {
-            alive.insert(node.to_owned());
-        }
-    }
-    Ok(alive)
 }
 
 /// The first Ctrl-C, SIGTERM or SIGHUP (what `timeout`, systemd, `docker stop` and a closed

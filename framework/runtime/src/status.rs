@@ -73,20 +73,10 @@ pub async fn look(
         .map_err(|e| anyhow::anyhow!("cannot open a Zenoh session: {e}"))?;
     // Give the links a moment to come up before asking.
     tokio::time::sleep(timeout / 2).await;
-    let replies = session
-        .liveliness()
-        .get(tokens_of(graph, "*"))
-        .timeout(timeout)
-        .await
-        .map_err(|e| anyhow::anyhow!("liveliness query failed: {e}"))?;
-    let mut seen = Seen::default();
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result()
-            && let Some((node, _)) = parse_token(graph, sample.key_expr().as_str())
-        {
-            seen.alive.insert(node.to_owned());
-        }
-    }
+    let mut seen = Seen {
+        alive: alive_nodes(&session, graph, timeout).await?,
+        machines: Vec::new(),
+    };
     let first = ask(&session, graph, timeout).await?;
     tokio::time::sleep(interval).await;
     let mut second = ask(&session, graph, timeout).await?;
@@ -99,6 +89,29 @@ pub async fn look(
     }
     let _ = session.close().await;
     Ok(seen)
+}
+
+/// The ids of the nodes of `graph` whose liveliness tokens answer within `timeout`.
+pub(crate) async fn alive_nodes(
+    session: &zenoh::Session,
+    graph: &str,
+    timeout: Duration,
+) -> anyhow::Result<BTreeSet<String>> {
+    let replies = session
+        .liveliness()
+        .get(tokens_of(graph, "*"))
+        .timeout(timeout)
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness query failed: {e}"))?;
+    let mut alive = BTreeSet::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result()
+            && let Some((node, _)) = parse_token(graph, sample.key_expr().as_str())
+        {
+            alive.insert(node.to_owned());
+        }
+    }
+    Ok(alive)
 }
 
 /// Every runtime's answer, by machine.
