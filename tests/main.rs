@@ -18,3 +18,4 @@ mod signal;
 mod structure;
 mod support;
 mod topics;
+mod view;

@@ -41,6 +41,11 @@ impl ChildGuard {
         self.0.as_mut().and_then(|c| c.stdout.take())
     }
 
+    /// Its standard error, to read while it runs (it is then no longer collected at the end).
+    pub fn take_stderr(&mut self) -> Option<std::process::ChildStderr> {
+        self.0.as_mut().and_then(|c| c.stderr.take())
+    }
+
     /// The process id.
     pub fn id(&self) -> u32 {
         self.0.as_ref().map(Child::id).unwrap_or(0)

@@ -59,6 +59,7 @@ pub fn registry() -> Registry {
         .register::<sinks::csv::SinkCsvNode>()
         .register::<sinks::jsonl::SinkJsonlNode>()
         .register::<sinks::mcap::SinkMcapNode>()
+        .register::<sinks::foxglove::SinkFoxgloveNode>()
         .register::<sinks::wav::SinkWavNode>()
         .register::<sinks::console::SinkConsoleNode>();
     r

@@ -1,6 +1,6 @@
 //! The `segflow` command: the runtime's commands (`run`, `check`, `nodes`, `graph`, `status`)
 //! over a registry of node kinds, plus the commands that work on datasets (`stats`,
-//! `simulate`, `eval`, `tune`) and their reports, `record` and `recover` for MCAP recordings,
+//! `simulate`, `eval`, `tune`) and their reports, `record` and `recover` for MCAP recordings, `view` for Foxglove,
 //! and `certs` for mutual TLS between machines.
 //!
 //! A program that adds its own kinds gets the whole command with [`main`]: its `eval` and
@@ -29,6 +29,7 @@ pub fn main(registry: Registry) -> ExitCode {
             commands::eval(),
             commands::tune(),
             record::record(),
+            record::view(),
             record::recover(),
             certs::certs(),
         ],

@@ -1,5 +1,6 @@
-//! `segflow record GRAPH --out run.mcap`: runs a graph with one `sink.mcap` node added that
-//! records the chosen edges (default every output port), so the graph file stays as it is; and
+//! `segflow record GRAPH --out run.mcap` and `segflow view GRAPH`: run a graph with one sink
+//! added that takes the chosen edges (default every output port), so the graph file stays as it
+//! is: `sink.mcap` to record them, `sink.foxglove` to serve them live to Foxglove; and
 //! `segflow recover`, which makes a complete file of a recording whose recorder was killed.
 
 use std::collections::BTreeMap;
@@ -11,19 +12,16 @@ use segflow::graph::{self, NodeSpec, Override, check::Graph};
 use segflow_runtime::cli::{CliError, GraphArgs, Tool, tokio_runtime, watch_stop_signals};
 use segflow_runtime::runtime::{self, LocalEdges, RunOptions, StopSignal};
 
-/// Runs a graph and records its edges into one MCAP file.
+/// What `record` and `view` share: the graph, the edges taken and how the graph runs.
 #[derive(Debug, Args)]
-struct RecordArgs {
+struct TapArgs {
     #[command(flatten)]
     graph: GraphArgs,
-    /// The MCAP file to write (written as OUT.partial, renamed when the run ends).
-    #[arg(long)]
-    out: PathBuf,
-    /// The edges to record, as the producers' NODE.PORT, comma-separated (`--edges
+    /// The edges to take, as the producers' NODE.PORT, comma-separated (`--edges
     /// ft.out,detector.out`); default every output port of the graph, consumed or not.
     #[arg(long, value_delimiter = ',', value_name = "NODE.PORT,...")]
     edges: Vec<String>,
-    /// Run only the nodes placed on this machine (the recorder runs there too); `*` runs the
+    /// Run only the nodes placed on this machine (the added sink runs there too); `*` runs the
     /// whole graph in this process.
     #[arg(long, default_value = graph::DEFAULT_MACHINE)]
     machine: String,
@@ -38,6 +36,16 @@ struct RecordArgs {
     json: bool,
 }
 
+/// Runs a graph and records its edges into one MCAP file.
+#[derive(Debug, Args)]
+struct RecordArgs {
+    #[command(flatten)]
+    tap: TapArgs,
+    /// The MCAP file to write (written as OUT.partial, renamed when the run ends).
+    #[arg(long)]
+    out: PathBuf,
+}
+
 /// `segflow record GRAPH --out run.mcap [--edges node.port,...]`.
 pub fn record() -> Tool {
     let command = RecordArgs::augment_args(clap::Command::new("record").about(
@@ -46,6 +54,30 @@ pub fn record() -> Tool {
     Tool {
         command,
         run: run_record,
+    }
+}
+
+/// Runs a graph and serves its edges live to the Foxglove app.
+#[derive(Debug, Args)]
+struct ViewArgs {
+    #[command(flatten)]
+    tap: TapArgs,
+    /// The address to serve on; `0.0.0.0` opens the view to the network.
+    #[arg(long, default_value = "127.0.0.1")]
+    host: String,
+    /// The TCP port (8765 is Foxglove's default); 0 lets the system choose one.
+    #[arg(long, default_value_t = 8765)]
+    port: u16,
+}
+
+/// `segflow view GRAPH [--port 8765] [--edges node.port,...]`.
+pub fn view() -> Tool {
+    let command = ViewArgs::augment_args(clap::Command::new("view").about(
+        "Run a graph and serve its edges (default all) live to Foxglove over a WebSocket, without editing the graph",
+    ));
+    Tool {
+        command,
+        run: run_view,
     }
 }
 
@@ -139,8 +171,79 @@ fn metadata(
     ]))
 }
 
+/// The sink a command adds to the graph, wired to every taken edge.
+struct Tap {
+    /// Its kind.
+    kind: &'static str,
+    /// Its id, or with `_2`, `_3`… the first such id the graph leaves free.
+    id: &'static str,
+    /// Its parameters, but for `inputs`.
+    fields: toml::Table,
+    /// How each edge is queued for it.
+    queue_size: usize,
+    queue_policy: &'static str,
+}
+
+/// What a [`Tap`] is made from: the graph as the user wrote it and as checked.
+struct Tapped<'a> {
+    args: &'a GraphArgs,
+    text: &'a str,
+    checked: &'a Graph,
+    overrides: &'a [Override],
+    edges: &'a [String],
+}
+
 fn run_record(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), CliError> {
     let args = RecordArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
+    run_tapped(&args.tap, registry, |graph| {
+        let metadata = metadata(graph.args, graph.text, graph.checked, graph.overrides)?;
+        let topics = graph.edges.iter().cloned().map(toml::Value::from);
+        Ok(Tap {
+            kind: "sink.mcap",
+            id: "record",
+            fields: toml::Table::from_iter([
+                (
+                    "path".to_owned(),
+                    toml::Value::from(args.out.display().to_string()),
+                ),
+                ("topics".to_owned(), toml::Value::Array(topics.collect())),
+                (
+                    "metadata".to_owned(),
+                    toml::Value::try_from(metadata).map_err(anyhow::Error::from)?,
+                ),
+            ]),
+            // A recorder loses nothing: the producer waits for it rather than drop.
+            queue_size: 1024,
+            queue_policy: "block",
+        })
+    })
+}
+
+fn run_view(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), CliError> {
+    let args = ViewArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
+    run_tapped(&args.tap, registry, |graph| {
+        let topics = graph.edges.iter().cloned().map(toml::Value::from);
+        Ok(Tap {
+            kind: "sink.foxglove",
+            id: "view",
+            fields: toml::Table::from_iter([
+                ("host".to_owned(), toml::Value::from(args.host.clone())),
+                ("port".to_owned(), toml::Value::from(i64::from(args.port))),
+                ("topics".to_owned(), toml::Value::Array(topics.collect())),
+            ]),
+            // A viewer never holds the graph back: a busy view drops its oldest messages.
+            queue_size: 4096,
+            queue_policy: "drop_oldest",
+        })
+    })
+}
+
+/// Runs the graph of `args` with the sink `tap` makes wired to the chosen edges.
+fn run_tapped(
+    args: &TapArgs,
+    registry: &Registry,
+    tap: impl FnOnce(&Tapped) -> Result<Tap, CliError>,
+) -> Result<(), CliError> {
     let original = args.graph.load(registry)?;
     let edges = chosen_edges(&original, &args.edges)?;
     let overrides = overrides(&args.graph)?;
@@ -161,55 +264,53 @@ fn run_record(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), Cli
     let name = args.graph.graph.display().to_string();
     let mut parsed =
         graph::spec::parse_with(&name, &text, &overrides, includes).map_err(CliError::Graph)?;
+    let tap = tap(&Tapped {
+        args: &args.graph,
+        text: &text,
+        checked: &original,
+        overrides: &overrides,
+        edges: &edges,
+    })?;
     let id = (1..)
         .map(|i| match i {
-            1 => "record".to_owned(),
-            i => format!("record_{i}"),
+            1 => tap.id.to_owned(),
+            i => format!("{}_{i}", tap.id),
         })
         .find(|id| parsed.spec.nodes.iter().all(|n| &n.id != id))
         .expect("some id is free");
     let wire = |edge: &String| {
-        // A recorder loses nothing: the producer waits for it rather than drop.
         toml::Value::Table(toml::Table::from_iter([
             ("from".to_owned(), toml::Value::from(edge.clone())),
-            ("queue_size".to_owned(), toml::Value::from(1024)),
-            ("queue_policy".to_owned(), toml::Value::from("block")),
+            (
+                "queue_size".to_owned(),
+                toml::Value::from(tap.queue_size as i64),
+            ),
+            (
+                "queue_policy".to_owned(),
+                toml::Value::from(tap.queue_policy),
+            ),
         ]))
     };
-    let metadata = metadata(&args.graph, &text, &original, &overrides)?;
-    let fields = toml::Table::from_iter([
-        (
-            "path".to_owned(),
-            toml::Value::from(args.out.display().to_string()),
-        ),
-        (
-            "inputs".to_owned(),
-            toml::Value::Array(edges.iter().map(wire).collect()),
-        ),
-        (
-            "topics".to_owned(),
-            toml::Value::Array(edges.iter().cloned().map(toml::Value::from).collect()),
-        ),
-        (
-            "metadata".to_owned(),
-            toml::Value::try_from(metadata).map_err(anyhow::Error::from)?,
-        ),
-    ]);
+    let mut fields = tap.fields;
+    fields.insert(
+        "inputs".to_owned(),
+        toml::Value::Array(edges.iter().map(wire).collect()),
+    );
     let machine = match args.machine.as_str() {
         graph::DEFAULT_MACHINE | runtime::ALL_MACHINES => None,
         m => Some(m.to_owned()),
     };
     parsed.spec.nodes.push(NodeSpec {
-        id: id.clone(),
-        kind: "sink.mcap".into(),
+        id,
+        kind: tap.kind.into(),
         machine,
         fields,
         swapped: None,
     });
-    let recording = graph::check::check_with(parsed, registry, links).map_err(CliError::Graph)?;
-    let deployment = graph::plan::plan(&recording);
+    let tapped = graph::check::check_with(parsed, registry, links).map_err(CliError::Graph)?;
+    let deployment = graph::plan::plan(&tapped);
     let options = RunOptions {
-        machine: args.machine,
+        machine: args.machine.clone(),
         zenoh_config: args.graph.zenoh_config.clone(),
         stop: StopSignal::new(),
         local_edges: args.local_edges,

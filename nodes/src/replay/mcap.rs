@@ -15,10 +15,10 @@ use segflow::prelude::*;
 use serde::de::{self, DeserializeSeed, Deserializer, MapAccess, Visitor};
 
 use super::{Pace, Pacer};
-use crate::sinks::mcap::{
-    BodyKind, EDGES_RECORD, META_BODY, META_CHANNELS, META_EDGE, META_STREAM, check_magic,
-    message_kind,
+use crate::sinks::json_channels::{
+    BodyKind, META_BODY, META_CHANNELS, META_EDGE, META_STREAM, message_kind,
 };
+use crate::sinks::mcap::{EDGES_RECORD, check_magic};
 
 /// Parameters of `replay.mcap`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
@@ -551,7 +551,8 @@ impl Node for ReplayMcapNode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sinks::mcap::{META_KIND, write_options};
+    use crate::sinks::json_channels::META_KIND;
+    use crate::sinks::mcap::write_options;
     use std::collections::BTreeMap;
 
     /// A file with `segflow.edges` naming `x.out`, one channel with `metadata`, and one

@@ -2,32 +2,27 @@
 //! `replay.mcap` plays back: one channel per input edge, JSON messages with a JSON Schema per
 //! channel, zstd-compressed chunks.
 //!
-//! The layout (also what `replay.mcap` reads back):
+//! The layout (also what `replay.mcap` reads back) is the JSON layout of
+//! [`super::json_channels`], plus:
 //! - a metadata record `segflow.edges` maps every input's topic to its message kind, so an
 //!   edge that carried nothing is still a port of the replay;
-//! - each sample is one message on the edge's topic, `{"t": seconds, "<channel>": value, ...}`,
-//!   logged at its timestamp (exact ns), published at the batch's receive time, its sequence
-//!   the batch's sequence number (the rows of one batch share it, so the replay sends the same
-//!   batches);
-//! - each event is one message on the edge's topic with its fields and its exact times in ns;
-//! - gaps go on `<topic>/gaps`, `{"from", "to", "from_ns", "to_ns", "reason"}`;
-//! - channel metadata: `segflow.edge` (the topic), `segflow.kind` (the edge's message kind),
-//!   `segflow.body` (what the messages are), `segflow.stream` (the stream name) and, for
-//!   samples, `segflow.channels` (a JSON list of `{"name", "unit"}`).
+//! - a sample is logged at its timestamp (exact ns) and published at its batch's receive time;
+//!   the rows of one batch share its sequence number, so the replay sends the same batches.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{BufWriter, Read};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use mcap::records::MessageHeader;
-use segflow::message::{Body, Channel, now_ns};
 use segflow::prelude::*;
-use serde_json::{Value, json};
 
+use super::json_channels::{ChannelSink, ChannelSpec, JsonChannels, JsonMessage, input_topics};
 use super::{PartialFile, seconds};
+
+/// The metadata record that lists every recorded edge: topic → message kind.
+pub const EDGES_RECORD: &str = "segflow.edges";
 
 /// Parameters of `sink.mcap`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
@@ -57,122 +52,28 @@ fn default_chunk_kib() -> u64 {
     1024
 }
 
-/// The metadata record that lists every recorded edge: topic → message kind.
-pub const EDGES_RECORD: &str = "segflow.edges";
-/// Channel metadata: the edge's topic.
-pub const META_EDGE: &str = "segflow.edge";
-/// Channel metadata: the edge's message kind (`samples`, `change_points`, …).
-pub const META_KIND: &str = "segflow.kind";
-/// Channel metadata: what each message is (`samples`, `change_point`, `segment`,
-/// `cluster_label`, `gap`).
-pub const META_BODY: &str = "segflow.body";
-/// Channel metadata: the stream name of the messages.
-pub const META_STREAM: &str = "segflow.stream";
-/// Channel metadata of sample channels: a JSON list of `{"name", "unit"}`, in stream order.
-pub const META_CHANNELS: &str = "segflow.channels";
-/// The topic suffix of an edge's gaps.
-pub const GAPS_SUFFIX: &str = "/gaps";
-
 /// The longest a written message waits in an open chunk: a killed run loses at most this.
 const FLUSH_EVERY: Duration = Duration::from_secs(1);
-
-/// What one MCAP channel carries, as `replay.mcap` needs to know it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BodyKind {
-    /// One sample per message.
-    Samples,
-    /// Change points.
-    ChangePoint,
-    /// Segments.
-    Segment,
-    /// Cluster labels.
-    ClusterLabel,
-    /// Gaps.
-    Gap,
-}
-
-impl BodyKind {
-    /// The name in channel metadata.
-    pub fn name(self) -> &'static str {
-        match self {
-            BodyKind::Samples => "samples",
-            BodyKind::ChangePoint => "change_point",
-            BodyKind::Segment => "segment",
-            BodyKind::ClusterLabel => "cluster_label",
-            BodyKind::Gap => "gap",
-        }
-    }
-
-    /// The kind named `name` in channel metadata.
-    pub fn from_name(name: &str) -> Option<Self> {
-        [
-            BodyKind::Samples,
-            BodyKind::ChangePoint,
-            BodyKind::Segment,
-            BodyKind::ClusterLabel,
-            BodyKind::Gap,
-        ]
-        .into_iter()
-        .find(|k| k.name() == name)
-    }
-
-    fn of(body: &Body) -> Option<Self> {
-        Some(match body {
-            Body::Samples(_) => BodyKind::Samples,
-            Body::ChangePoint(_) => BodyKind::ChangePoint,
-            Body::Segment(_) => BodyKind::Segment,
-            Body::ClusterLabel(_) => BodyKind::ClusterLabel,
-            Body::Gap(_) => BodyKind::Gap,
-            Body::EndOfStream => return None,
-        })
-    }
-}
-
-/// The message kind named `name` (as `segflow.edges` and `segflow.kind` write it).
-pub fn message_kind(name: &str) -> Option<MessageKind> {
-    [
-        MessageKind::Samples,
-        MessageKind::ChangePoints,
-        MessageKind::Segments,
-        MessageKind::ClusterLabels,
-    ]
-    .into_iter()
-    .find(|k| k.name() == name)
-}
-
-/// An MCAP channel written already: its id, and for samples the JSON keys of its channels.
-struct Written {
-    input: usize,
-    body: BodyKind,
-    stream: String,
-    channels: Option<Arc<[Channel]>>,
-    id: u16,
-    /// `,"fx":` for each channel, escaped once.
-    keys: Vec<String>,
-}
 
 /// The open file.
 struct Recording {
     target: PartialFile,
     writer: mcap::Writer<BufWriter<File>>,
     last_flush: Instant,
+    messages: u64,
 }
 
 /// The `sink.mcap` node.
 pub struct SinkMcapNode {
     path: PathBuf,
-    topics: Vec<String>,
-    kinds: Vec<MessageKind>,
+    channels: JsonChannels<u16>,
     metadata: BTreeMap<String, BTreeMap<String, String>>,
     chunk_bytes: u64,
     recording: Option<Recording>,
     /// Where the file ended up, once closed.
     closed: Option<PartialFile>,
-    written: Vec<Written>,
-    /// The last channel used by each input, to skip the search for the next batch.
-    last: Vec<Option<usize>>,
+    /// Messages in the closed file.
     messages: u64,
-    line: String,
 }
 
 impl NodeKind for SinkMcapNode {
@@ -193,39 +94,7 @@ impl NodeKind for SinkMcapNode {
                 "must name the MCAP file to write",
             ));
         }
-        let topics = match params.topics {
-            Some(topics) => {
-                if topics.len() != ctx.inputs.len() {
-                    return Err(ParamError::field(
-                        "topics",
-                        format!(
-                            "names {} topics for {} wired inputs; give one per input, in wiring order",
-                            topics.len(),
-                            ctx.inputs.len()
-                        ),
-                    ));
-                }
-                topics
-            }
-            None if ctx.sources.len() == ctx.inputs.len() => ctx.sources.clone(),
-            None => (0..ctx.inputs.len()).map(|i| format!("input{i}")).collect(),
-        };
-        for (i, topic) in topics.iter().enumerate() {
-            if !is_topic(topic) {
-                return Err(ParamError::field(
-                    "topics",
-                    format!(
-                        "topic `{topic}` is not one: use letters, digits, `_`, `-` and `.` (e.g. `ft.out`)"
-                    ),
-                ));
-            }
-            if topics[..i].contains(topic) {
-                return Err(ParamError::field(
-                    "topics",
-                    format!("topic `{topic}` is given twice; each input needs its own"),
-                ));
-            }
-        }
+        let topics = input_topics(params.topics, ctx)?;
         if params.metadata.contains_key(EDGES_RECORD) {
             return Err(ParamError::field(
                 "metadata",
@@ -233,27 +102,19 @@ impl NodeKind for SinkMcapNode {
             ));
         }
         Ok(SinkMcapNode {
+            channels: JsonChannels::new(
+                topics,
+                ctx.inputs.clone(),
+                params.path.display().to_string(),
+            ),
             path: params.path,
-            last: vec![None; topics.len()],
-            topics,
-            kinds: ctx.inputs.clone(),
             metadata: params.metadata,
             chunk_bytes: params.chunk_kib << 10,
             recording: None,
             closed: None,
-            written: Vec::new(),
             messages: 0,
-            line: String::new(),
         })
     }
-}
-
-/// Whether `topic` is usable as a topic and as a `replay.mcap` port: `[A-Za-z0-9_.-]+`.
-pub fn is_topic(topic: &str) -> bool {
-    !topic.is_empty()
-        && topic
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
 }
 
 /// The options every segflow MCAP file is written with: zstd chunks of about 1 MiB,
@@ -265,270 +126,46 @@ pub fn write_options() -> mcap::WriteOptions {
         .library(concat!("segflow ", env!("CARGO_PKG_VERSION")))
 }
 
-/// A value as JSON: a number, `null` for NaN, `"inf"` or `"-inf"` for infinities.
-fn push_number(out: &mut String, v: f64) {
-    use std::fmt::Write as _;
-    if v.is_nan() {
-        out.push_str("null");
-    } else if v.is_infinite() {
-        out.push_str(if v > 0.0 { "\"inf\"" } else { "\"-inf\"" });
-    } else {
-        // Debug is the shortest text that reads back to the same bits, with an exponent
-        // for very large or small values: valid JSON either way.
-        let _ = write!(out, "{v:?}");
+impl ChannelSink for Recording {
+    type Channel = u16;
+
+    fn open(&mut self, spec: &ChannelSpec) -> Result<u16, NodeError> {
+        let partial = self.target.partial().display().to_string();
+        let in_file = |e: mcap::McapError| anyhow::anyhow!("writing {partial}: {e}");
+        let schema_id = self
+            .writer
+            .add_schema(&spec.schema_name, "jsonschema", spec.schema.as_bytes())
+            .map_err(in_file)?;
+        self.writer
+            .add_channel(schema_id, &spec.topic, "json", &spec.metadata)
+            .map_err(in_file)
     }
-}
 
-fn number(v: f64) -> Value {
-    let mut text = String::new();
-    push_number(&mut text, v);
-    serde_json::from_str(&text).unwrap_or(Value::Null)
-}
-
-/// Seconds as a JSON number, exact to the ns.
-fn secs(t_ns: i64) -> Value {
-    serde_json::from_str(&seconds(t_ns)).unwrap_or(Value::Null)
-}
-
-/// The description of a value field in a schema.
-fn value_doc(what: &str) -> Value {
-    json!({
-        "type": ["number", "string", "null"],
-        "description": format!("{what}; null when missing (NaN), \"inf\" or \"-inf\" when infinite"),
-    })
-}
-
-/// The JSON Schema of one channel's messages.
-fn schema(body: BodyKind, stream: &str, channels: Option<&[Channel]>) -> Value {
-    let typed = |ty: &str, doc: &str| json!({ "type": ty, "description": doc });
-    let time = |doc: &str| typed("number", &format!("{doc}, seconds"));
-    // A span's two times, in seconds and exactly in ns: `start`, `end`, `start_ns`, `end_ns`.
-    let span = |(from, to): (&str, &str), (first, last): (&str, &str)| {
-        vec![
-            (from.to_owned(), time(first)),
-            (to.to_owned(), time(last)),
-            (
-                format!("{from}_ns"),
-                typed("integer", &format!("{first}, exact ns")),
-            ),
-            (
-                format!("{to}_ns"),
-                typed("integer", &format!("{last}, exact ns")),
-            ),
-        ]
-    };
-    let (title, mut properties): (&str, Vec<(String, Value)>) = match body {
-        BodyKind::Samples => (
-            "samples",
-            vec![(
-                "t".to_owned(),
-                time("time of the sample on the stream's clock (also the log time)"),
-            )],
-        ),
-        BodyKind::ChangePoint => (
-            "change points",
-            vec![
-                ("t".to_owned(), time("time of the change")),
-                (
-                    "t_ns".to_owned(),
-                    typed("integer", "time of the change, exact ns"),
-                ),
-            ],
-        ),
-        BodyKind::Segment => (
-            "segments",
-            span(
-                ("start", "end"),
-                ("time of the first sample", "time of the last sample"),
-            ),
-        ),
-        BodyKind::ClusterLabel => (
-            "cluster labels",
-            span(
-                ("start", "end"),
-                (
-                    "time of the segment's first sample",
-                    "time of the segment's last sample",
-                ),
-            ),
-        ),
-        BodyKind::Gap => (
-            "gaps",
-            span(
-                ("from", "to"),
-                ("last time before the hole", "first time after the hole"),
-            ),
-        ),
-    };
-    let fields: Vec<(&str, Value)> = match body {
-        BodyKind::Samples => Vec::new(),
-        BodyKind::ChangePoint => vec![
-            (
-                "index",
-                typed("integer", "index of the first sample of the new segment"),
-            ),
-            ("score", value_doc("detector score")),
-            ("probability", value_doc("posterior probability")),
-        ],
-        BodyKind::Segment => vec![
-            ("start_index", typed("integer", "index of the first sample")),
-            (
-                "end_index",
-                typed("integer", "index one past the last sample"),
-            ),
-            ("label", typed("string", "model or label")),
-        ],
-        BodyKind::ClusterLabel => vec![
-            ("cluster", typed("integer", "cluster number, -1 for noise")),
-            ("label", typed("string", "the cluster's name")),
-        ],
-        BodyKind::Gap => vec![("reason", typed("string", "why"))],
-    };
-    properties.extend(fields.into_iter().map(|(k, v)| (k.to_owned(), v)));
-    for c in channels.unwrap_or_default() {
-        let what = match c.unit.is_empty() {
-            true => c.name.clone(),
-            false => format!("{} in {}", c.name, c.unit),
+    fn write(&mut self, &channel_id: &u16, message: &JsonMessage) -> Result<(), NodeError> {
+        let Ok(log_time) = u64::try_from(message.time_ns) else {
+            anyhow::bail!(
+                "{}: stream `{}` on topic `{}` has a message at t = {} s; MCAP log times cannot be negative",
+                self.target.partial().display(),
+                message.stream,
+                message.topic,
+                seconds(message.time_ns)
+            );
         };
-        properties.push((c.name.clone(), value_doc(&what)));
-    }
-    let required: Vec<&String> = properties.iter().map(|(k, _)| k).collect();
-    json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": format!("{title} of stream `{stream}`"),
-        "type": "object",
-        "properties": properties.iter().cloned().collect::<serde_json::Map<_, _>>(),
-        "required": required,
-    })
-}
-
-/// The JSON of one event, and the time it is logged at.
-fn event_json(body: &Body) -> (Value, i64) {
-    match body {
-        Body::ChangePoint(c) => (
-            json!({ "t": secs(c.t_ns), "t_ns": c.t_ns, "index": c.index,
-                    "score": number(c.score), "probability": number(c.probability) }),
-            c.t_ns,
-        ),
-        Body::Segment(s) => (
-            json!({ "start": secs(s.start_ns), "end": secs(s.end_ns),
-                    "start_ns": s.start_ns, "end_ns": s.end_ns,
-                    "start_index": s.start_index, "end_index": s.end_index, "label": s.label }),
-            s.start_ns,
-        ),
-        Body::ClusterLabel(c) => (
-            json!({ "start": secs(c.start_ns), "end": secs(c.end_ns),
-                    "start_ns": c.start_ns, "end_ns": c.end_ns,
-                    "cluster": c.cluster, "label": c.label }),
-            c.start_ns,
-        ),
-        Body::Gap(g) => (
-            json!({ "from": secs(g.from_ns), "to": secs(g.to_ns),
-                    "from_ns": g.from_ns, "to_ns": g.to_ns, "reason": g.reason }),
-            g.from_ns,
-        ),
-        Body::Samples(_) | Body::EndOfStream => (Value::Null, 0),
+        let header = MessageHeader {
+            channel_id,
+            sequence: message.sequence,
+            log_time,
+            publish_time: message.publish_ns.max(0) as u64,
+        };
+        self.writer
+            .write_to_known_channel(&header, message.json)
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", self.target.partial().display()))?;
+        self.messages += 1;
+        Ok(())
     }
 }
 
 impl SinkMcapNode {
-    /// The channel for a message of `body` on `input`, added to the file on first use.
-    fn channel(
-        &mut self,
-        input: usize,
-        body: BodyKind,
-        stream: &str,
-        channels: Option<&Arc<[Channel]>>,
-    ) -> Result<usize, NodeError> {
-        let same = |w: &Written| {
-            w.input == input
-                && w.body == body
-                && w.stream == stream
-                && match (&w.channels, channels) {
-                    (Some(a), Some(b)) => Arc::ptr_eq(a, b) || a == b,
-                    (None, None) => true,
-                    _ => false,
-                }
-        };
-        if let Some(i) = self.last[input].filter(|&i| same(&self.written[i])) {
-            return Ok(i);
-        }
-        if let Some(i) = self.written.iter().position(same) {
-            self.last[input] = Some(i);
-            return Ok(i);
-        }
-        let topic = &self.topics[input];
-        let mut keys = Vec::new();
-        if let Some(channels) = channels {
-            for (j, c) in channels.iter().enumerate() {
-                if c.name == "t" || channels[..j].iter().any(|o| o.name == c.name) {
-                    anyhow::bail!(
-                        "{}: stream `{stream}` on topic `{topic}` has {} channel named `{}`; MCAP messages need one field per channel name (rename with stream.select)",
-                        self.path.display(),
-                        if c.name == "t" { "a" } else { "a second" },
-                        c.name
-                    );
-                }
-                keys.push(format!(",{}:", Value::from(c.name.clone())));
-            }
-        }
-        let topic_name = match body {
-            BodyKind::Gap => format!("{topic}{GAPS_SUFFIX}"),
-            _ => topic.clone(),
-        };
-        let mut metadata = BTreeMap::from([
-            (META_EDGE.to_owned(), topic.clone()),
-            (META_KIND.to_owned(), self.kinds[input].name().to_owned()),
-            (META_BODY.to_owned(), body.name().to_owned()),
-            (META_STREAM.to_owned(), stream.to_owned()),
-        ]);
-        if let Some(channels) = channels {
-            let list: Vec<Value> = channels
-                .iter()
-                .map(|c| json!({ "name": c.name, "unit": c.unit }))
-                .collect();
-            metadata.insert(META_CHANNELS.to_owned(), Value::from(list).to_string());
-        }
-        let schema = schema(body, stream, channels.map(|c| &c[..]));
-        let recording = self.recording.as_mut().expect("started");
-        let partial = recording.target.partial().display().to_string();
-        let in_file = |e: mcap::McapError| anyhow::anyhow!("writing {partial}: {e}");
-        let schema_id = recording
-            .writer
-            .add_schema(
-                &format!("segflow.{}:{topic_name}", body.name()),
-                "jsonschema",
-                schema.to_string().as_bytes(),
-            )
-            .map_err(in_file)?;
-        let id = recording
-            .writer
-            .add_channel(schema_id, &topic_name, "json", &metadata)
-            .map_err(in_file)?;
-        self.written.push(Written {
-            input,
-            body,
-            stream: stream.to_owned(),
-            channels: channels.cloned(),
-            id,
-            keys,
-        });
-        self.last[input] = Some(self.written.len() - 1);
-        Ok(self.written.len() - 1)
-    }
-
-    fn write(&mut self, header: &MessageHeader, data: &[u8]) -> Result<(), NodeError> {
-        let recording = self.recording.as_mut().expect("started");
-        recording
-            .writer
-            .write_to_known_channel(header, data)
-            .map_err(|e| {
-                anyhow::anyhow!("writing {}: {e}", recording.target.partial().display())
-            })?;
-        self.messages += 1;
-        Ok(())
-    }
-
     /// Finishes the file (summary and footer: complete and readable) and hands it to `place`.
     fn close(
         &mut self,
@@ -537,6 +174,7 @@ impl SinkMcapNode {
         let Some(Recording {
             mut target,
             mut writer,
+            messages,
             ..
         }) = self.recording.take()
         else {
@@ -552,6 +190,7 @@ impl SinkMcapNode {
             .map_err(|e| anyhow::anyhow!("writing {partial}: {}", e.error()))?;
         place(&mut target, &file)?;
         self.closed = Some(target);
+        self.messages = messages;
         Ok(())
     }
 }
@@ -566,9 +205,10 @@ impl Node for SinkMcapNode {
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(in_file)?;
         let edges = self
-            .topics
+            .channels
+            .topics()
             .iter()
-            .zip(&self.kinds)
+            .zip(self.channels.kinds())
             .map(|(t, k)| (t.clone(), k.name().to_owned()))
             .collect();
         let records =
@@ -582,62 +222,14 @@ impl Node for SinkMcapNode {
             target,
             writer,
             last_flush: Instant::now(),
+            messages: 0,
         });
         Ok(())
     }
 
     fn process(&mut self, input: usize, msg: Message, _out: &mut Outputs) -> Result<(), NodeError> {
-        let Some(body) = BodyKind::of(&msg.body) else {
-            return Ok(());
-        };
-        let sequence = msg.seq as u32;
-        match &msg.body {
-            Body::Samples(s) => {
-                let ch = self.channel(input, body, &msg.stream, Some(&s.channels))?;
-                let id = self.written[ch].id;
-                let publish_time = s.recv_time_ns.max(0) as u64;
-                let mut line = std::mem::take(&mut self.line);
-                for (t, row) in s.rows() {
-                    let Ok(log_time) = u64::try_from(t) else {
-                        anyhow::bail!(
-                            "{}: stream `{}` on topic `{}` has a sample at t = {} s; MCAP log times cannot be negative",
-                            self.path.display(),
-                            msg.stream,
-                            self.topics[input],
-                            seconds(t)
-                        );
-                    };
-                    line.clear();
-                    line.push_str("{\"t\":");
-                    line.push_str(&seconds(t));
-                    for (key, v) in self.written[ch].keys.iter().zip(row) {
-                        line.push_str(key);
-                        push_number(&mut line, *v);
-                    }
-                    line.push('}');
-                    let header = MessageHeader {
-                        channel_id: id,
-                        sequence,
-                        log_time,
-                        publish_time,
-                    };
-                    self.write(&header, line.as_bytes())?;
-                }
-                self.line = line;
-            }
-            event => {
-                let ch = self.channel(input, body, &msg.stream, None)?;
-                let (json, t) = event_json(event);
-                let header = MessageHeader {
-                    channel_id: self.written[ch].id,
-                    sequence,
-                    log_time: t.max(0) as u64,
-                    publish_time: now_ns().max(0) as u64,
-                };
-                self.write(&header, json.to_string().as_bytes())?;
-            }
-        }
         let recording = self.recording.as_mut().expect("started");
+        self.channels.encode(recording, input, &msg)?;
         if recording.last_flush.elapsed() > FLUSH_EVERY {
             // Ends the chunk: everything so far is readable even if the process is killed.
             recording.writer.flush().map_err(|e| {
@@ -657,15 +249,14 @@ impl Node for SinkMcapNode {
     }
 
     fn summary(&self) -> Option<String> {
-        let place = match (&self.closed, &self.recording) {
-            (Some(target), _) => target.place(),
-            (None, Some(r)) => r.target.place(),
-            (None, None) => self.path.display().to_string(),
+        let (place, messages) = match (&self.closed, &self.recording) {
+            (Some(target), _) => (target.place(), self.messages),
+            (None, Some(r)) => (r.target.place(), r.messages),
+            (None, None) => (self.path.display().to_string(), 0),
         };
         Some(format!(
-            "wrote {} messages on {} topics to {place}",
-            self.messages,
-            self.topics.len()
+            "wrote {messages} messages on {} topics to {place}",
+            self.channels.topics().len()
         ))
     }
 }
@@ -838,41 +429,17 @@ mod tests {
         assert!(err(&["ft.out", "ft.out"]).1.contains("given twice"));
         assert!(err(&["ft.out", "a b"]).1.contains("is not one"));
         let node = SinkMcapNode::build(params(path, None), &ctx).unwrap();
-        assert_eq!(node.topics, ["input0", "input1"]);
+        assert_eq!(node.channels.topics(), ["input0", "input1"]);
         let wired = BuildContext {
             sources: vec!["ft.out".into(), "det.out".into()],
             ..ctx
         };
         let node = SinkMcapNode::build(params(path, None), &wired).unwrap();
         assert_eq!(
-            node.topics,
+            node.channels.topics(),
             ["ft.out", "det.out"],
             "named after their producers"
         );
-    }
-
-    #[test]
-    fn numbers_are_json_and_read_back_to_the_same_bits() {
-        for v in [
-            0.1,
-            -0.0,
-            1e-300,
-            1e300,
-            1.0 / 3.0,
-            f64::MIN_POSITIVE,
-            123456789.0,
-        ] {
-            let mut text = String::new();
-            push_number(&mut text, v);
-            let back: f64 = serde_json::from_str(&text).unwrap();
-            assert_eq!(back.to_bits(), v.to_bits(), "{text}");
-        }
-        let mut text = String::new();
-        for v in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-            push_number(&mut text, v);
-            text.push(' ');
-        }
-        assert_eq!(text, "null \"inf\" \"-inf\" ");
     }
 
     /// The error of a started sink given one sample on `channels` at `t_ns`.
@@ -906,7 +473,7 @@ mod tests {
     fn a_negative_sample_time_is_refused() {
         let err = refusal(&[Channel::new("x", "")], -1_500_000_000);
         assert!(
-            err.contains("a sample at t = -1.5 s; MCAP log times cannot be negative"),
+            err.contains("a message at t = -1.5 s; MCAP log times cannot be negative"),
             "{err}"
         );
     }

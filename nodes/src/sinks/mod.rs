@@ -2,6 +2,8 @@
 
 pub mod console;
 pub mod csv;
+pub mod foxglove;
+pub mod json_channels;
 pub mod jsonl;
 pub mod mcap;
 pub mod wav;

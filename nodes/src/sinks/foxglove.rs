@@ -1,0 +1,295 @@
+//! `sink.foxglove`: a Foxglove WebSocket server that publishes every input while the graph
+//! runs, with the channels and JSON Schemas `sink.mcap` records (the layout of
+//! [`super::json_channels`]), so the Foxglove app shows a running graph as it shows a recording.
+//!
+//! Log times: a message is logged at its own time on the stream's clock, shifted once for the
+//! whole node so that the first message served is logged when it arrived. Streams on one clock stay
+//! aligned (a change point sits on the force it was found in), and a replay at recorded pace
+//! plays on the viewer's clock.
+
+use std::sync::Arc;
+
+use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use segflow::message::now_ns;
+use segflow::prelude::*;
+
+use super::json_channels::{ChannelSink, ChannelSpec, JsonChannels, JsonMessage, input_topics};
+
+/// Parameters of `sink.foxglove`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    /// The address to listen on: `127.0.0.1` (default) serves this computer only; `0.0.0.0`
+    /// serves the network (anyone who reaches the port sees the data).
+    #[serde(default = "default_host")]
+    pub host: String,
+    /// The TCP port; default 8765, Foxglove's; 0 lets the system choose one (printed at
+    /// start).
+    #[serde(default = "default_port")]
+    pub port: u16,
+    /// The topic of each input, in wiring order (letters, digits, `_`, `-` and `.`); default
+    /// the producer's `node.port`.
+    #[serde(default)]
+    pub topics: Option<Vec<String>>,
+    /// Messages queued for each viewer, 1 to 1048576; when a slow viewer's queue is full its
+    /// oldest messages are dropped (the graph never waits for a viewer). Default 65536.
+    #[serde(default = "default_backlog")]
+    #[schemars(range(min = 1, max = 1_048_576))]
+    pub backlog: usize,
+}
+
+fn default_host() -> String {
+    "127.0.0.1".into()
+}
+
+fn default_port() -> u16 {
+    8765
+}
+
+fn default_backlog() -> usize {
+    1 << 16
+}
+
+/// The running server and the shift of its log times.
+struct Serving {
+    context: Arc<Context>,
+    server: foxglove::WebSocketServerHandle,
+    address: String,
+    /// Added to a message's time to make its log time; set by the first message.
+    shift_ns: Option<i64>,
+    sent: u64,
+}
+
+/// The `sink.foxglove` node.
+pub struct SinkFoxgloveNode {
+    name: String,
+    host: String,
+    port: u16,
+    backlog: usize,
+    channels: JsonChannels<Arc<RawChannel>>,
+    serving: Option<Serving>,
+    /// The address served and the messages sent, once stopped.
+    served: Option<(String, u64)>,
+}
+
+impl NodeKind for SinkFoxgloveNode {
+    type Params = Params;
+    const KIND: &'static str = "sink.foxglove";
+    const SUMMARY: &'static str = "Serves every input (any message kind) live to the Foxglove app over a WebSocket, one channel per edge, as sink.mcap records them.";
+    const INPUTS: &'static [InputPort] = &[InputPort::list(
+        "inputs",
+        &[],
+        "any streams and events, one Foxglove topic each",
+    )];
+    const OUTPUTS: &'static [OutputPort] = &[];
+
+    fn build(params: Params, ctx: &BuildContext) -> Result<Self, ParamError> {
+        if params.host.trim().is_empty() {
+            return Err(ParamError::field(
+                "host",
+                "must name the address to listen on, e.g. \"127.0.0.1\"",
+            ));
+        }
+        if !(1..=1_048_576).contains(&params.backlog) {
+            return Err(ParamError::field(
+                "backlog",
+                format!(
+                    "must be from 1 to 1048576 messages, found {}",
+                    params.backlog
+                ),
+            ));
+        }
+        let topics = input_topics(params.topics, ctx)?;
+        let target = format!("{} ({})", ctx.node_id, Self::KIND);
+        Ok(SinkFoxgloveNode {
+            name: format!("segflow {}", ctx.graph),
+            host: params.host,
+            port: params.port,
+            backlog: params.backlog,
+            channels: JsonChannels::new(topics, ctx.inputs.clone(), target),
+            serving: None,
+            served: None,
+        })
+    }
+}
+
+impl SinkFoxgloveNode {
+    /// The address viewers connect to, once started: `ws://HOST:PORT`.
+    pub fn address(&self) -> Option<&str> {
+        self.serving.as_ref().map(|s| s.address.as_str())
+    }
+
+    fn stop(&mut self) {
+        if let Some(serving) = self.serving.take() {
+            // Closes every viewer's connection and waits for the server's tasks to end.
+            serving.server.stop().wait_blocking();
+            drop(serving.context);
+            self.served = Some((serving.address, serving.sent));
+        }
+    }
+}
+
+impl ChannelSink for Serving {
+    type Channel = Arc<RawChannel>;
+
+    fn open(&mut self, spec: &ChannelSpec) -> Result<Arc<RawChannel>, NodeError> {
+        ChannelBuilder::new(&spec.topic)
+            .context(&self.context)
+            .message_encoding("json")
+            .schema(Schema::new(
+                &spec.schema_name,
+                "jsonschema",
+                spec.schema.clone().into_bytes(),
+            ))
+            .metadata(spec.metadata.clone())
+            .build_raw()
+            .map_err(|e| anyhow::anyhow!("cannot open Foxglove channel `{}`: {e}", spec.topic))
+    }
+
+    fn wants(&self, channel: &Arc<RawChannel>) -> bool {
+        // Nobody subscribed: no JSON is made.
+        channel.has_sinks()
+    }
+
+    fn write(&mut self, channel: &Arc<RawChannel>, message: &JsonMessage) -> Result<(), NodeError> {
+        let shift = *self
+            .shift_ns
+            .get_or_insert_with(|| now_ns().saturating_sub(message.time_ns));
+        let log_time = message.time_ns.saturating_add(shift).max(0) as u64;
+        channel.log_with_meta(
+            message.json,
+            PartialMetadata {
+                log_time: Some(log_time),
+            },
+        );
+        self.sent += 1;
+        Ok(())
+    }
+}
+
+impl Node for SinkFoxgloveNode {
+    fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        let context = Context::new();
+        let server = WebSocketServer::new()
+            .name(self.name.clone())
+            .bind(self.host.clone(), self.port)
+            .message_backlog_size(self.backlog)
+            .context(&context)
+            .start_blocking()
+            .map_err(|e| {
+                anyhow::anyhow!(
+                    "cannot serve the Foxglove view on {}:{}: {e}",
+                    self.host,
+                    self.port
+                )
+            })?;
+        let address = format!("ws://{}:{}", self.host, server.port());
+        // The one thing a user must know to connect: printed, whatever the log level.
+        eprintln!("Foxglove view on {address} (in Foxglove: Open connection, Foxglove WebSocket)");
+        self.serving = Some(Serving {
+            context,
+            server,
+            address,
+            shift_ns: None,
+            sent: 0,
+        });
+        Ok(())
+    }
+
+    fn process(&mut self, input: usize, msg: Message, _out: &mut Outputs) -> Result<(), NodeError> {
+        let serving = self.serving.as_mut().expect("started");
+        self.channels.encode(serving, input, &msg)
+    }
+
+    fn finish(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        self.stop();
+        Ok(())
+    }
+
+    fn abandon(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
+        self.stop();
+        Ok(())
+    }
+
+    fn summary(&self) -> Option<String> {
+        let (address, sent) = match (&self.serving, &self.served) {
+            (Some(s), _) => (s.address.as_str(), s.sent),
+            (None, Some((address, sent))) => (address.as_str(), *sent),
+            (None, None) => return None,
+        };
+        Some(format!(
+            "served {sent} messages on {} topics at {address}",
+            self.channels.topics().len()
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn build(params: &str) -> Result<SinkFoxgloveNode, ParamError> {
+        let ctx = BuildContext {
+            node_id: "view".into(),
+            graph: "g".into(),
+            inputs: vec![MessageKind::Samples],
+            sources: vec!["ft.out".into()],
+            bus: None,
+        };
+        SinkFoxgloveNode::build(toml::from_str(params).unwrap(), &ctx)
+    }
+
+    fn refusal(params: &str) -> (String, String) {
+        let e = build(params).err().expect("refused");
+        (e.field.unwrap_or_default(), e.message)
+    }
+
+    #[test]
+    fn an_empty_host_or_a_backlog_out_of_range_is_refused() {
+        let (field, message) = refusal("host = \" \"");
+        assert_eq!(field, "host");
+        assert!(message.contains("127.0.0.1"), "{message}");
+        for backlog in [0, 1_048_577] {
+            let (field, message) = refusal(&format!("backlog = {backlog}"));
+            assert_eq!(field, "backlog");
+            assert!(message.contains(&format!("found {backlog}")), "{message}");
+        }
+        let (field, message) = refusal("topics = [\"a\", \"b\"]");
+        assert_eq!(field, "topics");
+        assert!(message.contains("2 topics for 1 wired inputs"), "{message}");
+    }
+
+    #[test]
+    fn an_address_that_cannot_be_served_is_named() {
+        let mut node = build("host = \"no.such.host.invalid\"\nport = 0").unwrap();
+        let mut out = Outputs::collecting(SinkFoxgloveNode::OUTPUTS);
+        let err = node.start(&mut out).unwrap_err().to_string();
+        assert!(
+            err.contains("cannot serve the Foxglove view on no.such.host.invalid:0"),
+            "{err}"
+        );
+        assert_eq!(node.summary(), None, "nothing was served");
+    }
+
+    #[test]
+    fn a_view_nobody_watches_encodes_nothing_and_stops_cleanly() {
+        let mut node = build("port = 0").unwrap();
+        let mut out = Outputs::collecting(SinkFoxgloveNode::OUTPUTS);
+        node.start(&mut out).unwrap();
+        let address = node.address().unwrap().to_owned();
+        assert!(address.starts_with("ws://127.0.0.1:"), "{address}");
+        let samples = Samples {
+            recv_time_ns: 0,
+            channels: vec![Channel::new("fx", "N")].into(),
+            timestamps_ns: vec![0, 1_000_000],
+            values: vec![1.0, 2.0],
+        };
+        node.process(0, Message::new("ft", Body::Samples(samples)), &mut out)
+            .unwrap();
+        node.finish(&mut out).unwrap();
+        assert_eq!(
+            node.summary().unwrap(),
+            format!("served 0 messages on 1 topics at {address}")
+        );
+    }
+}

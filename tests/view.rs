@@ -1,0 +1,326 @@
+//! The live view: `segflow view` serves a running graph to Foxglove over a WebSocket. A client
+//! speaks the Foxglove WebSocket protocol as the app does: it reads the advertised channels,
+//! subscribes to one and checks the messages against what the graph wrote to a file.
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use tungstenite::client::IntoClientRequest;
+use tungstenite::stream::MaybeTlsStream;
+use tungstenite::{Message, WebSocket};
+
+use crate::support::{self, ChildGuard, text};
+
+/// The subprotocol the Foxglove app asks for.
+const SUBPROTOCOL: &str = "foxglove.sdk.v1";
+
+/// The shipped demo trial at recorded pace through a low-pass filter (also written to
+/// `lpf.csv`), a derivative and BOCPD (to `changes.jsonl`).
+fn paced_graph(dir: &Path) -> PathBuf {
+    let path = dir.join("view.toml");
+    let text = format!(
+        r#"
+[graph]
+name = "view-test"
+
+[nodes.ft]
+kind = "replay.csv"
+path = "{ft}"
+pace = "recorded"
+
+[nodes.lpf]
+kind = "signal.lowpass"
+cutoff_hz = 8.0
+input = "ft.out"
+
+[nodes.derivative]
+kind = "signal.derivative"
+input = "lpf.out"
+
+[nodes.detector]
+kind = "changepoint.bocpd"
+input = "derivative.out"
+model = "normal_gamma"
+segment_s = 0.8
+standardize = true
+
+[nodes.written]
+kind = "sink.csv"
+path = "{csv}"
+input = "lpf.out"
+
+[nodes.changes]
+kind = "sink.jsonl"
+path = "{jsonl}"
+inputs = ["detector.out"]
+"#,
+        ft = support::workspace()
+            .join("data/demo/peg_in_hole/trial01/ft.csv")
+            .display(),
+        csv = dir.join("lpf.csv").display(),
+        jsonl = dir.join("changes.jsonl").display(),
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// `segflow view` started; its stderr lines as they come.
+fn start_view(args: &[&str]) -> (ChildGuard, mpsc::Receiver<String>) {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_segflow"));
+    cmd.current_dir(support::workspace())
+        .env_remove("RUST_LOG")
+        .arg("view")
+        .args(args);
+    let mut child = ChildGuard::spawn(&mut cmd);
+    let stderr = child.take_stderr().expect("piped");
+    let (lines, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if lines.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    (child, rx)
+}
+
+/// The address the view printed, and every line before it.
+fn served_address(lines: &mpsc::Receiver<String>) -> (String, Vec<String>) {
+    let mut seen = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+        let Ok(line) = lines.recv_timeout(left) else {
+            break;
+        };
+        if let Some(rest) = line.strip_prefix("Foxglove view on ") {
+            let address = rest.split_whitespace().next().unwrap_or_default();
+            return (address.to_owned(), seen);
+        }
+        seen.push(line);
+    }
+    panic!("the view printed no address:\n{}", seen.join("\n"));
+}
+
+/// A client connected as the Foxglove app connects.
+fn connect(address: &str) -> WebSocket<MaybeTlsStream<TcpStream>> {
+    let mut request = address.into_client_request().unwrap();
+    request
+        .headers_mut()
+        .insert("Sec-WebSocket-Protocol", SUBPROTOCOL.parse().unwrap());
+    let (ws, response) = tungstenite::connect(request).expect("the view accepts a client");
+    assert_eq!(
+        response.headers().get("Sec-WebSocket-Protocol").unwrap(),
+        SUBPROTOCOL
+    );
+    if let MaybeTlsStream::Plain(stream) = ws.get_ref() {
+        stream
+            .set_read_timeout(Some(Duration::from_secs(20)))
+            .unwrap();
+    }
+    ws
+}
+
+/// A message the view sent on a subscription: its id, log time and JSON.
+struct Data {
+    subscription: u32,
+    log_time: u64,
+    json: Value,
+}
+
+/// Parses a binary `messageData` frame: opcode 1, subscription id, log time, payload.
+fn message_data(bytes: &[u8]) -> Data {
+    assert_eq!(bytes[0], 1, "a messageData frame");
+    Data {
+        subscription: u32::from_le_bytes(bytes[1..5].try_into().unwrap()),
+        log_time: u64::from_le_bytes(bytes[5..13].try_into().unwrap()),
+        json: serde_json::from_slice(&bytes[13..]).expect("the payload is JSON"),
+    }
+}
+
+/// The rows of a CSV file written by sink.csv, by their `t` text.
+fn rows_by_time(path: &Path) -> BTreeMap<String, Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|line| {
+            let mut cells = line.split(',');
+            let t = cells.next().unwrap().to_owned();
+            (t, cells.map(|c| c.parse().unwrap()).collect())
+        })
+        .collect()
+}
+
+#[test]
+fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let graph = paced_graph(dir.path());
+    let (child, lines) = start_view(&[graph.to_str().unwrap(), "--port", "0"]);
+    let (address, _) = served_address(&lines);
+    assert!(address.starts_with("ws://127.0.0.1:"), "{address}");
+    let mut ws = connect(&address);
+
+    // Channels are advertised as their first messages come: wait for the three streams.
+    let mut info = None;
+    let mut channels: BTreeMap<String, Value> = BTreeMap::new();
+    let streams = ["ft.out", "lpf.out", "derivative.out"];
+    while !streams.iter().all(|s| channels.contains_key(*s)) {
+        let Message::Text(text) = ws.read().expect("the view keeps talking") else {
+            continue;
+        };
+        let msg: Value = serde_json::from_str(&text).unwrap();
+        match msg["op"].as_str() {
+            Some("serverInfo") => info = Some(msg),
+            Some("advertise") => {
+                for c in msg["channels"].as_array().unwrap() {
+                    channels.insert(c["topic"].as_str().unwrap().to_owned(), c.clone());
+                }
+            }
+            _ => {}
+        }
+    }
+    let info = info.expect("serverInfo comes first");
+    assert_eq!(info["name"], "segflow view-test");
+
+    let lpf = &channels["lpf.out"];
+    assert_eq!(lpf["encoding"], "json");
+    assert_eq!(lpf["schemaEncoding"], "jsonschema");
+    assert_eq!(lpf["schemaName"], "segflow.samples:lpf.out");
+    let schema: Value = serde_json::from_str(lpf["schema"].as_str().unwrap()).unwrap();
+    let properties = schema["properties"].as_object().unwrap();
+    let keys: Vec<&str> = properties.keys().map(String::as_str).collect();
+    for key in ["t", "fx", "fy", "fz", "mx", "my", "mz"] {
+        assert!(keys.contains(&key), "{key} in {keys:?}");
+    }
+    assert!(
+        properties["fx"]["description"]
+            .as_str()
+            .unwrap()
+            .contains("in N"),
+        "{schema}"
+    );
+
+    let subscribe = |ws: &mut WebSocket<_>, subscription: u32, channel: &Value| {
+        let request = serde_json::json!({
+            "op": "subscribe",
+            "subscriptions": [{ "id": subscription, "channelId": channel["id"] }],
+        });
+        ws.send(Message::text(request.to_string())).unwrap();
+    };
+    subscribe(&mut ws, 7, lpf);
+    // The filtered forces on 7; the change points on 8, once their channel is advertised.
+    let (mut received, mut changes) = (Vec::new(), Vec::new());
+    while received.len() < 50 || changes.is_empty() {
+        match ws.read().expect("the view sends what it is subscribed to") {
+            Message::Binary(bytes) => match message_data(&bytes) {
+                data if data.subscription == 7 => received.push(data),
+                data => changes.push(data),
+            },
+            Message::Text(text) => {
+                let msg: Value = serde_json::from_str(&text).unwrap();
+                let advertised = msg["channels"].as_array().into_iter().flatten();
+                for c in advertised.filter(|c| c["topic"] == "detector.out") {
+                    assert_eq!(c["schemaName"], "segflow.change_point:detector.out");
+                    subscribe(&mut ws, 8, c);
+                }
+            }
+            Message::Close(_) => break,
+            _ => {}
+        }
+    }
+    assert!(
+        received.len() >= 50 && !changes.is_empty(),
+        "only {} samples and {} change points before the view closed",
+        received.len(),
+        changes.len()
+    );
+    ws.close(None).ok();
+    drop(ws);
+
+    let out = child.wait();
+    // The rest of stderr, read by the thread until the process closed it.
+    let stderr = lines.iter().collect::<Vec<_>>().join("\n");
+    assert!(out.status.success(), "{stderr}");
+    let served: u64 = stderr
+        .split("served ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("the summary names what was served:\n{stderr}"));
+    assert!(served >= received.len() as u64, "{served}: {stderr}");
+
+    // Every message is a row the graph wrote, value for value, in order of time.
+    let written = rows_by_time(&dir.path().join("lpf.csv"));
+    let names = ["fx", "fy", "fz", "mx", "my", "mz"];
+    let mut last_t = f64::NEG_INFINITY;
+    let mut last_log = 0;
+    for data in &received {
+        assert_eq!(data.subscription, 7);
+        let t = data.json["t"].as_f64().unwrap();
+        let row = written
+            .iter()
+            .find(|(time, _)| time.parse::<f64>().unwrap() == t)
+            .map(|(_, row)| row)
+            .unwrap_or_else(|| panic!("t = {t} was not written"));
+        for (name, value) in names.iter().zip(row) {
+            assert_eq!(data.json[name].as_f64().unwrap(), *value, "{name} at {t}");
+        }
+        assert!(t > last_t && data.log_time > last_log, "in order");
+        (last_t, last_log) = (t, data.log_time);
+    }
+    // Log times keep the samples' spacing: 8 ms at 125 Hz.
+    let (first, last) = (&received[0], &received[received.len() - 1]);
+    let span_t = last.json["t"].as_f64().unwrap() - first.json["t"].as_f64().unwrap();
+    let span_log = (last.log_time - first.log_time) as f64 * 1e-9;
+    assert!(
+        (span_t - span_log).abs() < 1e-6,
+        "{span_t} s vs {span_log} s"
+    );
+
+    // The change points are those the graph wrote, logged at their times on the same clock.
+    let written: Vec<Value> = std::fs::read_to_string(dir.path().join("changes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    for change in &changes {
+        assert_eq!(change.subscription, 8);
+        let c = &change.json;
+        assert!(
+            written.iter().any(|w| w["index"] == c["index"]
+                && w["t"].as_f64() == c["t"].as_f64()
+                && w["score"].as_f64() == c["score"].as_f64()),
+            "{c} was not written"
+        );
+        let t_ns = c["t_ns"].as_i64().unwrap();
+        let shift =
+            first.log_time as i64 - (first.json["t"].as_f64().unwrap() * 1e9).round() as i64;
+        assert_eq!(change.log_time as i64, t_ns + shift, "{c}");
+    }
+}
+
+#[test]
+fn a_port_in_use_is_refused_with_the_address() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port().to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let graph = paced_graph(dir.path());
+    let out = support::output(
+        Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .args(["view", graph.to_str().unwrap(), "--port", &port])
+            .env_remove("RUST_LOG"),
+    );
+    let (_, stderr) = text(&out);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains(&format!(
+            "cannot serve the Foxglove view on 127.0.0.1:{port}"
+        )),
+        "{stderr}"
+    );
+}
