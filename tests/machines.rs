@@ -307,6 +307,64 @@ fn a_peer_that_never_comes_is_named_with_the_endpoints_tried() {
 }
 
 #[test]
+fn record_on_one_machine_takes_its_own_edges_and_names_the_machine_of_another() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_input(dir.path(), 3000);
+    graph(dir.path(), &input, ["a", "b", "b"], "fast");
+    let g = dir.path().join("graph.toml");
+    let recording = dir.path().join("b.mcap");
+
+    // An edge produced on a is not b's to take: a runs the graph without the recorder.
+    let out = output(
+        segflow()
+            .arg("record")
+            .arg(&g)
+            .args(["--machine", "b", "--edges", "src.out", "--out"])
+            .arg(dir.path().join("refused.mcap")),
+    );
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(
+            "`src.out` is produced on machine `a`, not `b`; take it there (`--machine a`)"
+        ),
+        "{stderr}"
+    );
+
+    // b records what its own nodes produce (lpf.out, fed from a); a runs as usual.
+    let recorder = ChildGuard::spawn(
+        segflow()
+            .arg("record")
+            .arg(&g)
+            .args(["--machine", "b", "--out"])
+            .arg(&recording),
+    );
+    let producer = run_machine(&g, "a");
+    for (m, child) in [("b", recorder), ("a", producer)] {
+        let out = child.wait();
+        assert!(out.status.success(), "machine {m}: {:?}", text(&out));
+    }
+
+    // Played back, the recording is what b's sink wrote, bit for bit.
+    let replayed = dir.path().join("replayed.csv");
+    let replay = dir.path().join("replay.toml");
+    std::fs::write(
+        &replay,
+        format!(
+            "[nodes.rec]\nkind = \"replay.mcap\"\npath = \"{}\"\n[nodes.out]\nkind = \"sink.csv\"\npath = \"{}\"\ninput = \"rec.lpf.out\"\n",
+            recording.display(),
+            replayed.display()
+        ),
+    )
+    .unwrap();
+    let out = output(segflow().arg("run").arg(&replay));
+    assert!(out.status.success(), "{:?}", text(&out));
+    let (filtered, _) = outputs(dir.path());
+    assert_eq!(filtered.lines().count(), 3001);
+    assert_eq!(std::fs::read_to_string(&replayed).unwrap(), filtered);
+}
+
+#[test]
 fn status_lists_every_node_alive_or_missing_and_each_edges_rate() {
     let dir = tempfile::tempdir().unwrap();
     let input = write_input(dir.path(), 20_000);

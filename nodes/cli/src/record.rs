@@ -86,19 +86,48 @@ fn overrides(args: &GraphArgs) -> Result<Vec<Override>, CliError> {
     Override::from_args(&args.set_file, &args.unset, &args.set).map_err(CliError::Usage)
 }
 
-/// The producers' `node.port` to record: `wanted`, checked against `graph`, or every output.
-fn chosen_edges(graph: &Graph, wanted: &[String]) -> Result<Vec<String>, CliError> {
-    let all: Vec<String> = graph
+/// The producers' `node.port` to take: `wanted`, checked against `graph`, or every output of
+/// the nodes that run here. With `--machine NAME` only the outputs of NAME's nodes can be
+/// taken: the other machines run the graph without the added sink, so their producers would
+/// not wait for it.
+fn chosen_edges(graph: &Graph, machine: &str, wanted: &[String]) -> Result<Vec<String>, CliError> {
+    let machine_of = |n: &segflow::graph::check::CheckedNode| {
+        n.machine
+            .clone()
+            .unwrap_or_else(|| graph::DEFAULT_MACHINE.to_owned())
+    };
+    let here = |n: &segflow::graph::check::CheckedNode| {
+        machine == runtime::ALL_MACHINES || machine_of(n) == machine
+    };
+    if !graph.nodes.iter().any(here) {
+        let mut machines: Vec<String> = graph.nodes.iter().map(machine_of).collect();
+        machines.sort();
+        machines.dedup();
+        return Err(CliError::Usage(format!(
+            "--machine `{machine}` runs no node of the graph (its machines: {})",
+            machines.join(", ")
+        )));
+    }
+    let edges_of = |n: &segflow::graph::check::CheckedNode| {
+        n.outputs
+            .iter()
+            .map(|o| format!("{}.{}", n.id, o.port))
+            .collect::<Vec<_>>()
+    };
+    let all: Vec<String> = graph.nodes.iter().flat_map(edges_of).collect();
+    let local: Vec<String> = graph
         .nodes
         .iter()
-        .flat_map(|n| {
-            n.outputs
-                .iter()
-                .map(move |o| format!("{}.{}", n.id, o.port))
-        })
+        .filter(|n| here(n))
+        .flat_map(edges_of)
         .collect();
     if wanted.is_empty() {
-        return Ok(all);
+        if local.is_empty() {
+            return Err(CliError::Usage(format!(
+                "the nodes of machine `{machine}` have no outputs to take; run the command on a machine whose nodes produce them"
+            )));
+        }
+        return Ok(local);
     }
     let mut chosen = Vec::new();
     for edge in wanted {
@@ -133,6 +162,13 @@ fn chosen_edges(graph: &Graph, wanted: &[String]) -> Result<Vec<String>, CliErro
             return Err(CliError::Usage(format!(
                 "--edges: `{edge}` {problem}{hint} (the graph's edges: {})",
                 all.join(", ")
+            )));
+        }
+        if !local.iter().any(|l| l == edge) {
+            let (node, _) = edge.split_once('.').expect("an edge of the graph");
+            let producer = graph.node(node).map(machine_of).unwrap_or_default();
+            return Err(CliError::Usage(format!(
+                "--edges: `{edge}` is produced on machine `{producer}`, not `{machine}`; take it there (`--machine {producer}`), or add the sink to the graph file with `machine = \"{machine}\"` so that every machine knows it"
             )));
         }
         chosen.push(edge.to_owned());
@@ -245,7 +281,7 @@ fn run_tapped(
     tap: impl FnOnce(&Tapped) -> Result<Tap, CliError>,
 ) -> Result<(), CliError> {
     let original = args.graph.load(registry)?;
-    let edges = chosen_edges(&original, &args.edges)?;
+    let edges = chosen_edges(&original, &args.machine, &args.edges)?;
     let overrides = overrides(&args.graph)?;
     let text = segflow::files::read_text(&args.graph.graph).map_err(|e| {
         CliError::Usage(format!(
