@@ -213,6 +213,12 @@ fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_writt
         ws.send(Message::text(request.to_string())).unwrap();
     };
     subscribe(&mut ws, 7, lpf);
+    let detector = "detector.out";
+    let change_schema = "segflow.change_point:detector.out";
+    if let Some(c) = channels.get(detector) {
+        assert_eq!(c["schemaName"], change_schema);
+        subscribe(&mut ws, 8, c);
+    }
     // The filtered forces on 7; the change points on 8, once their channel is advertised.
     let (mut received, mut changes) = (Vec::new(), Vec::new());
     while received.len() < 50 || changes.is_empty() {
@@ -224,8 +230,8 @@ fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_writt
             Message::Text(text) => {
                 let msg: Value = serde_json::from_str(&text).unwrap();
                 let advertised = msg["channels"].as_array().into_iter().flatten();
-                for c in advertised.filter(|c| c["topic"] == "detector.out") {
-                    assert_eq!(c["schemaName"], "segflow.change_point:detector.out");
+                for c in advertised.filter(|c| c["topic"] == detector) {
+                    assert_eq!(c["schemaName"], change_schema);
                     subscribe(&mut ws, 8, c);
                 }
             }
@@ -291,13 +297,16 @@ fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_writt
     for change in &changes {
         assert_eq!(change.subscription, 8);
         let c = &change.json;
+        let t_ns = c["t_ns"].as_i64().unwrap();
+        // sink.jsonl writes seconds as a float; the view has the exact ns as well.
+        let at = |w: &Value| (w["t"].as_f64().unwrap() * 1e9).round() as i64;
         assert!(
             written.iter().any(|w| w["index"] == c["index"]
-                && w["t"].as_f64() == c["t"].as_f64()
-                && w["score"].as_f64() == c["score"].as_f64()),
+                && at(w) == t_ns
+                && w["score"].as_f64() == c["score"].as_f64()
+                && w["probability"].as_f64() == c["probability"].as_f64()),
             "{c} was not written"
         );
-        let t_ns = c["t_ns"].as_i64().unwrap();
         let shift =
             first.log_time as i64 - (first.json["t"].as_f64().unwrap() * 1e9).round() as i64;
         assert_eq!(change.log_time as i64, t_ns + shift, "{c}");

@@ -12,7 +12,9 @@
 //!
 //! The live part runs `segflow run` of two paced sources (the same streams, from a CSV and a
 //! WAV file, at recorded pace) into sink.csv and sink.wav, and `segflow record` of the same
-//! graph, and compares the processes' CPU time (user + system, from getrusage).
+//! graph, and compares the processes' CPU time (user + system, from getrusage). Then `segflow
+//! view` of the same graph, once with nobody watching and once with a WebSocket client (this
+//! bench's own thread, not counted) subscribed to every channel as the Foxglove app would.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -260,6 +262,66 @@ fn segflow(args: &[&str]) -> (f64, f64) {
     (started.elapsed().as_secs_f64(), children_cpu() - cpu)
 }
 
+/// Runs `segflow view GRAPH --port 0`, with a client subscribed to every channel if `watch`;
+/// its wall time, CPU time and the messages the client got.
+fn view(graph: &str, watch: bool) -> (f64, f64, u64) {
+    use std::io::BufRead;
+    use tungstenite::client::IntoClientRequest;
+    let (cpu, started) = (children_cpu(), Instant::now());
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_segflow"))
+        .args(["view", graph, "--port", "0"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    let address = lines
+        .by_ref()
+        .map_while(Result::ok)
+        .find_map(|l| {
+            l.strip_prefix("Foxglove view on ")
+                .map(|r| r.split_whitespace().next().unwrap().to_owned())
+        })
+        .expect("the view prints its address");
+    // The rest of stderr, drained so that the child never blocks on it.
+    let drain = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>());
+    let mut received = 0;
+    if watch {
+        let mut request = address.into_client_request().unwrap();
+        request
+            .headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        let (mut ws, _) = tungstenite::connect(request).unwrap();
+        let mut next_id = 0;
+        loop {
+            match ws.read() {
+                Ok(tungstenite::Message::Binary(_)) => received += 1,
+                Ok(tungstenite::Message::Text(text)) => {
+                    let msg: serde_json::Value = serde_json::from_str(&text).unwrap();
+                    for c in msg["channels"].as_array().into_iter().flatten() {
+                        next_id += 1;
+                        let subscribe = serde_json::json!({
+                            "op": "subscribe",
+                            "subscriptions": [{ "id": next_id, "channelId": c["id"] }],
+                        });
+                        ws.send(tungstenite::Message::text(subscribe.to_string()))
+                            .unwrap();
+                    }
+                }
+                Ok(tungstenite::Message::Close(_)) | Err(_) => break,
+                Ok(_) => {}
+            }
+        }
+    }
+    let status = child.wait().unwrap();
+    let stderr = drain.join().unwrap();
+    assert!(status.success(), "{}", stderr.join("\n"));
+    (
+        started.elapsed().as_secs_f64(),
+        children_cpu() - cpu,
+        received,
+    )
+}
+
 fn live(dir: &Path, seconds: i64) {
     // The streams as files: the ft CSV through sink.csv, the audio WAV through sink.wav.
     let messages = data(seconds);
@@ -330,6 +392,27 @@ input = "audio.out"
         "| added by the recording | | {:.3} | {:.2} % |",
         rec_cpu - plain_cpu,
         100.0 * (rec_cpu - plain_cpu) / rec_wall
+    );
+    let (idle_wall, idle_cpu, _) = view(graph, false);
+    let (watched_wall, watched_cpu, received) = view(graph, true);
+    for (what, wall, cpu) in [
+        ("`segflow view`, nobody watching", idle_wall, idle_cpu),
+        (
+            "`segflow view`, one client subscribed to everything",
+            watched_wall,
+            watched_cpu,
+        ),
+    ] {
+        println!(
+            "| {what} | {wall:.2} | {cpu:.3} | {:.2} % (+{:.2} % over `run`) |",
+            100.0 * cpu / wall,
+            100.0 * cpu / wall - 100.0 * plain_cpu / plain_wall
+        );
+    }
+    let sent = (FT_HZ + AUDIO_HZ) * seconds;
+    println!(
+        "the client got {received} of {sent} samples ({:.1} %; the rest came before it had subscribed, or were dropped while it lagged)",
+        100.0 * received as f64 / sent as f64
     );
     println!(
         "recording: {} bytes ({:.0} bytes/s of data)",

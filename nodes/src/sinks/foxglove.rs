@@ -8,6 +8,7 @@
 //! plays on the viewer's clock.
 
 use std::sync::Arc;
+use std::time::Duration;
 
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use segflow::message::now_ns;
@@ -36,6 +37,12 @@ pub struct Params {
     #[serde(default = "default_backlog")]
     #[schemars(range(min = 1, max = 1_048_576))]
     pub backlog: usize,
+    /// Seconds the server stays up after its inputs end while a viewer is connected, 0 to 60,
+    /// so that the viewer gets what is still queued for it (a detector's last change points
+    /// come at the very end); default 1.
+    #[serde(default = "default_linger_s")]
+    #[schemars(range(min = 0.0, max = 60.0))]
+    pub linger_s: f64,
 }
 
 fn default_host() -> String {
@@ -48,6 +55,10 @@ fn default_port() -> u16 {
 
 fn default_backlog() -> usize {
     1 << 16
+}
+
+fn default_linger_s() -> f64 {
+    1.0
 }
 
 /// The running server and the shift of its log times.
@@ -66,6 +77,7 @@ pub struct SinkFoxgloveNode {
     host: String,
     port: u16,
     backlog: usize,
+    linger: Duration,
     channels: JsonChannels<Arc<RawChannel>>,
     serving: Option<Serving>,
     /// The address served and the messages sent, once stopped.
@@ -99,6 +111,12 @@ impl NodeKind for SinkFoxgloveNode {
                 ),
             ));
         }
+        if !(0.0..=60.0).contains(&params.linger_s) {
+            return Err(ParamError::field(
+                "linger_s",
+                format!("must be from 0 to 60 seconds, found {}", params.linger_s),
+            ));
+        }
         let topics = input_topics(params.topics, ctx)?;
         let target = format!("{} ({})", ctx.node_id, Self::KIND);
         Ok(SinkFoxgloveNode {
@@ -106,6 +124,7 @@ impl NodeKind for SinkFoxgloveNode {
             host: params.host,
             port: params.port,
             backlog: params.backlog,
+            linger: Duration::from_secs_f64(params.linger_s),
             channels: JsonChannels::new(topics, ctx.inputs.clone(), target),
             serving: None,
             served: None,
@@ -121,6 +140,10 @@ impl SinkFoxgloveNode {
 
     fn stop(&mut self) {
         if let Some(serving) = self.serving.take() {
+            if serving.server.client_count() > 0 {
+                // Stopping drops what is still queued for a viewer: give it time to take it.
+                std::thread::sleep(self.linger);
+            }
             // Closes every viewer's connection and waits for the server's tasks to end.
             serving.server.stop().wait_blocking();
             drop(serving.context);
@@ -245,7 +268,7 @@ mod tests {
     }
 
     #[test]
-    fn an_empty_host_or_a_backlog_out_of_range_is_refused() {
+    fn an_empty_host_or_a_backlog_or_linger_out_of_range_is_refused() {
         let (field, message) = refusal("host = \" \"");
         assert_eq!(field, "host");
         assert!(message.contains("127.0.0.1"), "{message}");
@@ -254,6 +277,12 @@ mod tests {
             assert_eq!(field, "backlog");
             assert!(message.contains(&format!("found {backlog}")), "{message}");
         }
+        let (field, message) = refusal("linger_s = -1.0");
+        assert_eq!(field, "linger_s");
+        assert!(
+            message.contains("from 0 to 60 seconds, found -1"),
+            "{message}"
+        );
         let (field, message) = refusal("topics = [\"a\", \"b\"]");
         assert_eq!(field, "topics");
         assert!(message.contains("2 topics for 1 wired inputs"), "{message}");
