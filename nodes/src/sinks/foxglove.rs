@@ -79,6 +79,8 @@ pub struct SinkFoxgloveNode {
     backlog: usize,
     linger: Duration,
     channels: JsonChannels<Arc<RawChannel>>,
+    /// Inputs the view could not show (a stream with two channels of one name), left out.
+    unshown: Vec<bool>,
     serving: Option<Serving>,
     /// The address served and the messages sent, once stopped.
     served: Option<(String, u64)>,
@@ -125,6 +127,7 @@ impl NodeKind for SinkFoxgloveNode {
             port: params.port,
             backlog: params.backlog,
             linger: Duration::from_secs_f64(params.linger_s),
+            unshown: vec![false; topics.len()],
             channels: JsonChannels::new(topics, ctx.inputs.clone(), target),
             serving: None,
             served: None,
@@ -220,8 +223,16 @@ impl Node for SinkFoxgloveNode {
     }
 
     fn process(&mut self, input: usize, msg: Message, _out: &mut Outputs) -> Result<(), NodeError> {
+        if self.unshown[input] {
+            return Ok(());
+        }
         let serving = self.serving.as_mut().expect("started");
-        self.channels.encode(serving, input, &msg)
+        if let Err(e) = self.channels.encode(serving, input, &msg) {
+            // A view that cannot show an edge must not stop the graph it watches.
+            tracing::warn!("{e:#}; the view leaves this edge out");
+            self.unshown[input] = true;
+        }
+        Ok(())
     }
 
     fn finish(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
@@ -298,6 +309,24 @@ mod tests {
             "{err}"
         );
         assert_eq!(node.summary(), None, "nothing was served");
+    }
+
+    #[test]
+    fn a_stream_the_view_cannot_show_is_left_out_and_the_graph_goes_on() {
+        let mut node = build("port = 0").unwrap();
+        let mut out = Outputs::collecting(SinkFoxgloveNode::OUTPUTS);
+        node.start(&mut out).unwrap();
+        let samples = Samples {
+            recv_time_ns: 0,
+            channels: vec![Channel::new("x", "N"), Channel::new("x", "m")].into(),
+            timestamps_ns: vec![0],
+            values: vec![1.0, 2.0],
+        };
+        let msg = Message::new("ft", Body::Samples(samples));
+        node.process(0, msg.clone(), &mut out).unwrap();
+        assert_eq!(node.unshown, [true]);
+        node.process(0, msg, &mut out).unwrap();
+        node.finish(&mut out).unwrap();
     }
 
     #[test]
