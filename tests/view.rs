@@ -70,12 +70,11 @@ inputs = ["detector.out"]
     path
 }
 
-/// `segflow view` started; its stderr lines as they come.
-fn start_view(args: &[&str]) -> (ChildGuard, mpsc::Receiver<String>) {
+/// `segflow ARGS` started; its stderr lines as they come.
+fn start_segflow(args: &[&str]) -> (ChildGuard, mpsc::Receiver<String>) {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_segflow"));
     cmd.current_dir(support::workspace())
         .env_remove("RUST_LOG")
-        .arg("view")
         .args(args);
     let mut child = ChildGuard::spawn(&mut cmd);
     let stderr = child.take_stderr().expect("piped");
@@ -107,23 +106,75 @@ fn served_address(lines: &mpsc::Receiver<String>) -> (String, Vec<String>) {
     panic!("the view printed no address:\n{}", seen.join("\n"));
 }
 
-/// A client connected as the Foxglove app connects.
-fn connect(address: &str) -> WebSocket<MaybeTlsStream<TcpStream>> {
-    let mut request = address.into_client_request().unwrap();
-    request
-        .headers_mut()
-        .insert("Sec-WebSocket-Protocol", SUBPROTOCOL.parse().unwrap());
-    let (ws, response) = tungstenite::connect(request).expect("the view accepts a client");
-    assert_eq!(
-        response.headers().get("Sec-WebSocket-Protocol").unwrap(),
-        SUBPROTOCOL
-    );
-    if let MaybeTlsStream::Plain(stream) = ws.get_ref() {
-        stream
-            .set_read_timeout(Some(Duration::from_secs(20)))
-            .unwrap();
+/// A client speaking the Foxglove WebSocket protocol.
+struct Viewer {
+    ws: WebSocket<MaybeTlsStream<TcpStream>>,
+    /// Subscription id of each channel subscribed to.
+    subscriptions: BTreeMap<u64, u32>,
+}
+
+impl Viewer {
+    /// Connects as the Foxglove app connects.
+    fn connect(address: &str) -> Viewer {
+        let mut request = address.into_client_request().unwrap();
+        request
+            .headers_mut()
+            .insert("Sec-WebSocket-Protocol", SUBPROTOCOL.parse().unwrap());
+        let (ws, response) = tungstenite::connect(request).expect("the view accepts a client");
+        assert_eq!(
+            response.headers().get("Sec-WebSocket-Protocol").unwrap(),
+            SUBPROTOCOL
+        );
+        if let MaybeTlsStream::Plain(stream) = ws.get_ref() {
+            stream
+                .set_read_timeout(Some(Duration::from_secs(20)))
+                .unwrap();
+        }
+        Viewer {
+            ws,
+            subscriptions: BTreeMap::new(),
+        }
     }
-    ws
+
+    fn subscribe(&mut self, channel: &Value, subscription: u32) {
+        let id = channel["id"].as_u64().unwrap();
+        self.subscriptions.insert(id, subscription);
+        self.send_subscribe(id, subscription);
+    }
+
+    fn send_subscribe(&mut self, channel: u64, subscription: u32) {
+        let request = serde_json::json!({
+            "op": "subscribe",
+            "subscriptions": [{ "id": subscription, "channelId": channel }],
+        });
+        self.ws.send(Message::text(request.to_string())).unwrap();
+    }
+
+    /// The next message; `None` once the view has closed the connection. The Foxglove SDK
+    /// sends an advertisement a moment before it takes subscriptions to the channel, and
+    /// answers one that comes in between with "Unknown channel ID": subscribed again.
+    fn read(&mut self) -> Option<Message> {
+        loop {
+            match self.ws.read() {
+                Ok(Message::Close(_)) | Err(tungstenite::Error::ConnectionClosed) => return None,
+                Ok(Message::Text(text)) => {
+                    let msg: Value = serde_json::from_str(&text).unwrap();
+                    let early = (msg["op"] == "status")
+                        .then(|| msg["message"].as_str())
+                        .flatten()
+                        .and_then(|m| m.strip_prefix("Unknown channel ID: "))
+                        .and_then(|id| id.parse::<u64>().ok())
+                        .and_then(|id| Some((id, *self.subscriptions.get(&id)?)));
+                    match early {
+                        Some((channel, subscription)) => self.send_subscribe(channel, subscription),
+                        None => return Some(Message::Text(text)),
+                    }
+                }
+                Ok(m) => return Some(m),
+                Err(e) => panic!("the view's connection broke: {e}"),
+            }
+        }
+    }
 }
 
 /// A message the view sent on a subscription: its id, log time and JSON.
@@ -160,17 +211,17 @@ fn rows_by_time(path: &Path) -> BTreeMap<String, Vec<f64>> {
 fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_written() {
     let dir = tempfile::tempdir().unwrap();
     let graph = paced_graph(dir.path());
-    let (child, lines) = start_view(&[graph.to_str().unwrap(), "--port", "0"]);
+    let (child, lines) = start_segflow(&["view", graph.to_str().unwrap(), "--port", "0"]);
     let (address, _) = served_address(&lines);
     assert!(address.starts_with("ws://127.0.0.1:"), "{address}");
-    let mut ws = connect(&address);
+    let mut viewer = Viewer::connect(&address);
 
     // Channels are advertised as their first messages come: wait for the three streams.
     let mut info = None;
     let mut channels: BTreeMap<String, Value> = BTreeMap::new();
     let streams = ["ft.out", "lpf.out", "derivative.out"];
     while !streams.iter().all(|s| channels.contains_key(*s)) {
-        let Message::Text(text) = ws.read().expect("the view keeps talking") else {
+        let Message::Text(text) = viewer.read().expect("the view keeps talking") else {
             continue;
         };
         let msg: Value = serde_json::from_str(&text).unwrap();
@@ -205,24 +256,18 @@ fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_writt
         "{schema}"
     );
 
-    let subscribe = |ws: &mut WebSocket<_>, subscription: u32, channel: &Value| {
-        let request = serde_json::json!({
-            "op": "subscribe",
-            "subscriptions": [{ "id": subscription, "channelId": channel["id"] }],
-        });
-        ws.send(Message::text(request.to_string())).unwrap();
-    };
-    subscribe(&mut ws, 7, lpf);
+    viewer.subscribe(lpf, 7);
     let detector = "detector.out";
     let change_schema = "segflow.change_point:detector.out";
     if let Some(c) = channels.get(detector) {
         assert_eq!(c["schemaName"], change_schema);
-        subscribe(&mut ws, 8, c);
+        viewer.subscribe(c, 8);
     }
-    // The filtered forces on 7; the change points on 8, once their channel is advertised.
+    // The filtered forces on 7; the change points on 8, once their channel is advertised;
+    // until the view closes.
     let (mut received, mut changes) = (Vec::new(), Vec::new());
-    while received.len() < 50 || changes.is_empty() {
-        match ws.read().expect("the view sends what it is subscribed to") {
+    while let Some(message) = viewer.read() {
+        match message {
             Message::Binary(bytes) => match message_data(&bytes) {
                 data if data.subscription == 7 => received.push(data),
                 data => changes.push(data),
@@ -232,21 +277,18 @@ fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_writt
                 let advertised = msg["channels"].as_array().into_iter().flatten();
                 for c in advertised.filter(|c| c["topic"] == detector) {
                     assert_eq!(c["schemaName"], change_schema);
-                    subscribe(&mut ws, 8, c);
+                    viewer.subscribe(c, 8);
                 }
             }
-            Message::Close(_) => break,
             _ => {}
         }
     }
     assert!(
-        received.len() >= 50 && !changes.is_empty(),
-        "only {} samples and {} change points before the view closed",
-        received.len(),
-        changes.len()
+        received.len() >= 50,
+        "only {} samples before the view closed",
+        received.len()
     );
-    ws.close(None).ok();
-    drop(ws);
+    drop(viewer);
 
     let out = child.wait();
     // The rest of stderr, read by the thread until the process closed it.
@@ -288,25 +330,23 @@ fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_writt
         "{span_t} s vs {span_log} s"
     );
 
-    // The change points are those the graph wrote, logged at their times on the same clock.
+    // Change points are latched: the viewer got every one the graph wrote, whenever it
+    // subscribed, each once and in order, logged at its time on the forces' clock.
     let written: Vec<Value> = std::fs::read_to_string(dir.path().join("changes.jsonl"))
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    for change in &changes {
+    assert_eq!(changes.len(), written.len(), "every change point, once");
+    for (change, w) in changes.iter().zip(&written) {
         assert_eq!(change.subscription, 8);
         let c = &change.json;
         let t_ns = c["t_ns"].as_i64().unwrap();
         // sink.jsonl writes seconds as a float; the view has the exact ns as well.
-        let at = |w: &Value| (w["t"].as_f64().unwrap() * 1e9).round() as i64;
-        assert!(
-            written.iter().any(|w| w["index"] == c["index"]
-                && at(w) == t_ns
-                && w["score"].as_f64() == c["score"].as_f64()
-                && w["probability"].as_f64() == c["probability"].as_f64()),
-            "{c} was not written"
-        );
+        assert_eq!((w["t"].as_f64().unwrap() * 1e9).round() as i64, t_ns);
+        assert_eq!(w["index"], c["index"]);
+        assert_eq!(w["score"].as_f64(), c["score"].as_f64());
+        assert_eq!(w["probability"].as_f64(), c["probability"].as_f64());
         let shift =
             first.log_time as i64 - (first.json["t"].as_f64().unwrap() * 1e9).round() as i64;
         assert_eq!(change.log_time as i64, t_ns + shift, "{c}");
@@ -332,4 +372,87 @@ fn a_port_in_use_is_refused_with_the_address() {
         )),
         "{stderr}"
     );
+}
+
+/// The first `n` messages of `topic`, subscribed to as soon as it is advertised.
+fn first_messages(viewer: &mut Viewer, topic: &str, n: usize) -> Vec<Data> {
+    let mut got = Vec::new();
+    while got.len() < n {
+        match viewer.read() {
+            Some(Message::Text(text)) => {
+                let msg: Value = serde_json::from_str(&text).unwrap();
+                let advertised = msg["channels"].as_array().into_iter().flatten();
+                for c in advertised.filter(|c| c["topic"] == topic) {
+                    viewer.subscribe(c, 1);
+                }
+            }
+            Some(Message::Binary(bytes)) => got.push(message_data(&bytes)),
+            Some(_) => {}
+            None => break,
+        }
+    }
+    got
+}
+
+#[test]
+fn record_with_view_serves_what_it_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let graph = paced_graph(dir.path());
+    let recording = dir.path().join("run.mcap");
+    let (child, lines) = start_segflow(&[
+        "record",
+        graph.to_str().unwrap(),
+        "--out",
+        recording.to_str().unwrap(),
+        "--edges",
+        "lpf.out",
+        "--view",
+        "127.0.0.1:0",
+    ]);
+    let (address, _) = served_address(&lines);
+    let mut viewer = Viewer::connect(&address);
+    let got = first_messages(&mut viewer, "lpf.out", 10);
+    drop(viewer);
+    let out = child.wait();
+    let stderr = lines.iter().collect::<Vec<_>>().join("\n");
+    assert!(out.status.success(), "{stderr}");
+    assert_eq!(got.len(), 10, "the view closed early:\n{stderr}");
+    let rows = support::demo_rows();
+    assert!(
+        stderr.contains(&format!(
+            "record: wrote {rows} messages on 1 topics to {}",
+            recording.display()
+        )),
+        "{stderr}"
+    );
+    assert!(stderr.contains("view: served "), "{stderr}");
+    // What the view sent is in the recording.
+    let written = rows_by_time(&dir.path().join("lpf.csv"));
+    for data in &got {
+        let t = data.json["t"].as_f64().unwrap();
+        assert!(
+            written.keys().any(|k| k.parse::<f64>().unwrap() == t),
+            "{t}"
+        );
+    }
+}
+
+#[test]
+fn a_view_address_without_a_port_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let graph = paced_graph(dir.path());
+    let out = support::output(
+        Command::new(env!("CARGO_BIN_EXE_segflow"))
+            .args(["record", graph.to_str().unwrap(), "--out"])
+            .arg(dir.path().join("x.mcap"))
+            .args(["--view", "8765"])
+            .env_remove("RUST_LOG"),
+    );
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("--view takes HOST:PORT (e.g. 127.0.0.1:8765"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("found `8765`"), "{stderr}");
 }

@@ -44,6 +44,10 @@ struct RecordArgs {
     /// The MCAP file to write (written as OUT.partial, renamed when the run ends).
     #[arg(long)]
     out: PathBuf,
+    /// Also serve the recorded edges live to Foxglove, as `segflow view` does, on
+    /// HOST:PORT (default 127.0.0.1:8765; port 0 lets the system choose).
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    view: Option<String>,
 }
 
 /// `segflow record GRAPH --out run.mcap [--edges node.port,...]`.
@@ -231,10 +235,10 @@ struct Tapped<'a> {
 
 fn run_record(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), CliError> {
     let args = RecordArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
+    let view = args.view.as_deref().map(host_port).transpose()?;
     run_tapped(&args.tap, registry, |graph| {
         let metadata = metadata(graph.args, graph.text, graph.checked, graph.overrides)?;
-        let topics = graph.edges.iter().cloned().map(toml::Value::from);
-        Ok(Tap {
+        let recorder = Tap {
             kind: "sink.mcap",
             id: "record",
             fields: toml::Table::from_iter([
@@ -242,7 +246,7 @@ fn run_record(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), Cli
                     "path".to_owned(),
                     toml::Value::from(args.out.display().to_string()),
                 ),
-                ("topics".to_owned(), toml::Value::Array(topics.collect())),
+                ("topics".to_owned(), topics(graph.edges)),
                 (
                     "metadata".to_owned(),
                     toml::Value::try_from(metadata).map_err(anyhow::Error::from)?,
@@ -251,34 +255,57 @@ fn run_record(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), Cli
             // A recorder loses nothing: the producer waits for it rather than drop.
             queue_size: 1024,
             queue_policy: "block",
-        })
+        };
+        let view = view.map(|(host, port)| view_tap(host, port, graph.edges));
+        Ok([Some(recorder), view].into_iter().flatten().collect())
     })
+}
+
+/// `HOST:PORT` of `--view`.
+fn host_port(text: &str) -> Result<(String, u16), CliError> {
+    text.rsplit_once(':')
+        .and_then(|(host, port)| Some((host.to_owned(), port.parse().ok()?)))
+        .filter(|(host, _)| !host.is_empty())
+        .ok_or_else(|| {
+            CliError::Usage(format!(
+                "--view takes HOST:PORT (e.g. 127.0.0.1:8765, or 127.0.0.1:0 for a port the system chooses), found `{text}`"
+            ))
+        })
+}
+
+/// The topics of a tap's inputs: the producers' `node.port`.
+fn topics(edges: &[String]) -> toml::Value {
+    toml::Value::Array(edges.iter().cloned().map(toml::Value::from).collect())
+}
+
+/// A `sink.foxglove` on `host:port` serving `edges`.
+fn view_tap(host: String, port: u16, edges: &[String]) -> Tap {
+    Tap {
+        kind: "sink.foxglove",
+        id: "view",
+        fields: toml::Table::from_iter([
+            ("host".to_owned(), toml::Value::from(host)),
+            ("port".to_owned(), toml::Value::from(i64::from(port))),
+            ("topics".to_owned(), topics(edges)),
+        ]),
+        // A viewer never holds the graph back: a busy view drops its oldest messages.
+        queue_size: 4096,
+        queue_policy: "drop_oldest",
+    }
 }
 
 fn run_view(matches: &clap::ArgMatches, registry: &Registry) -> Result<(), CliError> {
     let args = ViewArgs::from_arg_matches(matches).map_err(|e| CliError::Usage(e.to_string()))?;
     run_tapped(&args.tap, registry, |graph| {
-        let topics = graph.edges.iter().cloned().map(toml::Value::from);
-        Ok(Tap {
-            kind: "sink.foxglove",
-            id: "view",
-            fields: toml::Table::from_iter([
-                ("host".to_owned(), toml::Value::from(args.host.clone())),
-                ("port".to_owned(), toml::Value::from(i64::from(args.port))),
-                ("topics".to_owned(), toml::Value::Array(topics.collect())),
-            ]),
-            // A viewer never holds the graph back: a busy view drops its oldest messages.
-            queue_size: 4096,
-            queue_policy: "drop_oldest",
-        })
+        Ok(vec![view_tap(args.host.clone(), args.port, graph.edges)])
     })
 }
 
-/// Runs the graph of `args` with the sink `tap` makes wired to the chosen edges.
+/// Runs the graph of `args` with the sinks `taps` makes, each wired to the chosen edges.
 fn run_tapped(
     args: &TapArgs,
     registry: &Registry,
-    tap: impl FnOnce(&Tapped) -> Result<Tap, CliError>,
+    taps: impl FnOnce(&Tapped) -> Result<Vec<Tap>, CliError>,
 ) -> Result<(), CliError> {
     let original = args.graph.load(registry)?;
     let edges = chosen_edges(&original, &args.machine, &args.edges)?;
@@ -300,49 +327,51 @@ fn run_tapped(
     let name = args.graph.graph.display().to_string();
     let mut parsed =
         graph::spec::parse_with(&name, &text, &overrides, includes).map_err(CliError::Graph)?;
-    let tap = tap(&Tapped {
+    let taps = taps(&Tapped {
         args: &args.graph,
         text: &text,
         checked: &original,
         overrides: &overrides,
         edges: &edges,
     })?;
-    let id = (1..)
-        .map(|i| match i {
-            1 => tap.id.to_owned(),
-            i => format!("{}_{i}", tap.id),
-        })
-        .find(|id| parsed.spec.nodes.iter().all(|n| &n.id != id))
-        .expect("some id is free");
-    let wire = |edge: &String| {
-        toml::Value::Table(toml::Table::from_iter([
-            ("from".to_owned(), toml::Value::from(edge.clone())),
-            (
-                "queue_size".to_owned(),
-                toml::Value::from(tap.queue_size as i64),
-            ),
-            (
-                "queue_policy".to_owned(),
-                toml::Value::from(tap.queue_policy),
-            ),
-        ]))
-    };
-    let mut fields = tap.fields;
-    fields.insert(
-        "inputs".to_owned(),
-        toml::Value::Array(edges.iter().map(wire).collect()),
-    );
     let machine = match args.machine.as_str() {
         graph::DEFAULT_MACHINE | runtime::ALL_MACHINES => None,
         m => Some(m.to_owned()),
     };
-    parsed.spec.nodes.push(NodeSpec {
-        id,
-        kind: tap.kind.into(),
-        machine,
-        fields,
-        swapped: None,
-    });
+    for tap in taps {
+        let id = (1..)
+            .map(|i| match i {
+                1 => tap.id.to_owned(),
+                i => format!("{}_{i}", tap.id),
+            })
+            .find(|id| parsed.spec.nodes.iter().all(|n| &n.id != id))
+            .expect("some id is free");
+        let wire = |edge: &String| {
+            toml::Value::Table(toml::Table::from_iter([
+                ("from".to_owned(), toml::Value::from(edge.clone())),
+                (
+                    "queue_size".to_owned(),
+                    toml::Value::from(tap.queue_size as i64),
+                ),
+                (
+                    "queue_policy".to_owned(),
+                    toml::Value::from(tap.queue_policy),
+                ),
+            ]))
+        };
+        let mut fields = tap.fields;
+        fields.insert(
+            "inputs".to_owned(),
+            toml::Value::Array(edges.iter().map(wire).collect()),
+        );
+        parsed.spec.nodes.push(NodeSpec {
+            id,
+            kind: tap.kind.into(),
+            machine: machine.clone(),
+            fields,
+            swapped: None,
+        });
+    }
     let tapped = graph::check::check_with(parsed, registry, links).map_err(CliError::Graph)?;
     let deployment = graph::plan::plan(&tapped);
     let options = RunOptions {

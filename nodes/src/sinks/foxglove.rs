@@ -2,19 +2,33 @@
 //! runs, with the channels and JSON Schemas `sink.mcap` records (the layout of
 //! [`super::json_channels`]), so the Foxglove app shows a running graph as it shows a recording.
 //!
+//! Events (change points, segments, cluster labels, gaps) are latched: the view keeps the last
+//! [`LATCHED_EVENTS`] of each channel and sends them to a viewer when it subscribes, so a
+//! viewer that connects mid-run sees the change points found so far, each once.
+//!
 //! Log times: a message is logged at its own time on the stream's clock, shifted once for the
 //! whole node so that the first message served is logged when it arrived. Streams on one clock stay
 //! aligned (a change point sits on the force it was found in), and a replay at recorded pace
 //! plays on the viewer's clock.
 
-use std::sync::Arc;
+use std::collections::{HashMap, VecDeque};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use foxglove::websocket::{ChannelView, Client, ServerListener};
+use foxglove::{
+    ChannelBuilder, ChannelId, Context, PartialMetadata, RawChannel, Schema, SinkId,
+    WebSocketServer,
+};
 use segflow::message::now_ns;
 use segflow::prelude::*;
 
-use super::json_channels::{ChannelSink, ChannelSpec, JsonChannels, JsonMessage, input_topics};
+use super::json_channels::{
+    BodyKind, ChannelSink, ChannelSpec, JsonChannels, JsonMessage, input_topics,
+};
+
+/// Events kept per channel for viewers that subscribe later.
+pub const LATCHED_EVENTS: usize = 10_000;
 
 /// Parameters of `sink.foxglove`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
@@ -61,9 +75,66 @@ fn default_linger_s() -> f64 {
     1.0
 }
 
+/// An event channel: its last events, and the viewers that have been sent them.
+struct LatchedChannel {
+    channel: Arc<RawChannel>,
+    kept: VecDeque<(Vec<u8>, u64)>,
+    subscribers: Vec<SinkId>,
+}
+
+/// The event channels, shared between the node and the server's subscription callbacks:
+/// under one lock an event either reaches a viewer live or is in what it is sent on
+/// subscribing, never both.
+#[derive(Default)]
+struct Latched(Mutex<HashMap<ChannelId, LatchedChannel>>);
+
+impl Latched {
+    fn lock(&self) -> MutexGuard<'_, HashMap<ChannelId, LatchedChannel>> {
+        self.0
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+}
+
+impl ServerListener for Latched {
+    fn on_subscribe(&self, client: Client, channel: ChannelView) {
+        let Some(sink) = client.sink_id() else {
+            return;
+        };
+        if let Some(latched) = self.lock().get_mut(&channel.id()) {
+            for (json, log_time) in &latched.kept {
+                let meta = PartialMetadata {
+                    log_time: Some(*log_time),
+                };
+                latched
+                    .channel
+                    .log_with_meta_to_sink(json, meta, Some(sink));
+            }
+            latched.subscribers.push(sink);
+        }
+    }
+
+    fn on_unsubscribe(&self, client: Client, channel: ChannelView) {
+        if let (Some(sink), Some(latched)) = (client.sink_id(), self.lock().get_mut(&channel.id()))
+        {
+            latched.subscribers.retain(|s| *s != sink);
+        }
+    }
+}
+
+/// A channel of the view.
+#[derive(Clone)]
+enum ViewChannel {
+    /// Samples, sent to whoever is subscribed.
+    Stream(Arc<RawChannel>),
+    /// Events, latched.
+    Events(ChannelId),
+}
+
 /// The running server and the shift of its log times.
 struct Serving {
     context: Arc<Context>,
+    latched: Arc<Latched>,
     server: foxglove::WebSocketServerHandle,
     address: String,
     /// Added to a message's time to make its log time; set by the first message.
@@ -78,7 +149,7 @@ pub struct SinkFoxgloveNode {
     port: u16,
     backlog: usize,
     linger: Duration,
-    channels: JsonChannels<Arc<RawChannel>>,
+    channels: JsonChannels<ViewChannel>,
     /// Inputs the view could not show (a stream with two channels of one name), left out.
     unshown: Vec<bool>,
     serving: Option<Serving>,
@@ -156,10 +227,10 @@ impl SinkFoxgloveNode {
 }
 
 impl ChannelSink for Serving {
-    type Channel = Arc<RawChannel>;
+    type Channel = ViewChannel;
 
-    fn open(&mut self, spec: &ChannelSpec) -> Result<Arc<RawChannel>, NodeError> {
-        ChannelBuilder::new(&spec.topic)
+    fn open(&mut self, spec: &ChannelSpec) -> Result<ViewChannel, NodeError> {
+        let channel = ChannelBuilder::new(&spec.topic)
             .context(&self.context)
             .message_encoding("json")
             .schema(Schema::new(
@@ -169,26 +240,60 @@ impl ChannelSink for Serving {
             ))
             .metadata(spec.metadata.clone())
             .build_raw()
-            .map_err(|e| anyhow::anyhow!("cannot open Foxglove channel `{}`: {e}", spec.topic))
+            .map_err(|e| anyhow::anyhow!("cannot open Foxglove channel `{}`: {e}", spec.topic))?;
+        if spec.body == BodyKind::Samples {
+            return Ok(ViewChannel::Stream(channel));
+        }
+        let id = channel.id();
+        self.latched.lock().insert(
+            id,
+            LatchedChannel {
+                channel,
+                kept: VecDeque::new(),
+                subscribers: Vec::new(),
+            },
+        );
+        Ok(ViewChannel::Events(id))
     }
 
-    fn wants(&self, channel: &Arc<RawChannel>) -> bool {
-        // Nobody subscribed: no JSON is made.
-        channel.has_sinks()
+    fn wants(&self, channel: &ViewChannel) -> bool {
+        match channel {
+            // Nobody subscribed: no JSON is made.
+            ViewChannel::Stream(channel) => channel.has_sinks(),
+            ViewChannel::Events(_) => true,
+        }
     }
 
-    fn write(&mut self, channel: &Arc<RawChannel>, message: &JsonMessage) -> Result<(), NodeError> {
+    fn write(&mut self, channel: &ViewChannel, message: &JsonMessage) -> Result<(), NodeError> {
         let shift = *self
             .shift_ns
             .get_or_insert_with(|| now_ns().saturating_sub(message.time_ns));
         let log_time = message.time_ns.saturating_add(shift).max(0) as u64;
-        channel.log_with_meta(
-            message.json,
-            PartialMetadata {
-                log_time: Some(log_time),
-            },
-        );
-        self.sent += 1;
+        let meta = PartialMetadata {
+            log_time: Some(log_time),
+        };
+        let watched = match channel {
+            ViewChannel::Stream(channel) => {
+                channel.log_with_meta(message.json, meta);
+                true
+            }
+            ViewChannel::Events(id) => {
+                let mut latched = self.latched.lock();
+                let latched = latched.get_mut(id).expect("opened");
+                for sink in &latched.subscribers {
+                    latched
+                        .channel
+                        .log_with_meta_to_sink(message.json, meta, Some(*sink));
+                }
+                if latched.kept.len() == LATCHED_EVENTS {
+                    latched.kept.pop_front();
+                }
+                latched.kept.push_back((message.json.to_vec(), log_time));
+                !latched.subscribers.is_empty()
+            }
+        };
+        // What reached a viewer as it happened (not what was latched for later ones).
+        self.sent += u64::from(watched);
         Ok(())
     }
 }
@@ -196,7 +301,9 @@ impl ChannelSink for Serving {
 impl Node for SinkFoxgloveNode {
     fn start(&mut self, _out: &mut Outputs) -> Result<(), NodeError> {
         let context = Context::new();
+        let latched = Arc::new(Latched::default());
         let server = WebSocketServer::new()
+            .listener(latched.clone())
             .name(self.name.clone())
             .bind(self.host.clone(), self.port)
             .message_backlog_size(self.backlog)
@@ -214,6 +321,7 @@ impl Node for SinkFoxgloveNode {
         eprintln!("Foxglove view on {address} (in Foxglove: Open connection, Foxglove WebSocket)");
         self.serving = Some(Serving {
             context,
+            latched,
             server,
             address,
             shift_ns: None,

@@ -316,6 +316,8 @@ pub fn input_topics(
 /// A channel to open: its topic, schema and metadata.
 #[derive(Debug, Clone)]
 pub struct ChannelSpec {
+    /// What its messages are.
+    pub body: BodyKind,
     /// The channel's topic: the edge's, with [`GAPS_SUFFIX`] for gaps.
     pub topic: String,
     /// The schema's name, `segflow.<body>:<topic>`.
@@ -523,6 +525,7 @@ impl<C> JsonChannels<C> {
             metadata.insert(META_CHANNELS.to_owned(), Value::from(list).to_string());
         }
         let spec = ChannelSpec {
+            body,
             schema_name: format!("segflow.{}:{topic_name}", body.name()),
             schema: schema(body, stream, channels.map(|c| &c[..])).to_string(),
             topic: topic_name,
