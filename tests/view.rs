@@ -406,8 +406,7 @@ fn record_with_view_serves_what_it_records() {
         recording.to_str().unwrap(),
         "--edges",
         "lpf.out",
-        "--view",
-        "127.0.0.1:0",
+        "--view=127.0.0.1:0",
     ]);
     let (address, _) = served_address(&lines);
     let mut viewer = Viewer::connect(&address);
@@ -445,13 +444,13 @@ fn a_view_address_without_a_port_is_refused() {
         Command::new(env!("CARGO_BIN_EXE_segflow"))
             .args(["record", graph.to_str().unwrap(), "--out"])
             .arg(dir.path().join("x.mcap"))
-            .args(["--view", "8765"])
+            .arg("--view=8765")
             .env_remove("RUST_LOG"),
     );
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
-        stderr.contains("--view takes HOST:PORT (e.g. 127.0.0.1:8765"),
+        stderr.contains("--view takes HOST:PORT (e.g. --view=127.0.0.1:8765"),
         "{stderr}"
     );
     assert!(stderr.contains("found `8765`"), "{stderr}");

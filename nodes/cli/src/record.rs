@@ -44,9 +44,15 @@ struct RecordArgs {
     /// The MCAP file to write (written as OUT.partial, renamed when the run ends).
     #[arg(long)]
     out: PathBuf,
-    /// Also serve the recorded edges live to Foxglove, as `segflow view` does, on
-    /// HOST:PORT (default 127.0.0.1:8765; port 0 lets the system choose).
-    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    /// Also serve the recorded edges live to Foxglove, as `segflow view` does: `--view` on
+    /// 127.0.0.1:8765, `--view=HOST:PORT` elsewhere (port 0 lets the system choose).
+    #[arg(
+        long,
+        value_name = "HOST:PORT",
+        num_args = 0..=1,
+        require_equals = true,
+        default_missing_value = "127.0.0.1:8765"
+    )]
     view: Option<String>,
 }
 
@@ -268,7 +274,7 @@ fn host_port(text: &str) -> Result<(String, u16), CliError> {
         .filter(|(host, _)| !host.is_empty())
         .ok_or_else(|| {
             CliError::Usage(format!(
-                "--view takes HOST:PORT (e.g. 127.0.0.1:8765, or 127.0.0.1:0 for a port the system chooses), found `{text}`"
+                "--view takes HOST:PORT (e.g. --view=127.0.0.1:8765, or --view=127.0.0.1:0 for a port the system chooses), found `{text}`"
             ))
         })
 }
