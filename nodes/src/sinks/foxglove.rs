@@ -7,7 +7,7 @@
 //! viewer that connects mid-run sees the change points found so far, each once.
 //!
 //! Log times: a message is logged at its own time on the stream's clock, shifted once for the
-//! whole node so that the first message served is logged when it arrived. Streams on one clock stay
+//! whole node so that the first message sent or latched is logged when it arrived. Streams on one clock stay
 //! aligned (a change point sits on the force it was found in), and a replay at recorded pace
 //! plays on the viewer's clock.
 
