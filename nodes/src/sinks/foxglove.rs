@@ -226,6 +226,14 @@ impl SinkFoxgloveNode {
     }
 }
 
+/// The URL a viewer opens: `ws://HOST:PORT`, an IPv6 host in brackets.
+fn ws_address(host: &str, port: u16) -> String {
+    match host.contains(':') && !host.starts_with('[') {
+        true => format!("ws://[{host}]:{port}"),
+        false => format!("ws://{host}:{port}"),
+    }
+}
+
 impl ChannelSink for Serving {
     type Channel = ViewChannel;
 
@@ -316,7 +324,7 @@ impl Node for SinkFoxgloveNode {
                     self.port
                 )
             })?;
-        let address = format!("ws://{}:{}", self.host, server.port());
+        let address = ws_address(&self.host, server.port());
         // The one thing a user must know to connect: printed, whatever the log level.
         eprintln!("Foxglove view on {address} (in Foxglove: Open connection, Foxglove WebSocket)");
         self.serving = Some(Serving {
@@ -405,6 +413,13 @@ mod tests {
         let (field, message) = refusal("topics = [\"a\", \"b\"]");
         assert_eq!(field, "topics");
         assert!(message.contains("2 topics for 1 wired inputs"), "{message}");
+    }
+
+    #[test]
+    fn an_ipv6_host_is_bracketed_in_the_address() {
+        assert_eq!(ws_address("127.0.0.1", 8765), "ws://127.0.0.1:8765");
+        assert_eq!(ws_address("::1", 8765), "ws://[::1]:8765");
+        assert_eq!(ws_address("localhost", 9000), "ws://localhost:9000");
     }
 
     #[test]
