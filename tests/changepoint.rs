@@ -5,17 +5,10 @@
 use crate::support;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use segflow_nodes::maths::changepoint::bocpd::{Bocpd, Rule};
 use segflow_nodes::maths::changepoint::normal_gamma::NormalGamma;
 use support::{output, text};
-
-fn segflow() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
-    c.current_dir(support::workspace()).env_remove("RUST_LOG");
-    c
-}
 
 /// Deterministic noise in [-1, 1) (a fixed LCG), so the inputs need no data files.
 fn noise(seed: u64) -> impl FnMut() -> f64 {
@@ -48,7 +41,7 @@ fn steps_csv(dir: &Path, nan_rows: &[usize]) -> PathBuf {
 }
 
 fn run_graph(graph: &str, input: &Path, out: &Path, sets: &[&str]) -> (Vec<(f64, u64)>, String) {
-    let mut cmd = segflow();
+    let mut cmd = crate::segflow();
     cmd.args(["run", graph, "--set"])
         .arg(format!("source.path={}", input.display()))
         .arg("--set")
@@ -241,7 +234,7 @@ input = "sub.out"
         ),
     )
     .unwrap();
-    let out = output(segflow().arg("run").arg(&graph));
+    let out = output(crate::segflow().arg("run").arg(&graph));
     assert!(out.status.success(), "{:?}", text(&out));
     let contacts = std::fs::read_to_string(dir.path().join("contacts.csv")).unwrap();
     let labels: Vec<&str> = contacts
@@ -368,7 +361,7 @@ fn bad_detector_parameters_are_named() {
         ),
     ];
     for (graph, set, expected) in cases {
-        let out = output(segflow().args(["check", graph, "--set", set]));
+        let out = output(crate::segflow().args(["check", graph, "--set", set]));
         assert_eq!(out.status.code(), Some(2), "{set}");
         let (_, stderr) = text(&out);
         assert!(stderr.contains(expected), "{set}: {stderr}");

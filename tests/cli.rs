@@ -6,19 +6,12 @@ use std::process::{Command, Output};
 
 use support::{ChildGuard, output, text};
 
-/// A `segflow` command run in the workspace root (where the shipped graphs and data are).
-fn segflow_cmd() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
-    c.current_dir(support::workspace()).env_remove("RUST_LOG");
-    c
-}
-
 #[test]
 fn the_readme_run_command_works_and_says_where_the_output_went() {
     let dir = tempfile::tempdir().unwrap();
     let out_csv = dir.path().join("demo.csv");
     let out = output(
-        segflow_cmd()
+        crate::segflow()
             .args(["run", "graphs/demo.toml", "--set"])
             .arg(format!("sink.path={}", out_csv.display())),
     );
@@ -44,7 +37,7 @@ fn set_overrides_parameters_and_json_reports() {
     let run = |cutoff: &str, name: &str| {
         let path = dir.path().join(name);
         let out = output(
-            segflow_cmd()
+            crate::segflow()
                 .args([
                     "run",
                     "graphs/demo.toml",
@@ -67,7 +60,7 @@ fn set_overrides_parameters_and_json_reports() {
 
 #[test]
 fn check_prints_the_plan_and_changes_nothing() {
-    let out = output(segflow_cmd().args(["check", "graphs/demo.toml"]));
+    let out = output(crate::segflow().args(["check", "graphs/demo.toml"]));
     let (stdout, _) = text(&out);
     assert!(out.status.success());
     assert!(
@@ -78,7 +71,7 @@ fn check_prints_the_plan_and_changes_nothing() {
         stdout.contains("segflow/demo/ft/out  ft.out -> lpf.input"),
         "{stdout}"
     );
-    let out = output(segflow_cmd().args(["check", "graphs/demo.toml", "--json"]));
+    let out = output(crate::segflow().args(["check", "graphs/demo.toml", "--json"]));
     let plan: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(plan["machines"][0]["name"], "default");
     assert_eq!(
@@ -96,7 +89,7 @@ fn a_bad_graph_is_refused_with_its_location_and_exit_code_2() {
         .replace("cutoff_hz", "cutof_hz");
     std::fs::write(&bad, text_in).unwrap();
     for cmd in ["run", "check", "graph"] {
-        let out = output(segflow_cmd().arg(cmd).arg(&bad));
+        let out = output(crate::segflow().arg(cmd).arg(&bad));
         let (_, stderr) = text(&out);
         assert_eq!(out.status.code(), Some(2), "{cmd}: {stderr}");
         assert!(
@@ -105,10 +98,10 @@ fn a_bad_graph_is_refused_with_its_location_and_exit_code_2() {
         );
         assert!(stderr.contains("did you mean `cutoff_hz`?"), "{stderr}");
     }
-    let out = output(segflow_cmd().args(["run", "graphs/demo.toml", "--set", "nodot=1"]));
+    let out = output(crate::segflow().args(["run", "graphs/demo.toml", "--set", "nodot=1"]));
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out).1.contains("--set expects NODE.PARAM=VALUE"));
-    let out = output(segflow_cmd().args(["run", "no/such/graph.toml"]));
+    let out = output(crate::segflow().args(["run", "no/such/graph.toml"]));
     assert_eq!(out.status.code(), Some(2));
     assert!(
         text(&out)
@@ -125,14 +118,15 @@ fn fifos_devices_and_endless_lines_are_refused_without_hanging() {
     let fifo = dir.path().join("pipe.toml");
     let made = Command::new("mkfifo").arg(&fifo).status().unwrap();
     assert!(made.success(), "mkfifo");
-    let out = output(segflow_cmd().arg("check").arg(&fifo));
+    let out = output(crate::segflow().arg("check").arg(&fifo));
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
         stderr.contains("it is a FIFO (named pipe), not a regular file"),
         "{stderr}"
     );
-    let out = output(segflow_cmd().args(["check", "graphs/demo.toml", "--set-file", "/dev/zero"]));
+    let out =
+        output(crate::segflow().args(["check", "graphs/demo.toml", "--set-file", "/dev/zero"]));
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
@@ -140,7 +134,7 @@ fn fifos_devices_and_endless_lines_are_refused_without_hanging() {
         "{stderr}"
     );
     let out = output(
-        segflow_cmd()
+        crate::segflow()
             .arg("run")
             .arg("graphs/demo.toml")
             .arg("--set")
@@ -157,7 +151,7 @@ fn fifos_devices_and_endless_lines_are_refused_without_hanging() {
     body.resize(body.len() + (2 << 20), b'1');
     std::fs::write(&endless, body).unwrap();
     let out = output(
-        segflow_cmd()
+        crate::segflow()
             .arg("run")
             .arg("graphs/demo.toml")
             .arg("--set")
@@ -170,7 +164,7 @@ fn fifos_devices_and_endless_lines_are_refused_without_hanging() {
 
 #[test]
 fn a_failing_run_exits_1_naming_the_node() {
-    let out = output(segflow_cmd().args([
+    let out = output(crate::segflow().args([
         "run",
         "graphs/demo.toml",
         "--set",
@@ -186,7 +180,7 @@ fn a_failing_run_exits_1_naming_the_node() {
 
 #[test]
 fn nodes_lists_and_describes_kinds() {
-    let out = output(segflow_cmd().arg("nodes"));
+    let out = output(crate::segflow().arg("nodes"));
     let (stdout, _) = text(&out);
     for kind in [
         "replay.csv",
@@ -197,7 +191,7 @@ fn nodes_lists_and_describes_kinds() {
     ] {
         assert!(stdout.contains(kind), "{kind} missing from {stdout}");
     }
-    let out = output(segflow_cmd().args(["nodes", "signal.lowpass"]));
+    let out = output(crate::segflow().args(["nodes", "signal.lowpass"]));
     let (stdout, _) = text(&out);
     assert!(
         stdout.contains("input      samples          required"),
@@ -211,21 +205,21 @@ fn nodes_lists_and_describes_kinds() {
         stdout.contains("initial (\"first_sample\" | \"zero\"; default \"first_sample\")"),
         "{stdout}"
     );
-    let out = output(segflow_cmd().args(["nodes", "signal.lowpas"]));
+    let out = output(crate::segflow().args(["nodes", "signal.lowpas"]));
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out).1.contains("did you mean `signal.lowpass`?"));
 }
 
 #[test]
 fn graph_draws_dot_and_mermaid() {
-    let out = output(segflow_cmd().args(["graph", "graphs/demo.toml"]));
+    let out = output(crate::segflow().args(["graph", "graphs/demo.toml"]));
     let (dot, _) = text(&out);
     assert!(dot.starts_with("digraph \"demo\" {"), "{dot}");
     assert!(
         dot.contains("\"ft\" -> \"lpf\" [label=\"out → input (samples)\"];"),
         "{dot}"
     );
-    let out = output(segflow_cmd().args(["graph", "graphs/demo.toml", "--format", "mermaid"]));
+    let out = output(crate::segflow().args(["graph", "graphs/demo.toml", "--format", "mermaid"]));
     let (mermaid, _) = text(&out);
     assert!(mermaid.starts_with("flowchart LR\n"), "{mermaid}");
     assert!(
@@ -244,11 +238,11 @@ fn every_command_has_help() {
         vec!["graph", "--help"],
         vec!["status", "--help"],
     ] {
-        let out = output(segflow_cmd().args(&cmd));
+        let out = output(crate::segflow().args(&cmd));
         assert!(out.status.success(), "{cmd:?}");
         assert!(text(&out).0.contains("Usage: segflow"), "{cmd:?}");
     }
-    let out = output(segflow_cmd().args(["run", "--help"]));
+    let out = output(crate::segflow().args(["run", "--help"]));
     assert!(text(&out).0.contains("--set <NODE.PARAM=VALUE>"));
 }
 
@@ -257,7 +251,7 @@ fn every_command_has_help() {
 /// The demo graph replayed at recorded pace in batches of `batch` samples into `out_csv`,
 /// sent `signal` after 1.5 s; what it printed when it ended.
 fn paced_demo_stopped_by(signal: i32, batch: usize, out_csv: &std::path::Path) -> Output {
-    let mut cmd = segflow_cmd();
+    let mut cmd = crate::segflow();
     cmd.args([
         "run",
         "graphs/demo.toml",
@@ -335,7 +329,7 @@ fn set_file_applies_a_settings_file_before_set() {
     let check = |file_text: &str, extra: &[&str]| {
         std::fs::write(&settings, file_text).unwrap();
         output(
-            segflow_cmd()
+            crate::segflow()
                 .args(["check", "graphs/demo.toml", "--json", "--set-file"])
                 .arg(&settings)
                 .args(extra),
@@ -381,7 +375,7 @@ fn set_file_applies_a_settings_file_before_set() {
         "[lpf]\ncutoff_hz = \"fast\"\n",
         &[&format!("--set-file {name} lpf.cutoff_hz"), "expected f64"],
     );
-    let out = output(segflow_cmd().args([
+    let out = output(crate::segflow().args([
         "check",
         "graphs/demo.toml",
         "--set-file",
@@ -398,7 +392,7 @@ fn set_file_applies_a_settings_file_before_set() {
 #[test]
 fn unset_and_kind_swaps_on_the_command_line() {
     for command in ["run", "check", "graph", "eval", "tune"] {
-        let out = output(segflow_cmd().args([command, "--help"]));
+        let out = output(crate::segflow().args([command, "--help"]));
         assert!(
             text(&out).0.contains("--unset <NODE.PARAM>"),
             "{command} --help"
@@ -406,7 +400,7 @@ fn unset_and_kind_swaps_on_the_command_line() {
     }
     let check = |args: &[&str]| {
         output(
-            segflow_cmd()
+            crate::segflow()
                 .args(["check", "graphs/changepoint/bocpd.toml"])
                 .args(args),
         )
@@ -441,7 +435,7 @@ fn unset_and_kind_swaps_on_the_command_line() {
             "standardize = true\nrule = \"half_drop\"\nlag_s = 0.05",
         );
     std::fs::write(&graph, bocpd).unwrap();
-    let check = |args: &[&str]| output(segflow_cmd().arg("check").arg(&graph).args(args));
+    let check = |args: &[&str]| output(crate::segflow().arg("check").arg(&graph).args(args));
     assert!(check(&[]).status.success());
     let swap = ["--set", "detector.kind=changepoint.fearnhead"];
     let out = check(&swap);
@@ -522,7 +516,7 @@ fn a_long_run_draws_progress_on_a_terminal_and_none_into_a_log_file() {
         ])
         .arg(format!("sink.path={}", dir.path().join("cp.csv").display()));
     };
-    let mut on_terminal = segflow_cmd();
+    let mut on_terminal = crate::segflow();
     run(&mut on_terminal);
     let (status, seen) = stderr_on_a_terminal(&mut on_terminal);
     assert!(status.success(), "{seen}");
@@ -535,7 +529,7 @@ fn a_long_run_draws_progress_on_a_terminal_and_none_into_a_log_file() {
     assert!(percents.len() >= 3, "{percents:?} in {seen}");
     assert!(seen.contains("graph `bocpd-ft` finished in"), "{seen}");
     // Into a file: the summary alone, without a carriage return or an escape sequence.
-    let mut into_file = segflow_cmd();
+    let mut into_file = crate::segflow();
     run(&mut into_file);
     let logged = output(&mut into_file);
     let (_, stderr) = text(&logged);
@@ -551,7 +545,7 @@ fn a_long_run_draws_progress_on_a_terminal_and_none_into_a_log_file() {
 fn stats_and_simulate_write_no_counters_into_a_log_file() {
     let dir = tempfile::tempdir().unwrap();
     let out = output(
-        segflow_cmd()
+        crate::segflow()
             .args([
                 "simulate",
                 "peg_in_hole",
@@ -568,7 +562,7 @@ fn stats_and_simulate_write_no_counters_into_a_log_file() {
     assert!(stdout.contains("wrote 2 peg_in_hole trial(s)"), "{stdout}");
     assert!(!stderr.contains(['\r', '\x1b']), "{stderr:?}");
     let out = output(
-        segflow_cmd()
+        crate::segflow()
             .arg("stats")
             .arg(dir.path())
             .args(["--streams", "ft"]),
@@ -578,7 +572,7 @@ fn stats_and_simulate_write_no_counters_into_a_log_file() {
     assert!(!stderr.contains(['\r', '\x1b']), "{stderr:?}");
     // On a terminal the counter is drawn, and cleared at the end.
     let (status, seen) = stderr_on_a_terminal(
-        segflow_cmd()
+        crate::segflow()
             .args([
                 "simulate",
                 "peg_in_hole",

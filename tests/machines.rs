@@ -11,12 +11,6 @@ use std::time::{Duration, Instant};
 
 use support::{ChildGuard, output, text};
 
-fn segflow() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
-    c.current_dir(support::workspace()).env_remove("RUST_LOG");
-    c
-}
-
 fn write_input(dir: &Path, rows: usize) -> PathBuf {
     let path = dir.join("in.csv");
     let mut s = String::from("t,fx[N],fz[N]\n");
@@ -91,7 +85,7 @@ input = "src.out"
 
 fn run_machine(graph: &Path, machine: &str) -> ChildGuard {
     ChildGuard::spawn(
-        segflow()
+        crate::segflow()
             .args(["run"])
             .arg(graph)
             .args(["--machine", machine]),
@@ -118,7 +112,7 @@ fn one_two_and_three_processes_give_identical_output() {
         let mut machines: Vec<&str> = split.to_vec();
         machines.dedup();
         if machines.len() == 1 {
-            let out = output(segflow().arg("run").arg(&g).args(["--machine", "*"]));
+            let out = output(crate::segflow().arg("run").arg(&g).args(["--machine", "*"]));
             assert!(out.status.success(), "{:?}", text(&out));
         } else {
             // Consumers first, so the producer also waits for them: either order must work.
@@ -282,13 +276,12 @@ fn a_peer_that_never_comes_is_named_with_the_endpoints_tried() {
     graph(dir.path(), &input, ["a", "b", "b"], "fast");
     let g = dir.path().join("graph.toml");
     let started = Instant::now();
-    let out =
-        output(
-            segflow()
-                .arg("run")
-                .arg(&g)
-                .args(["--machine", "b", "--wait-timeout", "1.5"]),
-        );
+    let out = output(crate::segflow().arg("run").arg(&g).args([
+        "--machine",
+        "b",
+        "--wait-timeout",
+        "1.5",
+    ]));
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(started.elapsed() < Duration::from_secs(10));
@@ -316,7 +309,7 @@ fn record_on_one_machine_takes_its_own_edges_and_names_the_machine_of_another() 
 
     // An edge produced on a is not b's to take: a runs the graph without the recorder.
     let out = output(
-        segflow()
+        crate::segflow()
             .arg("record")
             .arg(&g)
             .args(["--machine", "b", "--edges", "src.out", "--out"])
@@ -333,7 +326,7 @@ fn record_on_one_machine_takes_its_own_edges_and_names_the_machine_of_another() 
 
     // b records what its own nodes produce (lpf.out, fed from a); a runs as usual.
     let recorder = ChildGuard::spawn(
-        segflow()
+        crate::segflow()
             .arg("record")
             .arg(&g)
             .args(["--machine", "b", "--out"])
@@ -357,7 +350,7 @@ fn record_on_one_machine_takes_its_own_edges_and_names_the_machine_of_another() 
         ),
     )
     .unwrap();
-    let out = output(segflow().arg("run").arg(&replay));
+    let out = output(crate::segflow().arg("run").arg(&replay));
     assert!(out.status.success(), "{:?}", text(&out));
     let (filtered, _) = outputs(dir.path());
     assert_eq!(filtered.lines().count(), 3001);
@@ -377,19 +370,19 @@ fn status_lists_every_node_alive_or_missing_and_each_edges_rate() {
         c
     };
     let producer = ChildGuard::spawn(
-        with_sockets(segflow())
+        with_sockets(crate::segflow())
             .args(["run"])
             .arg(&g)
             .args(["--machine", "a"]),
     );
     let consumer = ChildGuard::spawn(
-        with_sockets(segflow())
+        with_sockets(crate::segflow())
             .args(["run"])
             .arg(&g)
             .args(["--machine", "b"]),
     );
     std::thread::sleep(Duration::from_millis(1500));
-    let out = output(with_sockets(segflow()).arg("status").arg(&g));
+    let out = output(with_sockets(crate::segflow()).arg("status").arg(&g));
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stdout}{stderr}");
     assert!(stdout.contains("4 of 4 nodes alive"), "{stdout}");
@@ -415,7 +408,7 @@ fn status_lists_every_node_alive_or_missing_and_each_edges_rate() {
     assert!(edge.contains(", 0 dropped"), "{edge}");
     drop((producer, consumer));
     std::thread::sleep(Duration::from_millis(300));
-    let out = output(with_sockets(segflow()).arg("status").arg(&g));
+    let out = output(with_sockets(crate::segflow()).arg("status").arg(&g));
     let (stdout, _) = text(&out);
     assert_eq!(out.status.code(), Some(1));
     assert!(
@@ -660,7 +653,7 @@ input = "lpf.out"
     // And the same graph in one process gives the same file.
     let single = dir.path().join("single.csv");
     let one = output(
-        segflow()
+        crate::segflow()
             .arg("run")
             .arg(&g)
             .args(["--machine", "*", "--set"])
@@ -712,7 +705,13 @@ input = "src.out"
 
 /// `segflow certs GRAPH --out DIR`, which must succeed.
 fn make_certs(graph: &Path, out: &Path) {
-    let made = output(segflow().arg("certs").arg(graph).arg("--out").arg(out));
+    let made = output(
+        crate::segflow()
+            .arg("certs")
+            .arg(graph)
+            .arg("--out")
+            .arg(out),
+    );
     assert!(made.status.success(), "{:?}", text(&made));
 }
 
@@ -824,7 +823,7 @@ fn missing_certificates_are_named_with_their_machine() {
     let g = tls_graph(dir.path(), &input, support::free_port());
     let certs = dir.path().join("certs");
     // Before `segflow certs`, check says where the files should be and what writes them.
-    let out = output(segflow().arg("check").arg(&g));
+    let out = output(crate::segflow().arg("check").arg(&g));
     assert_eq!(out.status.code(), Some(2), "{:?}", text(&out));
     assert!(
         text(&out)
@@ -835,7 +834,7 @@ fn missing_certificates_are_named_with_their_machine() {
     );
     make_certs(&g, &certs);
     // `status` must connect as one of the machines, with its certificate.
-    let out = output(segflow().arg("status").arg(&g));
+    let out = output(crate::segflow().arg("status").arg(&g));
     assert_eq!(out.status.code(), Some(2), "{:?}", text(&out));
     assert!(
         text(&out)
@@ -845,7 +844,13 @@ fn missing_certificates_are_named_with_their_machine() {
         text(&out)
     );
     // Made once: a second run refuses to replace them.
-    let again = output(segflow().arg("certs").arg(&g).arg("--out").arg(&certs));
+    let again = output(
+        crate::segflow()
+            .arg("certs")
+            .arg(&g)
+            .arg("--out")
+            .arg(&certs),
+    );
     assert_eq!(again.status.code(), Some(1), "{:?}", text(&again));
     assert!(
         text(&again).1.contains("pass --force to replace them"),
@@ -855,7 +860,7 @@ fn missing_certificates_are_named_with_their_machine() {
     // A machine's folder with a file missing: check names the machine and the file.
     let key = certs.join("analysis/key.pem");
     std::fs::remove_file(&key).unwrap();
-    let out = output(segflow().arg("check").arg(&g));
+    let out = output(crate::segflow().arg("check").arg(&g));
     assert_eq!(out.status.code(), Some(2), "{:?}", text(&out));
     let message = format!(
         "[zenoh.analysis] `tls`: the private key {} does not exist",
@@ -864,9 +869,14 @@ fn missing_certificates_are_named_with_their_machine() {
     assert!(text(&out).1.contains(&message), "{:?}", text(&out));
     // A machine whose folder is elsewhere passes check here but cannot run here.
     std::fs::remove_dir_all(certs.join("analysis")).unwrap();
-    let out = output(segflow().arg("check").arg(&g));
+    let out = output(crate::segflow().arg("check").arg(&g));
     assert!(out.status.success(), "{:?}", text(&out));
-    let out = output(segflow().arg("run").arg(&g).args(["--machine", "analysis"]));
+    let out = output(
+        crate::segflow()
+            .arg("run")
+            .arg(&g)
+            .args(["--machine", "analysis"]),
+    );
     assert_eq!(out.status.code(), Some(1), "{:?}", text(&out));
     let message = format!(
         "[zenoh.analysis] `tls`: the certificate authority {} does not exist",
@@ -888,7 +898,7 @@ fn a_machine_with_another_authoritys_certificate_cannot_join() {
     std::fs::remove_dir_all(certs.join("analysis")).unwrap();
     std::fs::rename(other.join("analysis"), certs.join("analysis")).unwrap();
     let run = |machine: &str| {
-        ChildGuard::spawn(segflow().arg("run").arg(&g).args([
+        ChildGuard::spawn(crate::segflow().arg("run").arg(&g).args([
             "--machine",
             machine,
             "--wait-timeout",

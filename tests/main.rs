@@ -19,3 +19,12 @@ mod structure;
 mod support;
 mod topics;
 mod view;
+
+/// The `segflow` binary of this build, run in the workspace root (where the shipped graphs
+/// and data are), without the caller's `RUST_LOG`. (Not in `support`, which the examples'
+/// test binary shares without this binary.)
+fn segflow() -> std::process::Command {
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_segflow"));
+    c.current_dir(support::workspace()).env_remove("RUST_LOG");
+    c
+}

@@ -7,16 +7,9 @@ use std::time::{Duration, Instant};
 
 use crate::support::{self, ChildGuard, output, text};
 
-/// A `segflow` command run in the workspace root (where the shipped graphs and data are).
-fn segflow_cmd() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
-    c.current_dir(support::workspace()).env_remove("RUST_LOG");
-    c
-}
-
 /// Runs `segflow ARGS` and insists it succeeds; its stdout and stderr.
 fn segflow_ok(args: &[&str]) -> (String, String) {
-    let out = output(segflow_cmd().args(args));
+    let out = output(crate::segflow().args(args));
     let (stdout, stderr) = text(&out);
     assert!(
         out.status.success(),
@@ -190,7 +183,7 @@ fn record_refuses_an_edge_the_graph_does_not_have_and_says_which_it_has() {
         ("sink.out", "which has no outputs (a sink)"),
         ("ft.out,ft.out", "names `ft.out` twice"),
     ] {
-        let out = output(segflow_cmd().args([
+        let out = output(crate::segflow().args([
             "record",
             "graphs/demo.toml",
             "--out",
@@ -247,7 +240,7 @@ fn replay_graph_file(dir: &Path, mcap: &Path) -> PathBuf {
 
 /// `segflow record` of the demo at recorded pace (6 s), the raw stream only.
 fn paced_recording(rec: &Path, csv: &Path) -> ChildGuard {
-    ChildGuard::spawn(segflow_cmd().args([
+    ChildGuard::spawn(crate::segflow().args([
         "record",
         "graphs/demo.toml",
         "--out",
@@ -340,7 +333,7 @@ fn a_recording_killed_with_sigkill_is_recovered_up_to_its_last_flushed_chunk() {
         ),
     )
     .unwrap();
-    let out = output(segflow_cmd().args(["check", arg(&graph)]));
+    let out = output(crate::segflow().args(["check", arg(&graph)]));
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
@@ -441,7 +434,7 @@ fn a_failed_run_keeps_the_previous_recording_and_leaves_a_complete_partial_file(
     .unwrap();
     let rec = dir.path().join("run.mcap");
     std::fs::write(&rec, "the previous recording").unwrap();
-    let out = output(segflow_cmd().args(["record", arg(&graph), "--out", arg(&rec)]));
+    let out = output(crate::segflow().args(["record", arg(&graph), "--out", arg(&rec)]));
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(
@@ -474,7 +467,7 @@ fn replay_mcap_refuses_a_file_that_is_not_a_recording_with_its_name() {
         ),
     )
     .unwrap();
-    let out = output(segflow_cmd().args(["check", arg(&graph)]));
+    let out = output(crate::segflow().args(["check", arg(&graph)]));
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
@@ -635,7 +628,7 @@ fn sink_wav_refuses_a_stream_that_is_not_uniform() {
         ),
     )
     .unwrap();
-    let out = output(segflow_cmd().args(["run", arg(&graph)]));
+    let out = output(crate::segflow().args(["run", arg(&graph)]));
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(

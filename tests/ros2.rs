@@ -46,12 +46,6 @@ fn messages_heard(
     got
 }
 
-fn segflow() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
-    c.current_dir(support::workspace()).env_remove("RUST_LOG");
-    c
-}
-
 /// The rows of a CSV sink, as numbers, after its header.
 fn rows(path: &Path) -> (String, Vec<Vec<f64>>) {
     let text = std::fs::read_to_string(path).unwrap();
@@ -116,7 +110,7 @@ fn subscribe_case(layout: &str) {
     }
     let g = dir.path().join("graph.toml");
     std::fs::write(&g, graph).unwrap();
-    let run = ChildGuard::spawn(segflow().arg("run").arg(&g));
+    let run = ChildGuard::spawn(crate::segflow().arg("run").arg(&g));
     let (publisher, _) = peer(&["publish", &endpoint, layout]);
     let done = run.wait();
     drop(publisher);
@@ -210,7 +204,7 @@ input = "src.out"
         ),
     )
     .unwrap();
-    let run = output(segflow().arg("run").arg(&g));
+    let run = output(crate::segflow().arg("run").arg(&g));
     let (_, stderr) = text(&run);
     assert!(run.status.success(), "{stderr}");
     assert!(
@@ -265,7 +259,7 @@ fn mistakes_are_refused_with_what_would_work() {
     let g = dir.path().join("graph.toml");
     let check = |node: &str| {
         std::fs::write(&g, format!("[nodes.src]\nkind = \"replay.csv\"\npath = \"data/demo/peg_in_hole/trial01/ft.csv\"\n{node}")).unwrap();
-        let out = output(segflow().arg("check").arg(&g));
+        let out = output(crate::segflow().arg("check").arg(&g));
         assert_eq!(out.status.code(), Some(2));
         text(&out).1
     };
@@ -340,7 +334,7 @@ inputs = ["detector.out"]
         ),
     )
     .unwrap();
-    let run = output(segflow().arg("run").arg(&g));
+    let run = output(crate::segflow().arg("run").arg(&g));
     assert!(run.status.success(), "{:?}", text(&run));
     let got = messages_heard(listener, heard);
     assert_eq!(got.len(), 1, "{got:?}");

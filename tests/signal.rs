@@ -5,8 +5,6 @@
 
 use crate::support;
 
-use std::process::Command;
-
 use segflow::message::{Body, Gap, Segment};
 use segflow::{Channel, Message, MessageKind, Node, Outputs, Samples};
 
@@ -709,12 +707,6 @@ fn every_streaming_node_refuses_a_stream_that_changes_its_channels() {
     }
 }
 
-fn segflow() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_segflow"));
-    c.current_dir(support::workspace()).env_remove("RUST_LOG");
-    c
-}
-
 #[test]
 fn stats_over_a_dataset_then_the_force_chain_divides_by_them() {
     let dir = tempfile::tempdir().unwrap();
@@ -730,7 +722,7 @@ fn stats_over_a_dataset_then_the_force_chain_divides_by_them() {
         std::fs::write(folder.join("ft.csv"), csv).unwrap();
     }
     let result = support::output(
-        segflow()
+        crate::segflow()
             .arg("stats")
             .arg(dir.path())
             .args(["--streams", "ft"]),
@@ -755,7 +747,7 @@ fn stats_over_a_dataset_then_the_force_chain_divides_by_them() {
 
     let out = dir.path().join("d.csv");
     let result = support::output(
-        segflow()
+        crate::segflow()
             .args(["run", "graphs/preprocess/force.toml", "--set"])
             .arg(format!(
                 "source.path={}",
@@ -782,7 +774,7 @@ fn stats_over_a_dataset_then_the_force_chain_divides_by_them() {
     assert!((last[2] + 1.0 / fz.std).abs() < 1e-6, "{last:?}");
 
     let result = support::output(
-        segflow()
+        crate::segflow()
             .arg("stats")
             .arg(dir.path())
             .args(["--streams", "ft,pose"]),
@@ -797,7 +789,7 @@ fn the_audio_chain_reports_its_artefacts() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("dft.csv");
     let result = support::output(
-        segflow()
+        crate::segflow()
             .args(["run", "graphs/preprocess/audio.toml", "--set"])
             .arg(format!("sink.path={}", out.display())),
     );

@@ -6,7 +6,6 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -72,11 +71,7 @@ inputs = ["detector.out"]
 
 /// `segflow ARGS` started; its stderr lines as they come.
 fn start_segflow(args: &[&str]) -> (ChildGuard, mpsc::Receiver<String>) {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_segflow"));
-    cmd.current_dir(support::workspace())
-        .env_remove("RUST_LOG")
-        .args(args);
-    let mut child = ChildGuard::spawn(&mut cmd);
+    let mut child = ChildGuard::spawn(crate::segflow().args(args));
     let stderr = child.take_stderr().expect("piped");
     let (lines, rx) = mpsc::channel();
     std::thread::spawn(move || {
@@ -89,8 +84,8 @@ fn start_segflow(args: &[&str]) -> (ChildGuard, mpsc::Receiver<String>) {
     (child, rx)
 }
 
-/// The address the view printed, and every line before it.
-fn served_address(lines: &mpsc::Receiver<String>) -> (String, Vec<String>) {
+/// The address the view printed.
+fn served_address(lines: &mpsc::Receiver<String>) -> String {
     let mut seen = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(60);
     while let Some(left) = deadline.checked_duration_since(Instant::now()) {
@@ -99,7 +94,7 @@ fn served_address(lines: &mpsc::Receiver<String>) -> (String, Vec<String>) {
         };
         if let Some(rest) = line.strip_prefix("Foxglove view on ") {
             let address = rest.split_whitespace().next().unwrap_or_default();
-            return (address.to_owned(), seen);
+            return address.to_owned();
         }
         seen.push(line);
     }
@@ -194,15 +189,15 @@ fn message_data(bytes: &[u8]) -> Data {
     }
 }
 
-/// The rows of a CSV file written by sink.csv, by their `t` text.
-fn rows_by_time(path: &Path) -> BTreeMap<String, Vec<f64>> {
+/// The rows of a CSV file written by sink.csv, by the bits of their `t`.
+fn rows_by_time(path: &Path) -> BTreeMap<u64, Vec<f64>> {
     let text = std::fs::read_to_string(path).unwrap();
     text.lines()
         .skip(1)
         .map(|line| {
-            let mut cells = line.split(',');
-            let t = cells.next().unwrap().to_owned();
-            (t, cells.map(|c| c.parse().unwrap()).collect())
+            let mut cells = line.split(',').map(|c| c.parse::<f64>().unwrap());
+            let t = cells.next().unwrap().to_bits();
+            (t, cells.collect())
         })
         .collect()
 }
@@ -212,7 +207,7 @@ fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_writt
     let dir = tempfile::tempdir().unwrap();
     let graph = paced_graph(dir.path());
     let (child, lines) = start_segflow(&["view", graph.to_str().unwrap(), "--port", "0"]);
-    let (address, _) = served_address(&lines);
+    let address = served_address(&lines);
     assert!(address.starts_with("ws://127.0.0.1:"), "{address}");
     let mut viewer = Viewer::connect(&address);
 
@@ -311,9 +306,7 @@ fn a_foxglove_client_sees_every_edge_advertised_and_the_filtered_forces_as_writt
         assert_eq!(data.subscription, 7);
         let t = data.json["t"].as_f64().unwrap();
         let row = written
-            .iter()
-            .find(|(time, _)| time.parse::<f64>().unwrap() == t)
-            .map(|(_, row)| row)
+            .get(&t.to_bits())
             .unwrap_or_else(|| panic!("t = {t} was not written"));
         for (name, value) in names.iter().zip(row) {
             assert_eq!(data.json[name].as_f64().unwrap(), *value, "{name} at {t}");
@@ -359,11 +352,8 @@ fn a_port_in_use_is_refused_with_the_address() {
     let port = taken.local_addr().unwrap().port().to_string();
     let dir = tempfile::tempdir().unwrap();
     let graph = paced_graph(dir.path());
-    let out = support::output(
-        Command::new(env!("CARGO_BIN_EXE_segflow"))
-            .args(["view", graph.to_str().unwrap(), "--port", &port])
-            .env_remove("RUST_LOG"),
-    );
+    let out =
+        support::output(crate::segflow().args(["view", graph.to_str().unwrap(), "--port", &port]));
     let (_, stderr) = text(&out);
     assert!(!out.status.success());
     assert!(
@@ -408,7 +398,7 @@ fn record_with_view_serves_what_it_records() {
         "lpf.out",
         "--view=127.0.0.1:0",
     ]);
-    let (address, _) = served_address(&lines);
+    let address = served_address(&lines);
     let mut viewer = Viewer::connect(&address);
     let got = first_messages(&mut viewer, "lpf.out", 10);
     drop(viewer);
@@ -425,14 +415,11 @@ fn record_with_view_serves_what_it_records() {
         "{stderr}"
     );
     assert!(stderr.contains("view: served "), "{stderr}");
-    // What the view sent is in the recording.
+    // What the view sent are samples the graph wrote.
     let written = rows_by_time(&dir.path().join("lpf.csv"));
     for data in &got {
         let t = data.json["t"].as_f64().unwrap();
-        assert!(
-            written.keys().any(|k| k.parse::<f64>().unwrap() == t),
-            "{t}"
-        );
+        assert!(written.contains_key(&t.to_bits()), "{t}");
     }
 }
 
@@ -441,11 +428,10 @@ fn a_view_address_without_a_port_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let graph = paced_graph(dir.path());
     let out = support::output(
-        Command::new(env!("CARGO_BIN_EXE_segflow"))
+        crate::segflow()
             .args(["record", graph.to_str().unwrap(), "--out"])
             .arg(dir.path().join("x.mcap"))
-            .arg("--view=8765")
-            .env_remove("RUST_LOG"),
+            .arg("--view=8765"),
     );
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(2), "{stderr}");

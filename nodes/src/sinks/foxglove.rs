@@ -220,7 +220,6 @@ impl SinkFoxgloveNode {
             }
             // Closes every viewer's connection and waits for the server's tasks to end.
             serving.server.stop().wait_blocking();
-            drop(serving.context);
             self.served = Some((serving.address, serving.sent));
         }
     }
